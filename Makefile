@@ -27,7 +27,7 @@ run: setup
 	$(BIN)/sgnav groups
 
 test: setup
-	$(BIN)/python -m pytest tests
+	$(BIN)/python -m pytest -q tests
 
 eval: setup
 	$(BIN)/sgnav eval --protocol standard --models static,cv,linear --json runs/eval_standard.json

@@ -91,7 +91,9 @@ def _parse_rows(path: Path, n_cols: int, what: str) -> tuple[np.ndarray, np.ndar
     return np.asarray(rows, dtype=np.float64), np.asarray(line_nos, dtype=np.int64)
 
 
-def _check_ids_and_order(path: Path, frame: np.ndarray, ped: np.ndarray, line_nos: np.ndarray) -> None:
+def _check_ids_and_order(
+    path: Path, frame: np.ndarray, ped: np.ndarray, line_nos: np.ndarray, sorted_by_frame: bool
+) -> None:
     bad = np.flatnonzero((frame != np.round(frame)) | (ped != np.round(ped)) | (ped < 0))
     if bad.size:
         i = bad[0]
@@ -99,7 +101,7 @@ def _check_ids_and_order(path: Path, frame: np.ndarray, ped: np.ndarray, line_no
             f"{path}:{line_nos[i]}: frame and pedestrian id must be non-negative integers, "
             f"got frame={frame[i]!r} ped={ped[i]!r}"
         )
-    back = np.flatnonzero(np.diff(frame) < 0)
+    back = np.flatnonzero(np.diff(frame) < 0) if sorted_by_frame else np.zeros(0, np.int64)
     if back.size:
         i = back[0] + 1
         raise DataFormatError(f"{path}:{line_nos[i]}: frames must be sorted, frame {frame[i]:g} after {frame[i-1]:g}")
@@ -115,7 +117,7 @@ def read_split_file(path: Path) -> np.ndarray:
     """A Social-GAN split file -> (n_rows, 4) float64 [frame, ped, x_m, y_m]."""
     path = Path(path)
     values, line_nos = _parse_rows(path, 4, "frame ped x y")
-    _check_ids_and_order(path, values[:, 0], values[:, 1], line_nos)
+    _check_ids_and_order(path, values[:, 0], values[:, 1], line_nos, sorted_by_frame=True)
     return values
 
 
@@ -123,7 +125,8 @@ def read_obsmat(path: Path) -> np.ndarray:
     """A BIWI/UCY obsmat.txt -> (n_rows, 6) float64 [frame, ped, x_m, y_m, vx_mps, vy_mps]."""
     path = Path(path)
     values, line_nos = _parse_rows(path, 8, "frame ped x z y vx vz vy")
-    _check_ids_and_order(path, values[:, 0], values[:, 1], line_nos)
+    # BIWI files are sorted by frame, UCY ones by pedestrian: order is not checked here.
+    _check_ids_and_order(path, values[:, 0], values[:, 1], line_nos, sorted_by_frame=False)
     return values[:, [0, 1, 2, 4, 5, 7]].copy()
 
 
