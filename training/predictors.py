@@ -1,0 +1,31 @@
+"""Learned predictors for `sgnav eval`: trained checkpoints, run in PyTorch or the edge runtime."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from training.protocols import Protocol, WindowSet
+
+CHECKPOINT_ROOT_ENV = "SGNAV_CHECKPOINTS"
+
+
+def load_predictor(name: str, split: str, protocol: Protocol, runtime: str = "torch", root: Path | None = None):
+    import os
+
+    import torch
+
+    from training.train import CHECKPOINTS, load_checkpoint, predict_windows
+
+    torch.set_num_threads(1)
+    root = root or Path(os.environ.get(CHECKPOINT_ROOT_ENV, CHECKPOINTS))
+    if runtime != "torch":
+        raise ValueError(f"runtime {runtime!r} is not available yet for {name}; use --runtime torch")
+    net, meta = load_checkpoint(name, split, protocol.name, root)
+    if (meta["obs_len"], meta["pred_len"]) != (protocol.obs_len, protocol.pred_len):
+        raise ValueError(f"checkpoint {name}/{split} was trained for observe {meta['obs_len']} / predict "
+                         f"{meta['pred_len']}, not protocol {protocol.name}")
+
+    def predict(ws: WindowSet):
+        return predict_windows(net, ws, name)
+
+    return predict

@@ -1,0 +1,287 @@
+"""Training of the learned predictors: NLL of a bivariate Gaussian, leave-one-out splits.
+
+Seeded and reproducible on one thread: the same command gives the same
+checkpoint. Validation ADE (deterministic, the mean) picks the best epoch and
+stops training early. Checkpoints are plain state dicts (loaded with
+`weights_only=True`) with a JSON config beside them; a JSON log and PNG plot of
+the loss curves go next to them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from training.agents import Agents, build_agents
+from training.data import split_files, load_split_tables
+from training.models import BackboneConfig, build_model
+from training.models.backbone import bivariate_nll
+from training.protocols import WindowSet, get_protocol, sample_windows
+
+ROOT = Path(__file__).resolve().parent.parent
+CHECKPOINTS = ROOT / "checkpoints"
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    model: str = "sg-lstm"
+    split: str = "eth"
+    protocol: str = "standard"
+    epochs: int = 25
+    patience: int = 5
+    lr: float = 2e-3
+    lr_decay: float = 0.9  # per epoch
+    batch_agents: int = 1024
+    weight_decay: float = 0.0
+    flip_aug: bool = True
+    speed_aug: tuple[float, float] = (1.0, 1.0)  # uniform range of a per-batch scale of the whole scene
+    seed: int = 0
+    max_steps: int = 0  # > 0: stop after this many optimiser steps (tests)
+    train_min_peds: int = 1  # every training window, single pedestrians included
+    loss: str = "nll"  # "nll": bivariate-Gaussian NLL; "nll+ade": NLL plus ade_weight * ADE of the mean
+    ade_weight: float = 1.0
+    backbone: BackboneConfig = field(default_factory=BackboneConfig)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["backbone"] = self.backbone.to_dict()
+        d["speed_aug"] = list(self.speed_aug)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> TrainConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown training config keys: {', '.join(sorted(unknown))}")
+        d = dict(d)
+        if "backbone" in d:
+            d["backbone"] = BackboneConfig.from_dict(d["backbone"])
+        if "speed_aug" in d:
+            d["speed_aug"] = tuple(d["speed_aug"])
+        return cls(**d)
+
+
+class WindowBatches:
+    """Agents and samples of a WindowSet, batched by whole windows."""
+
+    def __init__(self, ws: WindowSet, agents: Agents):
+        self.ws = ws
+        self.agents = agents
+        n_w = ws.n_windows
+        a_counts = np.bincount(agents.scene, minlength=n_w)
+        self.a_start = np.concatenate([[0], np.cumsum(a_counts)])
+        self.s_start = ws.window_start
+        self.obs_agent = torch.tensor(agents.obs_m, dtype=torch.float32)
+        self.obs_sample_last = torch.tensor(ws.obs_m[:, -1], dtype=torch.float32)
+        self.fut = torch.tensor(ws.fut_m, dtype=torch.float32)
+        self.offset = torch.tensor(agents.sample_offset_m, dtype=torch.float32)
+
+    def batches(self, order: np.ndarray, max_agents: int):
+        batch, n = [], 0
+        for w in order:
+            size = int(self.a_start[w + 1] - self.a_start[w])
+            if batch and n + size > max_agents:
+                yield self._gather(batch)
+                batch, n = [], 0
+            batch.append(int(w))
+            n += size
+        if batch:
+            yield self._gather(batch)
+
+    def _gather(self, windows: list[int]):
+        a_idx = np.concatenate([np.arange(self.a_start[w], self.a_start[w + 1]) for w in windows])
+        s_idx = np.concatenate([np.arange(self.s_start[w], self.s_start[w + 1]) for w in windows])
+        remap = np.full(self.agents.obs_m.shape[0], -1, np.int64)
+        remap[a_idx] = np.arange(a_idx.size)
+        a_t, s_t = torch.from_numpy(a_idx), torch.from_numpy(s_idx)
+        return {
+            "obs": self.obs_agent[a_t],
+            "scene": torch.from_numpy(self.agents.scene[a_idx]),
+            "sample_agent": torch.from_numpy(remap[self.agents.sample_agent[s_idx]]),
+            "last": self.obs_sample_last[s_t],
+            "fut": self.fut[s_t],
+            "offset": self.offset[s_t],
+        }
+
+
+def augment(batch: dict, rng: np.random.Generator, cfg: TrainConfig) -> dict:
+    flip = cfg.flip_aug and rng.random() < 0.5
+    lo, hi = cfg.speed_aug
+    scale = float(rng.uniform(lo, hi)) if hi > lo else 1.0
+    if not flip and scale == 1.0:
+        return batch
+    m = torch.tensor([scale, -scale if flip else scale])
+    return {k: (v * m if k in ("obs", "last", "fut", "offset") else v) for k, v in batch.items()}
+
+
+def batch_loss(model, batch: dict, pred_len: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Mean NLL over every sample and step, mean ADE (metres), and the batch's summed ADE."""
+    out = model(batch["obs"], batch["scene"], pred_len)
+    sa = batch["sample_agent"]
+    rot = out["rot"][sa]  # (S, 2, 2)
+    target = torch.einsum("sab,stb->sta", rot, batch["fut"] - batch["last"][:, None, :])
+    nll = bivariate_nll(target, out["mu"][sa], out["sigma"][sa], out["rho"][sa])
+    pred = out["pred"][sa] + batch["offset"][:, None, :]
+    ade = (pred - batch["fut"]).norm(dim=-1).mean(dim=1)
+    return nll.mean(), ade.mean(), ade.sum().detach()
+
+
+def predict_windows(model, ws: WindowSet, model_name: str, max_agents: int = 4096) -> np.ndarray:
+    """Deterministic prediction (mean) for every sample: (n_samples, pred_len, 2)."""
+    wb = WindowBatches(ws, build_agents(model_name, ws))
+    out = np.zeros_like(ws.fut_m)
+    model.eval()
+    with torch.no_grad():
+        for w_idx, batch in _indexed_batches(wb, max_agents):
+            res = model(batch["obs"], batch["scene"], ws.protocol.pred_len)
+            pred = res["pred"][batch["sample_agent"]] + batch["offset"][:, None, :]
+            out[w_idx] = pred.double().numpy()
+    return out
+
+
+def _indexed_batches(wb: WindowBatches, max_agents: int):
+    order = np.arange(wb.ws.n_windows)
+    start = 0
+    for batch in wb.batches(order, max_agents):
+        n_s = batch["fut"].shape[0]
+        yield np.arange(start, start + n_s), batch
+        start += n_s
+
+
+def data_sha256(split: str, part: str = "train") -> str:
+    h = hashlib.sha256()
+    for path in split_files(split, part) + split_files(split, "val"):
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def checkpoint_paths(model: str, split: str, protocol: str, root: Path = CHECKPOINTS) -> dict[str, Path]:
+    base = root / protocol / f"{model}_{split}"
+    return {"weights": base.with_suffix(".pt"), "config": base.with_suffix(".json"),
+            "log": root / protocol / "logs" / f"{model}_{split}.json",
+            "plot": root / protocol / "logs" / f"{model}_{split}.png"}
+
+
+def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True) -> dict:
+    if cfg.loss not in ("nll", "nll+ade"):
+        raise ValueError(f"loss must be 'nll' or 'nll+ade', got {cfg.loss!r}")
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    proto = get_protocol(cfg.protocol)
+    train_ws = sample_windows(load_split_tables(cfg.split, "train"), proto, min_peds=cfg.train_min_peds)
+    val_ws = sample_windows(load_split_tables(cfg.split, "val"), proto)
+    train_b = WindowBatches(train_ws, build_agents(cfg.model, train_ws))
+    val_b = WindowBatches(val_ws, build_agents(cfg.model, val_ws))
+    model = build_model(cfg.model, cfg.backbone)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=cfg.lr_decay)
+    log = {"config": cfg.to_dict(), "epochs": [], "train_samples": train_ws.n_samples,
+           "val_samples": val_ws.n_samples}
+    best = {"val_ade": float("inf"), "epoch": -1, "state": None}
+    steps, bad_epochs = 0, 0
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=cfg.epochs, desc=f"{cfg.model} {cfg.split} {cfg.protocol}", unit="epoch")
+    t0 = time.perf_counter()
+    for epoch in range(cfg.epochs):
+        model.train()
+        losses = []
+        for batch in train_b.batches(rng.permutation(train_ws.n_windows), cfg.batch_agents):
+            nll, ade, _ = batch_loss(model, augment(batch, rng, cfg), proto.pred_len)
+            loss = nll if cfg.loss == "nll" else nll + cfg.ade_weight * ade
+            opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
+            opt.step()
+            losses.append(float(loss.detach()))
+            steps += 1
+            if cfg.max_steps and steps >= cfg.max_steps:
+                break
+        sched.step()
+        model.eval()
+        with torch.no_grad():
+            v_nll, v_ade, n = 0.0, 0.0, 0
+            for batch in val_b.batches(np.arange(val_ws.n_windows), 4096):
+                nll, _, ade_sum = batch_loss(model, batch, proto.pred_len)
+                k = batch["fut"].shape[0]
+                v_nll += float(nll) * k
+                v_ade += float(ade_sum)
+                n += k
+        entry = {"epoch": epoch, "train_nll": float(np.mean(losses)) if losses else float("nan"),
+                 "val_nll": v_nll / max(n, 1), "val_ade": v_ade / max(n, 1), "steps": steps,
+                 "elapsed_s": time.perf_counter() - t0}
+        log["epochs"].append(entry)
+        if entry["val_ade"] < best["val_ade"] - 1e-5:
+            best = {"val_ade": entry["val_ade"], "epoch": epoch,
+                    "state": {k: v.detach().clone() for k, v in model.state_dict().items()}}
+            bad_epochs = 0
+        else:
+            bad_epochs += 1
+        if bar is not None:
+            bar.set_postfix(train_nll=f"{entry['train_nll']:.3f}", val_ade=f"{entry['val_ade']:.3f}")
+            bar.update(1)
+        if bad_epochs >= cfg.patience or (cfg.max_steps and steps >= cfg.max_steps):
+            break
+    if bar is not None:
+        bar.close()
+    log["best_epoch"] = best["epoch"]
+    log["best_val_ade"] = best["val_ade"]
+    log["train_seconds"] = time.perf_counter() - t0
+    paths = checkpoint_paths(cfg.model, cfg.split, cfg.protocol, out_root)
+    paths["log"].parent.mkdir(parents=True, exist_ok=True)
+    torch.save(best["state"], paths["weights"])
+    meta = {"model": cfg.model, "split": cfg.split, "protocol": cfg.protocol,
+            "obs_len": proto.obs_len, "pred_len": proto.pred_len, "backbone": cfg.backbone.to_dict(),
+            "train": cfg.to_dict(), "best_epoch": best["epoch"], "best_val_ade": best["val_ade"],
+            "train_data_sha256": data_sha256(cfg.split)}
+    paths["config"].write_text(json.dumps(meta, indent=2) + "\n")
+    paths["log"].write_text(json.dumps(log, indent=2) + "\n")
+    plot_log(log, paths["plot"])
+    return {"paths": {k: str(v) for k, v in paths.items()}, "best_val_ade": best["val_ade"],
+            "best_epoch": best["epoch"], "seconds": log["train_seconds"]}
+
+
+def plot_log(log: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ep = [e["epoch"] for e in log["epochs"]]
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.5))
+    a1.plot(ep, [e["train_nll"] for e in log["epochs"]], label="train NLL")
+    a1.plot(ep, [e["val_nll"] for e in log["epochs"]], label="val NLL")
+    a1.set_xlabel("epoch")
+    a1.legend()
+    a2.plot(ep, [e["val_ade"] for e in log["epochs"]], label="val ADE (m)", color="C2")
+    a2.axvline(log.get("best_epoch", -1), color="grey", ls="--", lw=0.8)
+    a2.set_xlabel("epoch")
+    a2.legend()
+    c = log["config"]
+    fig.suptitle(f"{c['model']} {c['split']} {c['protocol']}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
+def load_checkpoint(model: str, split: str, protocol: str, root: Path = CHECKPOINTS):
+    paths = checkpoint_paths(model, split, protocol, root)
+    if not paths["weights"].is_file():
+        raise FileNotFoundError(
+            f"no checkpoint {paths['weights']}; train it: sgnav train --model {model} --split {split} "
+            f"--protocol {protocol}")
+    meta = json.loads(paths["config"].read_text())
+    net = build_model(model, BackboneConfig.from_dict(meta["backbone"]))
+    net.load_state_dict(torch.load(paths["weights"], weights_only=True))
+    net.eval()
+    return net, meta
