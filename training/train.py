@@ -181,11 +181,12 @@ def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True)
     val_ws = sample_windows(load_split_tables(cfg.split, "val"), proto)
     train_b = WindowBatches(train_ws, build_agents(cfg.model, train_ws))
     val_b = WindowBatches(val_ws, build_agents(cfg.model, val_ws))
-    model = build_model(cfg.model, cfg.backbone)
+    backbone = cfg.backbone.replace(pred_len=proto.pred_len)
+    model = build_model(cfg.model, backbone)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=cfg.lr_decay)
     log = {"config": cfg.to_dict(), "epochs": [], "train_samples": train_ws.n_samples,
-           "val_samples": val_ws.n_samples}
+           "val_samples": val_ws.n_samples, "step_losses": []}
     best = {"val_ade": float("inf"), "epoch": -1, "state": None}
     steps, bad_epochs = 0, 0
     bar = None
@@ -204,6 +205,7 @@ def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True)
             torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
             opt.step()
             losses.append(float(loss.detach()))
+            log["step_losses"].append(losses[-1])
             steps += 1
             if cfg.max_steps and steps >= cfg.max_steps:
                 break
@@ -241,7 +243,7 @@ def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True)
     paths["log"].parent.mkdir(parents=True, exist_ok=True)
     torch.save(best["state"], paths["weights"])
     meta = {"model": cfg.model, "split": cfg.split, "protocol": cfg.protocol,
-            "obs_len": proto.obs_len, "pred_len": proto.pred_len, "backbone": cfg.backbone.to_dict(),
+            "obs_len": proto.obs_len, "pred_len": proto.pred_len, "backbone": model.config.to_dict(),
             "train": cfg.to_dict(), "best_epoch": best["epoch"], "best_val_ade": best["val_ade"],
             "train_data_sha256": data_sha256(cfg.split)}
     paths["config"].write_text(json.dumps(meta, indent=2) + "\n")

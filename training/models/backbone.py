@@ -43,6 +43,9 @@ class BackboneConfig:
     disp_scale_m: float = 0.4
     residual_cv: bool = True
     min_heading_disp_m: float = 0.05  # below this the last step gives no heading; use the whole window
+    pool_motion: bool = True  # social grid cells also sum neighbours' relative position and velocity
+    decoder: str = "rollout"  # "rollout": LSTM steps fed its own predictions; "direct": one head for all steps
+    pred_len: int = 12  # used by the direct decoder only
 
     def __post_init__(self):
         if self.pooling not in POOLINGS:
@@ -50,6 +53,8 @@ class BackboneConfig:
         for name in ("embed_dim", "hidden_dim", "pool_embed_dim", "grid_size"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be a positive integer")
+        if self.decoder not in ("rollout", "direct"):
+            raise ValueError(f"decoder must be 'rollout' or 'direct', got {self.decoder!r}")
         if not (self.cell_m > 0 and self.disp_scale_m > 0):
             raise ValueError("cell_m and disp_scale_m must be positive")
 
@@ -118,7 +123,9 @@ def scene_pairs(scene: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
 def grid_cells(pos: torch.Tensor, rot: torch.Tensor, pi: torch.Tensor, pj: torch.Tensor,
                grid_size: int, cell_m: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """Cell of neighbour j in i's grid for every pair. Returns (cell (P,) long, inside (P,) bool).
+    """Cell of neighbour j in i's grid for every pair.
+
+    Returns cell (P,) long, inside (P,) bool, and the offset of j in i's frame (P, 2) metres.
 
     pos: (n, 2) world positions at this step; rot: (n, 2, 2) world -> agent frame.
     Cells are numbered row-major over (local x bin, local y bin), bins from -G/2 to G/2 cells.
@@ -130,7 +137,7 @@ def grid_cells(pos: torch.Tensor, rot: torch.Tensor, pi: torch.Tensor, pj: torch
     by = torch.floor(local[:, 1] / cell_m + half)
     inside = (bx >= 0) & (bx < grid_size) & (by >= 0) & (by < grid_size)
     cell = (bx.clamp(0, grid_size - 1) * grid_size + by.clamp(0, grid_size - 1)).long()
-    return cell, inside
+    return cell, inside, local
 
 
 class TrajectoryLSTM(nn.Module):
@@ -144,32 +151,49 @@ class TrajectoryLSTM(nn.Module):
             self.pool_embed = nn.Linear(c.n_cells, c.pool_embed_dim)
             in_dim += c.pool_embed_dim
         elif c.pooling == "social":
-            self.pool_embed = nn.Linear(c.n_cells * c.hidden_dim, c.pool_embed_dim)
+            self.pool_embed = nn.Linear(c.n_cells * self.cell_features, c.pool_embed_dim)
             in_dim += c.pool_embed_dim
         self.cell = nn.LSTMCell(in_dim, c.hidden_dim)
-        self.head = nn.Linear(c.hidden_dim, 5)
+        self.head = nn.Linear(c.hidden_dim, 5 * (c.pred_len if c.decoder == "direct" else 1))
         with torch.no_grad():  # start near constant velocity with moderate sigma
             self.head.weight.mul_(0.1)
             self.head.bias.zero_()
 
-    def _pool(self, h: torch.Tensor, pos: torch.Tensor, rot: torch.Tensor,
-              pi: torch.Tensor, pj: torch.Tensor) -> torch.Tensor:
+    @property
+    def cell_features(self) -> int:
+        """Features per social cell: hidden sum, plus (rel x, rel y, rel vx, rel vy, count) with pool_motion."""
+        return self.config.hidden_dim + (5 if self.config.pool_motion else 0)
+
+    def pool_grid(self, h: torch.Tensor, pos: torch.Tensor, rot: torch.Tensor,
+                  pi: torch.Tensor, pj: torch.Tensor, vel: torch.Tensor) -> torch.Tensor:
+        """The grid each agent pools: (n, n_cells) counts (occupancy) or (n, n_cells, cell_features) (social)."""
         c = self.config
         n = h.shape[0]
-        cell, inside = grid_cells(pos, rot, pi, pj, c.grid_size, c.cell_m)
+        cell, inside, local = grid_cells(pos, rot, pi, pj, c.grid_size, c.cell_m)
         pi_in, pj_in, cell_in = pi[inside], pj[inside], cell[inside]
+        index = pi_in * c.n_cells + cell_in
         if c.pooling == "occupancy":
             grid = torch.zeros(n * c.n_cells, dtype=h.dtype)
-            grid.index_add_(0, pi_in * c.n_cells + cell_in, torch.ones_like(cell_in, dtype=h.dtype))
-            return torch.relu(self.pool_embed(grid.view(n, c.n_cells)))
-        grid = torch.zeros(n * c.n_cells, c.hidden_dim, dtype=h.dtype)
-        grid.index_add_(0, pi_in * c.n_cells + cell_in, h[pj_in])
-        return torch.relu(self.pool_embed(grid.view(n, c.n_cells * c.hidden_dim)))
+            grid.index_add_(0, index, torch.ones_like(cell_in, dtype=h.dtype))
+            return grid.view(n, c.n_cells)
+        feats = h[pj_in]
+        if c.pool_motion:
+            rel_pos = local[inside] / c.cell_m
+            rel_vel = torch.einsum("pab,pb->pa", rot[pi_in], vel[pj_in]) / c.disp_scale_m
+            feats = torch.cat([feats, rel_pos, rel_vel, torch.ones_like(rel_pos[:, :1])], dim=-1)
+        grid = torch.zeros(n * c.n_cells, self.cell_features, dtype=h.dtype)
+        grid.index_add_(0, index, feats)
+        return grid.view(n, c.n_cells, self.cell_features)
 
-    def _step(self, x, h, cstate, pos, rot, pi, pj):
+    def _pool(self, h, pos, rot, pi, pj, vel) -> torch.Tensor:
+        grid = self.pool_grid(h, pos, rot, pi, pj, vel)
+        return torch.relu(self.pool_embed(grid.reshape(h.shape[0], -1)))
+
+    def _step(self, x, h, cstate, pos, rot, pi, pj, vel):
+        """x: (n, 2) own normalised displacement in own frame; vel: (n, 2) world displacement this step."""
         e = torch.relu(self.embed(x))
         if self.config.pooling != "none":
-            e = torch.cat([e, self._pool(h, pos, rot, pi, pj)], dim=-1)
+            e = torch.cat([e, self._pool(h, pos, rot, pi, pj, vel)], dim=-1)
         return self.cell(e, (h, cstate))
 
     def forward(self, obs: torch.Tensor, scene: torch.Tensor, pred_len: int) -> dict[str, torch.Tensor]:
@@ -190,8 +214,10 @@ class TrajectoryLSTM(nn.Module):
         h = obs.new_zeros(n, c.hidden_dim)
         cs = obs.new_zeros(n, c.hidden_dim)
         for t in range(obs_len - 1):
-            h, cs = self._step(disp_local[:, t], h, cs, obs[:, t + 1], rot, pi, pj)
+            h, cs = self._step(disp_local[:, t], h, cs, obs[:, t + 1], rot, pi, pj, disp[:, t])
         base = disp_local[:, -1] if c.residual_cv else torch.zeros_like(disp_local[:, -1])
+        if c.decoder == "direct":
+            return self._direct(h, base, obs[:, -1], rot, pred_len)
         pos_world = obs[:, -1]
         rel = obs.new_zeros(n, 2)
         mus, sigmas, rhos, preds = [], [], [], []
@@ -206,7 +232,7 @@ class TrajectoryLSTM(nn.Module):
             pos_world = pos_world + step_world
             preds.append(pos_world)
             if k + 1 < pred_len:
-                h, cs = self._step(step_local, h, cs, pos_world, rot, pi, pj)
+                h, cs = self._step(step_local, h, cs, pos_world, rot, pi, pj, step_world)
         return {
             "mu": torch.stack(mus, 1),
             "sigma": torch.stack(sigmas, 1),
@@ -214,6 +240,19 @@ class TrajectoryLSTM(nn.Module):
             "pred": torch.stack(preds, 1),
             "rot": rot,
         }
+
+    def _direct(self, h, base, last_world, rot, pred_len):
+        """All future steps from the last encoder state: position k = k * base + residual_k."""
+        c = self.config
+        if pred_len != c.pred_len:
+            raise ValueError(f"this model predicts {c.pred_len} steps, asked for {pred_len}")
+        out = self.head(h).view(h.shape[0], pred_len, 5)
+        k = torch.arange(1, pred_len + 1, dtype=h.dtype)[None, :, None]
+        mu = (k * base[:, None, :] + out[..., :2]) * c.disp_scale_m  # (n, pred_len, 2) local metres
+        sigma = torch.exp(out[..., 2:4].clamp(-6.0, 6.0)) * c.disp_scale_m
+        rho = torch.tanh(out[..., 4]) * 0.95
+        pred = last_world[:, None, :] + torch.einsum("nba,ntb->nta", rot, mu)
+        return {"mu": mu, "sigma": sigma, "rho": rho, "pred": pred, "rot": rot}
 
 
 def bivariate_nll(target: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor, rho: torch.Tensor) -> torch.Tensor:

@@ -1,0 +1,34 @@
+"""The gait controller seam: VelocityCommand + LowState -> LowCmd.
+
+The trot itself arrives with the MuJoCo issue; until then `StandGait` holds
+the damped stand whatever it is asked, which is always safe.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+import numpy as np
+
+from firmware_bridge.lowlevel import DEFAULT_STAND, GO2_STAND_Q_RAD, DampedStandConfig, damped_stand_lowcmd
+from firmware_bridge.messages import VelocityCommand
+from firmware_bridge.protocol_lowlevel import LowCmd, LowState
+
+
+class Gait(ABC):
+    @abstractmethod
+    def step(self, command: VelocityCommand, lowstate: LowState) -> LowCmd:
+        """One low-level period (500 Hz on a Go2): motor targets for `command` given the robot's state.
+
+        Called in modes DRIVE (track vx, yaw rate) and STOP (vx = yaw rate = 0: step to a halt);
+        in STAND the runtime sends the damped stand instead.
+        """
+
+
+class StandGait(Gait):
+    def __init__(self, q_stand_rad: np.ndarray = GO2_STAND_Q_RAD, config: DampedStandConfig = DEFAULT_STAND):
+        self._q_stand_rad = q_stand_rad
+        self._config = config
+
+    def step(self, command: VelocityCommand, lowstate: LowState) -> LowCmd:
+        return damped_stand_lowcmd(lowstate.tick, self._q_stand_rad, self._config)

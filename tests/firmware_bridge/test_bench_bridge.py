@@ -1,0 +1,21 @@
+"""`sgnav bench bridge` runs end to end (tiny sizes) and writes the JSON the issue specifies."""
+
+import json
+
+from firmware_bridge.bench import main
+
+
+def test_bench_json_shape(tmp_path, capsys):
+    out = tmp_path / "bridge.json"
+    rc = main(["--seconds", "0.5", "--fuzz", "2000", "--latency-n", "50", "--json", str(out)])
+    assert rc == 0
+    result = json.loads(out.read_text())
+    assert set(result) == {"latency_us", "stream_period_ms", "logging", "fuzz"}
+    assert set(result["latency_us"]) == {"virtual", "mavlink_pty"}
+    for key in ("virtual", "mavlink_pty"):
+        assert set(result["latency_us"][key]) == {"p50", "p99"}
+    assert set(result["stream_period_ms"]) == {"p50", "p99", "max"}
+    assert set(result["logging"]) == {"rate_hz", "sent", "logged", "lost"}
+    assert result["logging"]["lost"] == 0 and result["logging"]["sent"] == result["logging"]["logged"]
+    assert result["fuzz"] == {"tried": 2000, "accepted_invalid": 0}
+    assert "50 Hz stream period" in capsys.readouterr().out

@@ -1,0 +1,144 @@
+"""Learned predictors: shapes, the pooling grid by hand, SG-LSTM vs S-LSTM, NLL closed form, training."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from training.agents import entity_agents, per_pedestrian_agents
+from training.models import MODEL_NAMES, BackboneConfig, build_model
+from training.models.backbone import bivariate_nll, grid_cells, heading_frames, scene_pairs
+from training.protocols import Protocol, WindowSet
+
+torch.set_num_threads(1)
+
+
+def toy_scene(n=5, obs_len=8, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    start = torch.rand(n, 1, 2, generator=g) * 6.0
+    vel = torch.randn(n, 1, 2, generator=g) * 0.4
+    t = torch.arange(obs_len, dtype=torch.float32)[None, :, None]
+    return start + t * vel + 0.02 * torch.randn(n, obs_len, 2, generator=g)
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+@pytest.mark.parametrize("decoder", ["rollout", "direct"])
+def test_forward_shapes_and_finite(name, decoder):
+    obs = toy_scene()
+    scene = torch.tensor([0, 0, 0, 1, 1])
+    model = build_model(name, BackboneConfig(decoder=decoder, pred_len=12))
+    out = model(obs, scene, 12)
+    assert out["mu"].shape == (5, 12, 2) and out["sigma"].shape == (5, 12, 2)
+    assert out["rho"].shape == (5, 12) and out["pred"].shape == (5, 12, 2)
+    for v in out.values():
+        assert torch.isfinite(v).all()
+    assert (out["sigma"] > 0).all() and (out["rho"].abs() < 1).all()
+
+
+def test_heading_frame_maps_last_step_to_plus_x():
+    obs = torch.tensor([[[0.0, 0.0], [0.0, 1.0]], [[1.0, 1.0], [1.0, 1.0]]])  # north; standing still
+    rot = heading_frames(obs, 0.05)
+    np.testing.assert_allclose(rot[0] @ torch.tensor([0.0, 1.0]), [1.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(rot[1], torch.eye(2))  # no heading: identity
+
+
+def test_pooling_grid_two_by_two_by_hand():
+    # agent 0 at the origin heading +x; 2x2 grid of 1 m cells spans [-1, 1) in both local axes.
+    # cells are numbered (x bin) * 2 + (y bin): x bin 0 = behind, 1 = ahead; y bin 0 = right, 1 = left.
+    pos = torch.tensor([[0.0, 0.0], [0.5, 0.5], [-0.5, 0.5], [0.2, 0.7], [1.5, 0.0]])
+    rot = torch.eye(2).repeat(5, 1, 1)
+    pi = torch.tensor([0, 0, 0, 0])
+    pj = torch.tensor([1, 2, 3, 4])
+    cell, inside, local = grid_cells(pos, rot, pi, pj, grid_size=2, cell_m=1.0)
+    assert inside.tolist() == [True, True, True, False]
+    assert cell[:3].tolist() == [3, 1, 3]
+    model = build_model("s-lstm", BackboneConfig(grid_size=2, cell_m=1.0, hidden_dim=3, pool_motion=False))
+    h = torch.tensor([[0.0, 0, 0], [1.0, 0, 0], [0, 2.0, 0], [0, 0, 4.0], [9.0, 9, 9]])
+    grid = model.pool_grid(h, pos, rot, pi, pj, torch.zeros(5, 2))
+    expected = torch.zeros(5, 4, 3)
+    expected[0, 3] = torch.tensor([1.0, 0, 4.0])  # neighbours 1 and 3 summed
+    expected[0, 1] = torch.tensor([0, 2.0, 0])
+    torch.testing.assert_close(grid, expected)
+    occ = build_model("o-lstm", BackboneConfig(grid_size=2, cell_m=1.0)).pool_grid(h, pos, rot, pi, pj, None)
+    assert occ[0].tolist() == [0.0, 1.0, 0.0, 2.0]
+
+
+def test_pooling_grid_turns_with_the_agent():
+    # agent heading +y: world (0, 0.5) is 0.5 m ahead -> local (0.5, 0) -> cell (1, 1) = 3;
+    # world (0.5, -0.2) is local (-0.2, -0.5): behind and to the right -> cell (0, 0) = 0
+    pos = torch.tensor([[0.0, 0.0], [0.0, 0.5], [0.5, -0.2]])
+    rot = heading_frames(torch.tensor([[[0.0, -1.0], [0.0, 0.0]]] * 3), 0.05)
+    cell, inside, local = grid_cells(pos, rot, torch.tensor([0, 0]), torch.tensor([1, 2]), 2, 1.0)
+    torch.testing.assert_close(local, torch.tensor([[0.5, 0.0], [-0.2, -0.5]]))
+    assert inside.all() and cell.tolist() == [3, 0]
+
+
+def test_scene_pairs_only_within_scene():
+    pi, pj = scene_pairs(torch.tensor([0, 1, 0, 1, 2]))
+    pairs = set(zip(pi.tolist(), pj.tolist(), strict=True))
+    assert pairs == {(0, 2), (2, 0), (1, 3), (3, 1)}
+
+
+def tiny_windows(obs: np.ndarray, fut: np.ndarray, groups: np.ndarray) -> WindowSet:
+    n = obs.shape[0]
+    return WindowSet(Protocol("t", obs.shape[1], fut.shape[1]), obs, fut, np.arange(n), groups,
+                     np.array([0, n]), np.array([0]), np.array([0.0]), np.array([0.4]), ("toy",), (True,), 2)
+
+
+def test_sg_lstm_with_everyone_alone_is_s_lstm():
+    obs = toy_scene(6).double().numpy()
+    fut = np.zeros((6, 12, 2))
+    ws = tiny_windows(obs, fut, -np.ones(6, np.int64))
+    torch.manual_seed(0)
+    s_model = build_model("s-lstm")
+    sg_model = build_model("sg-lstm")
+    sg_model.load_state_dict(s_model.state_dict())
+    a_s, a_sg = per_pedestrian_agents(ws), entity_agents(ws)
+    np.testing.assert_array_equal(a_s.obs_m, a_sg.obs_m)
+    assert a_sg.n_members.tolist() == [1] * 6
+    o = torch.tensor(obs, dtype=torch.float32)
+    sc = torch.zeros(6, dtype=torch.long)
+    torch.testing.assert_close(s_model(o, sc, 12)["pred"], sg_model(o, sc, 12)["pred"])
+
+
+def test_sg_lstm_group_is_one_entity_at_the_centroid():
+    obs = np.zeros((3, 8, 2))
+    obs[0, :, 0] = obs[1, :, 0] = obs[2, :, 0] = np.arange(8) * 0.4
+    obs[1, :, 1] = 1.0
+    obs[2, :, 1] = 10.0  # same label but far away: its own entity
+    ws = tiny_windows(obs, np.zeros((3, 12, 2)), np.array([5, 5, 5]))
+    agents = entity_agents(ws)
+    assert agents.obs_m.shape[0] == 2 and agents.n_members.tolist() == [2, 1]
+    np.testing.assert_allclose(agents.obs_m[0, -1], [2.8, 0.5])
+    np.testing.assert_allclose(agents.sample_offset_m[:2], [[0, -0.5], [0, 0.5]])
+
+
+def test_nll_matches_closed_form_and_torch():
+    target = torch.tensor([[0.3, -0.2]])
+    mu = torch.tensor([[0.1, 0.1]])
+    sigma = torch.tensor([[0.5, 0.8]])
+    rho = torch.tensor([0.3])
+    cov = torch.tensor([[0.25, 0.3 * 0.5 * 0.8], [0.3 * 0.5 * 0.8, 0.64]])
+    ref = -torch.distributions.MultivariateNormal(mu[0], cov).log_prob(target[0])
+    dx, dy = 0.2 / 0.5, -0.3 / 0.8
+    by_hand = (math.log(2 * math.pi) + math.log(0.5 * 0.8) + 0.5 * math.log(1 - 0.09)
+               + (dx * dx + dy * dy - 2 * 0.3 * dx * dy) / (2 * (1 - 0.09)))
+    assert float(bivariate_nll(target, mu, sigma, rho)) == pytest.approx(float(ref), abs=1e-5)
+    assert float(bivariate_nll(target, mu, sigma, rho)) == pytest.approx(by_hand, abs=1e-5)
+
+
+@pytest.mark.parametrize("name", ["lstm", "sg-lstm"])
+def test_twenty_training_steps_lower_the_loss(name, tmp_path):
+    from training.train import TrainConfig, train
+
+    cfg = TrainConfig(model=name, split="zara1", protocol="paper", epochs=1, max_steps=20, batch_agents=256,
+                      lr=3e-3, patience=1)
+    res = train(cfg, out_root=tmp_path, progress=False)
+    import json
+
+    log = json.loads(open(res["paths"]["log"]).read())
+    steps = log["step_losses"]
+    assert len(steps) == 20
+    assert np.mean(steps[-5:]) < np.mean(steps[:5])
+    assert (tmp_path / "paper" / f"{name}_zara1.pt").is_file()

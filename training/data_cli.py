@@ -1,0 +1,52 @@
+"""`sgnav data`: what data the project ships, loaded and checked."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from training.data import RAW_SCENES, SPLITS, DataFormatError, data_root, load_raw_scene, load_split_tables
+from training.protocols import PROTOCOLS, sample_windows
+
+
+def inventory() -> dict:
+    doc: dict = {"root": str(data_root()), "raw": {}, "splits": {}}
+    for scene in RAW_SCENES:
+        t = load_raw_scene(scene)
+        doc["raw"][scene] = {"pedestrians": int(t.ped_ids.size), "frames": int(t.frames.size),
+                             "rows": int(t.present.sum()), "groups": len(t.groups), "dt_s": t.dt_s}
+    for split in SPLITS:
+        entry = {}
+        for part in ("train", "val", "test"):
+            tables = load_split_tables(split, part)
+            entry[part] = {"files": [t.name for t in tables]}
+            for name, proto in PROTOCOLS.items():
+                ws = sample_windows(tables, proto)
+                entry[part][name] = {"windows": ws.n_windows, "samples": ws.n_samples}
+        doc["splits"][split] = entry
+    return doc
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="sgnav data", description=__doc__)
+    p.add_argument("--json", type=Path)
+    args = p.parse_args(argv)
+    try:
+        doc = inventory()
+    except DataFormatError as exc:
+        print(f"sgnav data: {exc}", file=sys.stderr)
+        return 2
+    print(f"data root: {doc['root']}")
+    print(f"{'raw scene':12s} {'peds':>5s} {'frames':>6s} {'rows':>6s} {'groups':>6s}  dt")
+    for s, r in doc["raw"].items():
+        print(f"{s:12s} {r['pedestrians']:5d} {r['frames']:6d} {r['rows']:6d} {r['groups']:6d}  {r['dt_s']} s")
+    print(f"\n{'split':6s} {'part':5s} " + " ".join(f"{n + ' windows/samples':>26s}" for n in PROTOCOLS))
+    for split, parts in doc["splits"].items():
+        for part, e in parts.items():
+            cells = " ".join(f"{e[n]['windows']:>12d} / {e[n]['samples']:<11d}" for n in PROTOCOLS)
+            print(f"{split:6s} {part:5s} {cells}")
+    if args.json:
+        args.json.write_text(json.dumps(doc, indent=2) + "\n")
+    return 0
