@@ -36,7 +36,8 @@ class Agents:
 
 def label_source(ws: WindowSet) -> dict[str, str]:
     """Which group source each file of the set uses (reported by `sgnav eval`)."""
-    return {name: ("groups.txt" if has else "trajectory detector") for name, has in zip(ws.tables, ws.has_groups)}
+    pairs = zip(ws.tables, ws.has_groups, strict=True)
+    return {name: ("groups.txt" if has else "trajectory detector") for name, has in pairs}
 
 
 def window_labels(ws: WindowSet) -> np.ndarray:

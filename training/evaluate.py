@@ -62,11 +62,12 @@ def parse_names(text: str, allowed: Iterable[str], what: str) -> list[str]:
 def evaluate(
     models: list[str],
     protocol_name: str,
-    splits: list[str] = list(SPLITS),
+    splits: list[str] | None = None,
     min_peds: int = SGAN_MIN_PEDS,
     runtime: str = "torch",
 ) -> dict:
     """Returns the `sgnav eval --json` document."""
+    splits = list(SPLITS) if splits is None else splits
     protocol = get_protocol(protocol_name)
     results: dict[str, dict] = {m: {} for m in models}
     windows: dict[str, dict] = {}
@@ -112,7 +113,7 @@ def format_table(doc: dict, markdown: bool = False) -> str:
         lines += ["| " + " | ".join(r) + " |" for r in rows]
         return "\n".join(lines)
     widths = [max(len(r[i]) for r in [head] + rows) for i in range(len(head))]
-    fmt = "  ".join("{:<%d}" % w for w in widths)
+    fmt = "  ".join(f"{{:<{w}}}" for w in widths)
     out = [title, fmt.format(*head), fmt.format(*("-" * w for w in widths))]
     out += [fmt.format(*r) for r in rows]
     return "\n".join(out)

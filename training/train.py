@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,7 +21,7 @@ import numpy as np
 import torch
 
 from training.agents import Agents, build_agents
-from training.data import split_files, load_split_tables
+from training.data import load_split_tables, split_files
 from training.models import BackboneConfig, build_model
 from training.models.backbone import bivariate_nll
 from training.protocols import WindowSet, get_protocol, sample_windows
@@ -84,19 +85,25 @@ class WindowBatches:
         self.fut = torch.tensor(ws.fut_m, dtype=torch.float32)
         self.offset = torch.tensor(agents.sample_offset_m, dtype=torch.float32)
 
-    def batches(self, order: np.ndarray, max_agents: int):
-        batch, n = [], 0
+    def plan(self, order: np.ndarray, max_agents: int) -> list[list[int]]:
+        """Windows in `order`, cut into batches of at most `max_agents` agents (one window may exceed it)."""
+        plan, batch, n = [], [], 0
         for w in order:
             size = int(self.a_start[w + 1] - self.a_start[w])
             if batch and n + size > max_agents:
-                yield self._gather(batch)
+                plan.append(batch)
                 batch, n = [], 0
             batch.append(int(w))
             n += size
         if batch:
-            yield self._gather(batch)
+            plan.append(batch)
+        return plan
 
-    def _gather(self, windows: list[int]):
+    def batches(self, order: np.ndarray, max_agents: int):
+        for windows in self.plan(order, max_agents):
+            yield self.gather(windows)
+
+    def gather(self, windows: list[int]):
         a_idx = np.concatenate([np.arange(self.a_start[w], self.a_start[w + 1]) for w in windows])
         s_idx = np.concatenate([np.arange(self.s_start[w], self.s_start[w + 1]) for w in windows])
         remap = np.full(self.agents.obs_m.shape[0], -1, np.int64)
@@ -171,9 +178,26 @@ def checkpoint_paths(model: str, split: str, protocol: str, root: Path = CHECKPO
             "plot": root / protocol / "logs" / f"{model}_{split}.png"}
 
 
+def _distributed() -> tuple[int, int]:
+    """(rank, world size); joins the gloo process group when started by torchrun."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return 0, 1
+    import torch.distributed as dist
+
+    if not dist.is_initialized():
+        dist.init_process_group("gloo")
+    return dist.get_rank(), world
+
+
 def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True) -> dict:
+    """Train one model on one split. Under torchrun (WORLD_SIZE > 1) every rank takes every
+    world-th batch of the same seeded epoch plan and gradients are averaged (DDP, gloo);
+    rank 0 alone writes the checkpoint."""
     if cfg.loss not in ("nll", "nll+ade"):
         raise ValueError(f"loss must be 'nll' or 'nll+ade', got {cfg.loss!r}")
+    rank, world = _distributed()
+    progress = progress and rank == 0
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     proto = get_protocol(cfg.protocol)
@@ -183,6 +207,11 @@ def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True)
     val_b = WindowBatches(val_ws, build_agents(cfg.model, val_ws))
     backbone = cfg.backbone.replace(pred_len=proto.pred_len)
     model = build_model(cfg.model, backbone)
+    net = model
+    if world > 1:
+        from torch.nn.parallel import DistributedDataParallel
+
+        net = DistributedDataParallel(model)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=cfg.lr_decay)
     log = {"config": cfg.to_dict(), "epochs": [], "train_samples": train_ws.n_samples,
@@ -197,8 +226,12 @@ def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True)
     for epoch in range(cfg.epochs):
         model.train()
         losses = []
-        for batch in train_b.batches(rng.permutation(train_ws.n_windows), cfg.batch_agents):
-            nll, ade, _ = batch_loss(model, augment(batch, rng, cfg), proto.pred_len)
+        plan = train_b.plan(rng.permutation(train_ws.n_windows), cfg.batch_agents)
+        plan = plan[: len(plan) // world * world]  # equal batch counts per rank
+        aug_rng = np.random.default_rng([cfg.seed, epoch, rank])
+        for windows in plan[rank::world]:
+            batch = augment(train_b.gather(windows), aug_rng, cfg)
+            nll, ade, _ = batch_loss(net, batch, proto.pred_len)
             loss = nll if cfg.loss == "nll" else nll + cfg.ade_weight * ade
             opt.zero_grad()
             loss.backward()
@@ -239,7 +272,12 @@ def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True)
     log["best_epoch"] = best["epoch"]
     log["best_val_ade"] = best["val_ade"]
     log["train_seconds"] = time.perf_counter() - t0
+    log["world_size"] = world
     paths = checkpoint_paths(cfg.model, cfg.split, cfg.protocol, out_root)
+    result = {"paths": {k: str(v) for k, v in paths.items()}, "best_val_ade": best["val_ade"],
+              "best_epoch": best["epoch"], "seconds": log["train_seconds"], "rank": rank}
+    if rank != 0:
+        return result
     paths["log"].parent.mkdir(parents=True, exist_ok=True)
     torch.save(best["state"], paths["weights"])
     meta = {"model": cfg.model, "split": cfg.split, "protocol": cfg.protocol,
@@ -249,8 +287,7 @@ def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True)
     paths["config"].write_text(json.dumps(meta, indent=2) + "\n")
     paths["log"].write_text(json.dumps(log, indent=2) + "\n")
     plot_log(log, paths["plot"])
-    return {"paths": {k: str(v) for k, v in paths.items()}, "best_val_ade": best["val_ade"],
-            "best_epoch": best["epoch"], "seconds": log["train_seconds"]}
+    return result
 
 
 def plot_log(log: dict, path: Path) -> None:
