@@ -11,7 +11,13 @@ export OPENBLAS_NUM_THREADS ?= 1
 export MKL_NUM_THREADS ?= 1
 export MUJOCO_GL ?= egl
 
-.PHONY: setup run test train quantize eval bench sim lint clean-venv
+.PHONY: setup run test train quantize eval bench sim lint readme clean-venv
+
+LEARNED := lstm,o-lstm,s-lstm,sg-lstm
+# learned models join the tables once their checkpoints exist (make train)
+CLASSICAL := static,cv,linear
+ALL_MODELS := $(CLASSICAL),$(LEARNED)
+EVAL_MODELS := $(if $(wildcard checkpoints/standard/sg-lstm_eth.pt),$(ALL_MODELS),$(CLASSICAL))
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -22,17 +28,28 @@ setup: $(STAMP)
 
 # The main job (see README). Until edge-run lands it is the evaluation table.
 run: setup
-	$(BIN)/sgnav eval --protocol standard --models static,cv,linear
-	$(BIN)/sgnav eval --protocol paper --models static,cv,linear
+	$(BIN)/sgnav eval --protocol standard --models $(EVAL_MODELS)
+	$(BIN)/sgnav eval --protocol paper --models $(EVAL_MODELS)
 	$(BIN)/sgnav groups
 
 test: setup
 	$(BIN)/python -m pytest -q tests
 
 eval: setup
-	$(BIN)/sgnav eval --protocol standard --models static,cv,linear --json runs/eval_standard.json
-	$(BIN)/sgnav eval --protocol paper --models static,cv,linear --json runs/eval_paper.json
+	$(BIN)/sgnav eval --protocol standard --models $(EVAL_MODELS) --json runs/eval_standard.json
+	$(BIN)/sgnav eval --protocol paper --models $(EVAL_MODELS) --json runs/eval_paper.json
 	$(BIN)/sgnav groups --json runs/groups.json
+
+# Every learned model on every split for both protocols, two runs side by side.
+train: setup
+	$(BIN)/sgnav train --model all --split all --protocol all --jobs 2 --json runs/train_summary.json
+
+bench: setup
+	$(BIN)/sgnav bench bridge --json runs/bench_bridge.json
+	$(BIN)/sgnav bench gvo --json runs/bench_gvo.json
+
+readme: setup
+	$(BIN)/python -m training.readme_tables --models $(EVAL_MODELS)
 
 lint: setup
 	$(BIN)/ruff check edge firmware_bridge training quantize sim tests

@@ -73,7 +73,9 @@ def evaluate(
     windows: dict[str, dict] = {}
     for split in splits:
         ws = sample_windows(load_split_tables(split, "test"), protocol, min_peds=min_peds)
-        windows[split] = {"windows": ws.n_windows, "samples": ws.n_samples}
+        windows[split] = {"windows": ws.n_windows, "samples": ws.n_samples,
+                          "group_source": {name: ("groups.txt" if has else "trajectory detector")
+                                           for name, has in zip(ws.tables, ws.has_groups, strict=True)}}
         for model in models:
             pred = resolve_predictor(model, split, protocol, runtime)(ws)
             ade, fde = displacement_errors(pred, ws.fut_m)
@@ -106,14 +108,19 @@ def format_table(doc: dict, markdown: bool = False) -> str:
         cells.append(f"{per['mean']['ade']:.3f} / {per['mean']['fde']:.3f}")
         rows.append(cells)
     rows.append(["samples"] + [str(doc["windows"][s]["samples"]) for s in splits] + [""])
+    notes = []
+    if "sg-lstm" in doc["results"]:
+        for s in splits:
+            src = doc["windows"][s].get("group_source", {})
+            notes.append(f"sg-lstm groups on {s}: " + ", ".join(f"{k} <- {v}" for k, v in src.items()))
     title = (f"protocol {doc['protocol']} (observe {doc['obs_len']}, predict {doc['pred_len']}), "
              f"ADE / FDE in metres, sampling: {doc['sampling']}, learned models run on: {doc['runtime']}")
     if markdown:
         lines = [f"*{title}*", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         lines += ["| " + " | ".join(r) + " |" for r in rows]
-        return "\n".join(lines)
+        return "\n".join(lines + ([""] + [f"- {n}" for n in notes] if notes else []))
     widths = [max(len(r[i]) for r in [head] + rows) for i in range(len(head))]
     fmt = "  ".join(f"{{:<{w}}}" for w in widths)
     out = [title, fmt.format(*head), fmt.format(*("-" * w for w in widths))]
     out += [fmt.format(*r) for r in rows]
-    return "\n".join(out)
+    return "\n".join(out + notes)
