@@ -3,7 +3,9 @@
 lstm / o-lstm / s-lstm: one agent per pedestrian sample.
 sg-lstm: one agent per entity: the pedestrians of a window that share a group
 label and are linked within 2.5 m at the last observed step
-(`edge.group_linking.link_groups`), or a pedestrian alone. The entity's track
+(`edge.group_linking.link_groups`), or a pedestrian alone. Members must also move
+together at that step (velocities within `group_link_dv_mps`, 0.15 m/s by
+default): the group-as-one-entity assumption only holds for them. The entity's track
 is the centroid of its members; each member is predicted as the entity's
 predicted trajectory plus the member's offset from the centroid at the last
 observed step, and is scored against its own ground truth.
@@ -61,7 +63,9 @@ def per_pedestrian_agents(ws: WindowSet) -> Agents:
     return Agents(ws.obs_m, ws.window_of_sample, np.arange(n), np.zeros((n, 2)), np.ones(n, np.int64))
 
 
-def entity_agents(ws: WindowSet, labels: np.ndarray | None = None, link_m: float = DEFAULT_LINK_M) -> Agents:
+def entity_agents(ws: WindowSet, labels: np.ndarray | None = None, link_m: float = DEFAULT_LINK_M,
+                  link_dv_mps: float = np.inf) -> Agents:
+    """Entities of each window: same label, linked within `link_m` and `link_dv_mps` at the last observed step."""
     labels = window_labels(ws) if labels is None else labels
     obs_parts, scene_parts, members_parts = [], [], []
     sample_agent = np.zeros(ws.n_samples, np.int64)
@@ -69,7 +73,8 @@ def entity_agents(ws: WindowSet, labels: np.ndarray | None = None, link_m: float
     n_agents = 0
     for w, sl in ws.windows():
         obs = ws.obs_m[sl]  # (n, obs_len, 2)
-        ent = link_groups(obs[:, -1], labels[sl], link_m)  # (n,)
+        vel = (obs[:, -1] - obs[:, -2]) / ws.window_dt_s[w]  # (n, 2) m/s at the last observed step
+        ent = link_groups(obs[:, -1], labels[sl], link_m, vel, link_dv_mps)  # (n,)
         n_ent = int(ent.max()) + 1 if ent.size else 0
         counts = np.bincount(ent, minlength=n_ent)
         centroid = np.zeros((n_ent,) + obs.shape[1:])
@@ -91,5 +96,10 @@ def entity_agents(ws: WindowSet, labels: np.ndarray | None = None, link_m: float
     )
 
 
-def build_agents(model_name: str, ws: WindowSet) -> Agents:
-    return entity_agents(ws) if model_name == "sg-lstm" else per_pedestrian_agents(ws)
+def build_agents(model_name: str, ws: WindowSet, config=None) -> Agents:
+    """Agents for a model; SG-LSTM takes its linking limits from the model's BackboneConfig."""
+    if model_name != "sg-lstm":
+        return per_pedestrian_agents(ws)
+    if config is None:
+        return entity_agents(ws)
+    return entity_agents(ws, link_m=config.group_link_m, link_dv_mps=config.group_link_dv_mps)

@@ -285,3 +285,4 @@ def load_raw_velocities(scene: str, root: Path | None = None) -> np.ndarray:
     vel = np.full((frames.size, p_idx.max() + 1, 2), np.nan)
     vel[f_idx, p_idx] = rows[:, 4:6]
     return vel
+

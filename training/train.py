@@ -35,7 +35,7 @@ class TrainConfig:
     model: str = "sg-lstm"
     split: str = "eth"
     protocol: str = "standard"
-    epochs: int = 25
+    epochs: int = 15
     patience: int = 5
     lr: float = 2e-3
     lr_decay: float = 0.9  # per epoch
@@ -46,7 +46,7 @@ class TrainConfig:
     seed: int = 0
     max_steps: int = 0  # > 0: stop after this many optimiser steps (tests)
     train_min_peds: int = 1  # every training window, single pedestrians included
-    loss: str = "nll"  # "nll": bivariate-Gaussian NLL; "nll+ade": NLL plus ade_weight * ADE of the mean
+    loss: str = "nll+ade"  # "nll": bivariate-Gaussian NLL; "nll+ade": NLL plus ade_weight * ADE of the mean
     ade_weight: float = 1.0
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
 
@@ -143,7 +143,7 @@ def batch_loss(model, batch: dict, pred_len: int) -> tuple[torch.Tensor, torch.T
 
 def predict_windows(model, ws: WindowSet, model_name: str, max_agents: int = 4096) -> np.ndarray:
     """Deterministic prediction (mean) for every sample: (n_samples, pred_len, 2)."""
-    wb = WindowBatches(ws, build_agents(model_name, ws))
+    wb = WindowBatches(ws, build_agents(model_name, ws, model.config))
     out = np.zeros_like(ws.fut_m)
     model.eval()
     with torch.no_grad():
@@ -203,9 +203,9 @@ def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True)
     proto = get_protocol(cfg.protocol)
     train_ws = sample_windows(load_split_tables(cfg.split, "train"), proto, min_peds=cfg.train_min_peds)
     val_ws = sample_windows(load_split_tables(cfg.split, "val"), proto)
-    train_b = WindowBatches(train_ws, build_agents(cfg.model, train_ws))
-    val_b = WindowBatches(val_ws, build_agents(cfg.model, val_ws))
     backbone = cfg.backbone.replace(pred_len=proto.pred_len)
+    train_b = WindowBatches(train_ws, build_agents(cfg.model, train_ws, backbone))
+    val_b = WindowBatches(val_ws, build_agents(cfg.model, val_ws, backbone))
     model = build_model(cfg.model, backbone)
     net = model
     if world > 1:

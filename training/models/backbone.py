@@ -44,8 +44,11 @@ class BackboneConfig:
     residual_cv: bool = True
     min_heading_disp_m: float = 0.05  # below this the last step gives no heading; use the whole window
     pool_motion: bool = True  # social grid cells also sum neighbours' relative position and velocity
-    decoder: str = "rollout"  # "rollout": LSTM steps fed its own predictions; "direct": one head for all steps
+    decoder: str = "direct"  # "direct": one head for all future steps; "rollout": LSTM fed its own predictions
     pred_len: int = 12  # used by the direct decoder only
+    # SG-LSTM entity formation at the last observed step (edge.group_linking.link_groups)
+    group_link_m: float = 2.5
+    group_link_dv_mps: float = 0.15
 
     def __post_init__(self):
         if self.pooling not in POOLINGS:

@@ -1,0 +1,149 @@
+"""`sgnav bench predictors`: time of one full prediction per model in PyTorch eager.
+
+One full prediction = entity formation (SG-LSTM) + observe + predict for every
+pedestrian of one scene. Scenes: the most crowded observation windows of the
+real univ test files (students001/003; group labels from the online detector
+on the observed window) and synthetic scenes of 10, 50, 100, 200 pedestrians
+with 40 % in groups of 2-4. Prints median and p99 ms and the SG-LSTM / S-LSTM
+ratio. Benchmarks print; tests never assert times.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+MODELS = ("lstm", "o-lstm", "s-lstm", "sg-lstm")
+SYNTHETIC_N = (10, 50, 100, 200)
+
+
+def densest_univ_windows(obs_len: int, count: int) -> list[np.ndarray]:
+    """The `count` observation windows of the univ test files with the most fully observed pedestrians."""
+    from training.data import load_split_tables
+
+    found = []
+    for table in load_split_tables("univ", "test", with_groups=False):
+        present = table.present.astype(np.int32)
+        csum = np.concatenate([np.zeros((1, present.shape[1]), np.int32), np.cumsum(present, axis=0)])
+        full = (csum[obs_len:] - csum[:-obs_len]) == obs_len  # (n_starts, n_peds)
+        n_full = full.sum(axis=1)
+        for s in np.argsort(-n_full, kind="stable")[: count * 4]:
+            found.append((int(n_full[s]), table.name, int(s), table.positions_m[s : s + obs_len, full[s]]))
+    found.sort(key=lambda f: -f[0])
+    chosen, used = [], []
+    for n, name, s, obs in found:  # distinct windows: at least obs_len frames apart
+        if all(name != u[0] or abs(s - u[1]) >= obs_len for u in used):
+            chosen.append(obs.transpose(1, 0, 2).copy())
+            used.append((name, s))
+        if len(chosen) == count:
+            break
+    return chosen
+
+
+def one_window_set(obs: np.ndarray, labels: np.ndarray, pred_len: int, dt_s: float = 0.4):
+    from training.protocols import Protocol, WindowSet
+
+    n = obs.shape[0]
+    return WindowSet(Protocol("bench", obs.shape[1], pred_len), obs, np.zeros((n, pred_len, 2)), np.arange(n),
+                     labels, np.array([0, n]), np.array([0]), np.array([0.0]), np.array([dt_s]), ("bench",),
+                     (True,), 1)
+
+
+def load_or_init(name: str, protocol: str, split: str):
+    """A trained checkpoint when there is one (timing does not depend on the weights), else a fresh model."""
+    from training.models import BackboneConfig, build_model
+    from training.protocols import get_protocol
+    from training.train import load_checkpoint
+
+    try:
+        net, _ = load_checkpoint(name, split, protocol)
+        return net, "trained"
+    except FileNotFoundError:
+        proto = get_protocol(protocol)
+        return build_model(name, BackboneConfig(decoder="direct", pred_len=proto.pred_len)).eval(), "untrained"
+
+
+def time_prediction(net, name: str, ws, reps: int) -> np.ndarray:
+    import torch
+
+    from training.agents import build_agents
+
+    times = np.zeros(reps)
+    with torch.no_grad():
+        for r in range(reps + 3):
+            t0 = time.perf_counter_ns()
+            agents = build_agents(name, ws, net.config)
+            out = net(torch.from_numpy(agents.obs_m.astype(np.float32)), torch.from_numpy(agents.scene),
+                      ws.protocol.pred_len)
+            pred = out["pred"][torch.from_numpy(agents.sample_agent)] + torch.from_numpy(
+                agents.sample_offset_m.astype(np.float32))[:, None, :]
+            _ = pred.numpy()
+            if r >= 3:  # warm-up excluded
+                times[r - 3] = (time.perf_counter_ns() - t0) / 1e6
+    return times
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="sgnav bench predictors", description=__doc__)
+    p.add_argument("--protocol", default="standard", choices=["standard", "paper"])
+    p.add_argument("--split", default="eth", help="whose checkpoints to time (weights do not change timing)")
+    p.add_argument("--threads", default="1,2", help="comma-separated torch thread counts")
+    p.add_argument("--reps", type=int, default=50, help="timed predictions per scene")
+    p.add_argument("--dense-windows", type=int, default=10, help="how many of the densest univ windows")
+    p.add_argument("--json", type=Path)
+    args = p.parse_args(argv)
+    import torch
+
+    from edge.grouping import detect_window_labels
+    from training.protocols import get_protocol
+    from training.scenes_synthetic import synthetic_scene
+
+    proto = get_protocol(args.protocol)
+    scenes = []  # (scene name, WindowSet)
+    for obs in densest_univ_windows(proto.obs_len, args.dense_windows):
+        scenes.append(("univ-dense", one_window_set(obs, detect_window_labels(obs), proto.pred_len)))
+    for n in SYNTHETIC_N:
+        obs, labels = synthetic_scene(n, proto.obs_len, seed=n)
+        scenes.append(("synthetic", one_window_set(obs, labels, proto.pred_len)))
+    nets = {m: load_or_init(m, args.protocol, args.split) for m in MODELS}
+    rows = []
+    for threads in [int(t) for t in args.threads.split(",")]:
+        torch.set_num_threads(threads)
+        for model in MODELS:
+            net, origin = nets[model]
+            dense = [time_prediction(net, model, ws, max(args.reps // args.dense_windows, 5))
+                     for name, ws in scenes if name == "univ-dense"]
+            n_dense = int(np.mean([ws.n_samples for name, ws in scenes if name == "univ-dense"]))
+            t = np.concatenate(dense)
+            rows.append({"model": model, "scene": "univ-dense", "n": n_dense, "threads": threads,
+                         "runtime": "torch", "p50_ms": float(np.median(t)), "p99_ms": float(np.percentile(t, 99)),
+                         "weights": origin})
+            for name, ws in scenes:
+                if name == "synthetic":
+                    t = time_prediction(net, model, ws, args.reps)
+                    rows.append({"model": model, "scene": "synthetic", "n": ws.n_samples, "threads": threads,
+                                 "runtime": "torch", "p50_ms": float(np.median(t)),
+                                 "p99_ms": float(np.percentile(t, 99)), "weights": origin})
+    print(f"PyTorch eager, protocol {proto.name} (observe {proto.obs_len}, predict {proto.pred_len}); "
+          f"univ-dense = mean of the {args.dense_windows} densest univ test windows")
+    print(f"{'model':8s} {'scene':11s} {'n':>4s} {'thr':>3s} {'p50 ms':>8s} {'p99 ms':>8s}")
+    for r in rows:
+        print(f"{r['model']:8s} {r['scene']:11s} {r['n']:4d} {r['threads']:3d} {r['p50_ms']:8.2f} {r['p99_ms']:8.2f}")
+    for threads in sorted({r["threads"] for r in rows}):
+        for scene, n in sorted({(r["scene"], r["n"]) for r in rows}, key=lambda x: (x[0], x[1])):
+            sel = {r["model"]: r for r in rows if r["threads"] == threads and r["scene"] == scene and r["n"] == n}
+            ratio = sel["sg-lstm"]["p50_ms"] / sel["s-lstm"]["p50_ms"]
+            print(f"SG-LSTM / S-LSTM median time, {scene} n={n}, {threads} thread(s): {ratio:.2f}")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"rows": rows}, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
