@@ -15,10 +15,13 @@ import numpy as np
 DEFAULT_LINK_M = 2.5
 
 
-def link_groups(pos_m: np.ndarray, labels: np.ndarray, link_m: float = DEFAULT_LINK_M) -> np.ndarray:
+def link_groups(pos_m: np.ndarray, labels: np.ndarray, link_m: float = DEFAULT_LINK_M,
+                vel_mps: np.ndarray | None = None, link_dv_mps: float = np.inf) -> np.ndarray:
     """Entity index per pedestrian.
 
     pos_m: (n, 2) positions at one instant; labels: (n,) int group label, -1 = no group.
+    vel_mps: optional (n, 2) velocities; with it, two members link only when their
+    velocities differ by at most `link_dv_mps` too (they move together now).
     Returns (n,) int64 entity ids 0..n_entities-1, numbered by first member, so a
     pedestrian alone (or with no same-label member within reach) is its own entity.
     """
@@ -33,7 +36,13 @@ def link_groups(pos_m: np.ndarray, labels: np.ndarray, link_m: float = DEFAULT_L
     if n > 1:
         dist = np.linalg.norm(pos_m[:, None, :] - pos_m[None, :, :], axis=-1)  # (n, n)
         same = (labels[:, None] == labels[None, :]) & (labels[:, None] >= 0)
-        ii, jj = np.nonzero(np.triu(same & (dist <= link_m), k=1))
+        near = dist <= link_m
+        if vel_mps is not None and np.isfinite(link_dv_mps):
+            vel_mps = np.asarray(vel_mps, dtype=np.float64)
+            if vel_mps.shape != (n, 2) or not np.all(np.isfinite(vel_mps)):
+                raise ValueError(f"velocities must be finite and (n, 2), got {vel_mps.shape}")
+            near &= np.linalg.norm(vel_mps[:, None, :] - vel_mps[None, :, :], axis=-1) <= link_dv_mps
+        ii, jj = np.nonzero(np.triu(same & near, k=1))
         for i, j in zip(ii.tolist(), jj.tolist(), strict=True):
             ri, rj = i, j
             while parent[ri] != ri:
