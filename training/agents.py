@@ -3,9 +3,11 @@
 lstm / o-lstm / s-lstm: one agent per pedestrian sample.
 sg-lstm: one agent per entity: the pedestrians of a window that share a group
 label and are linked within 2.5 m at the last observed step
-(`edge.group_linking.link_groups`), or a pedestrian alone. Members must also move
-together at that step (velocities within `group_link_dv_mps`, 0.15 m/s by
-default): the group-as-one-entity assumption only holds for them. The entity's track
+(`edge.group_linking.link_groups`), or a pedestrian alone. Members of a
+*detected* group must also move together at that step (velocities within
+`group_link_dv_mps`, 0.15 m/s by default): the group-as-one-entity assumption
+only holds for them, and detected labels are noisier than annotated ones.
+Annotated labels (groups.txt) are linked by distance alone. The entity's track
 is the centroid of its members; each member is predicted as the entity's
 predicted trajectory plus the member's offset from the centroid at the last
 observed step, and is scored against its own ground truth.
@@ -64,8 +66,11 @@ def per_pedestrian_agents(ws: WindowSet) -> Agents:
 
 
 def entity_agents(ws: WindowSet, labels: np.ndarray | None = None, link_m: float = DEFAULT_LINK_M,
-                  link_dv_mps: float = np.inf) -> Agents:
-    """Entities of each window: same label, linked within `link_m` and `link_dv_mps` at the last observed step."""
+                  link_dv_mps: float = np.inf, annotated_dv_mps: float | None = None) -> Agents:
+    """Entities of each window: same label, linked within `link_m` and `link_dv_mps` at the last observed step.
+
+    `annotated_dv_mps`, when given, replaces `link_dv_mps` for files whose labels are annotated (groups.txt).
+    """
     labels = window_labels(ws) if labels is None else labels
     obs_parts, scene_parts, members_parts = [], [], []
     sample_agent = np.zeros(ws.n_samples, np.int64)
@@ -74,7 +79,9 @@ def entity_agents(ws: WindowSet, labels: np.ndarray | None = None, link_m: float
     for w, sl in ws.windows():
         obs = ws.obs_m[sl]  # (n, obs_len, 2)
         vel = (obs[:, -1] - obs[:, -2]) / ws.window_dt_s[w]  # (n, 2) m/s at the last observed step
-        ent = link_groups(obs[:, -1], labels[sl], link_m, vel, link_dv_mps)  # (n,)
+        annotated = ws.has_groups[ws.window_table[w]]
+        dv = annotated_dv_mps if (annotated and annotated_dv_mps is not None) else link_dv_mps
+        ent = link_groups(obs[:, -1], labels[sl], link_m, vel, dv)  # (n,)
         n_ent = int(ent.max()) + 1 if ent.size else 0
         counts = np.bincount(ent, minlength=n_ent)
         centroid = np.zeros((n_ent,) + obs.shape[1:])
@@ -102,4 +109,5 @@ def build_agents(model_name: str, ws: WindowSet, config=None) -> Agents:
         return per_pedestrian_agents(ws)
     if config is None:
         return entity_agents(ws)
-    return entity_agents(ws, link_m=config.group_link_m, link_dv_mps=config.group_link_dv_mps)
+    return entity_agents(ws, link_m=config.group_link_m, link_dv_mps=config.group_link_dv_mps,
+                         annotated_dv_mps=np.inf)
