@@ -8,14 +8,19 @@ Pedestrians are interpolated linearly between annotations for the 0.1 s sim
 step and are present from their first to their last annotation. They do not
 react to the robot.
 
-Perception. The robot observes at 2.5 Hz, on the annotation instants, as a
-tracker fed by the data would: every pedestrian within `sense_range_m`, its
-annotated history (up to the predictor's obs_len rows), stamped with the
-observation time; between observations the controller plans from stale
-observations and extrapolates them itself. Groups: labelled members present
-at that instant are linked within 2.5 m (`edge.group_linking`), and each
-linked part of two or more becomes ONE group entity (centroid history over
-the rows all its members have, radius covering every member).
+Perception. A tracker on the robot reports at its own rate
+(`observation_hz`, default 10 Hz, every sim step; 2.5 Hz reproduces the
+annotation rate): every pedestrian within `sense_range_m` at their true
+(interpolated) position now, with a history resampled 0.4 s apart for the
+predictor (up to obs_len rows, only as far back as the track exists),
+stamped with the observation time; between observations the controller plans
+from the stale ones and extrapolates them itself. DESIGN's tracker runs at
+the camera rate, so a fresh position every control step is what a real
+tracker gives; the annotations' 2.5 Hz is a property of the data, not of a
+tracker. Groups: labelled members present at that instant are linked within
+2.5 m (`edge.group_linking`), and each linked part of two or more becomes ONE
+group entity (centroid history over the rows all its members have, radius
+covering every member, member offsets for the hull footprint).
 
 Robot. The car model of `edge.gvo_kinematics` (speed, braking 2 m/s^2 and
 steering-rate limits), the same one the planner rolls out; one controller
@@ -131,6 +136,17 @@ class RunConfig:
     time_limit_factor: float = 3.0
     sense_range_m: float = 10.0
     obs_len: int = 8  # rows of history handed to the tracker's entities (>= the predictor's)
+    observation_hz: float = 10.0  # tracker output rate: 10 (every sim step) down to 2.5 (the annotations)
+
+    def __post_init__(self) -> None:
+        for name in ("goal_radius_m", "time_limit_factor", "sense_range_m", "observation_hz"):
+            value = getattr(self, name)
+            if not isinstance(value, int | float) or not math.isfinite(value) or value <= 0:
+                raise ValueError(f"RunConfig.{name} must be a finite number > 0, got {value!r}")
+        if not 1.0 / (SIM_DT_S * SUBSTEPS_PER_OBS) <= self.observation_hz <= 1.0 / SIM_DT_S:
+            raise ValueError(f"RunConfig.observation_hz must be within 2.5 and 10 Hz, got {self.observation_hz}")
+        if isinstance(self.obs_len, bool) or not isinstance(self.obs_len, int) or self.obs_len < 2:
+            raise ValueError(f"RunConfig.obs_len must be an int >= 2, got {self.obs_len!r}")
 
 
 @dataclass
@@ -145,7 +161,7 @@ class EpisodeResult:
     other: int
     splits: int
     min_distance_m: float
-    fallback_steps: int
+    blocked_steps: int  # steps where no control cleared the full margins (tight, fallback, group_hold)
     step_ns: list[int] = field(default_factory=list)
     n_entities: list[int] = field(default_factory=list)
     events: list[str] = field(default_factory=list)  # one line per collision or split, for --verbose
@@ -215,33 +231,33 @@ def _episode_geometry(replay: Replay, index: int, k: int, window: int, need: int
     return Episode(replay.scene, index, k, (float(start[0]), float(start[1])), (float(goal[0]), float(goal[1])))
 
 
-def _histories(replay: Replay, k: int, idx: np.ndarray, obs_len: int) -> list[np.ndarray]:
-    """Each pedestrian's contiguous annotated history ending at step k (<= obs_len rows)."""
-    k0 = max(0, k - obs_len + 1)
-    window = replay.positions_m[k0 : k + 1, idx]  # (rows, n, 2)
+def _histories(replay: Replay, k: int, frac: float, idx: np.ndarray, obs_len: int) -> list[np.ndarray]:
+    """Each pedestrian's contiguous history ending at step k + frac, rows 0.4 s apart (<= obs_len)."""
+    rows = [_interp(replay, k - j, frac)[idx] for j in range(min(obs_len, k + 1))][::-1]
+    window = np.stack(rows)  # (rows, n, 2), oldest first
     ok = ~np.isnan(window[..., 0])  # (rows, n)
-    # rows from the end while present
-    run = np.cumprod(ok[::-1], axis=0).sum(axis=0)  # (n,)
+    run = np.cumprod(ok[::-1], axis=0).sum(axis=0)  # (n,) rows present, counted from the newest
     return [window[window.shape[0] - r :, j] for j, r in enumerate(run.tolist())]
 
 
-def observe(replay: Replay, k: int, robot_xy: np.ndarray, config: RunConfig) -> list[Entity]:
-    """Entities a tracker fed by the data reports at replay step k."""
-    pos_k = replay.positions_m[k]  # (n_peds, 2)
+def observe(replay: Replay, k: int, frac: float, robot_xy: np.ndarray, config: RunConfig) -> list[Entity]:
+    """Entities a tracker fed by the data reports at replay step k + frac (0 <= frac < 1)."""
+    pos_k = _interp(replay, k, frac)  # (n_peds, 2)
     here = ~np.isnan(pos_k[:, 0])
     near = np.hypot(pos_k[:, 0] - robot_xy[0], pos_k[:, 1] - robot_xy[1]) <= config.sense_range_m
     idx = np.flatnonzero(here & near)
     if idx.size == 0:
         return []
-    stamp_s = k * replay.dt_s
-    hist = _histories(replay, k, idx, config.obs_len)
+    stamp_s = (k + frac) * replay.dt_s
+    hist = _histories(replay, k, frac, idx, config.obs_len)
     part = link_groups(pos_k[idx], replay.labels[idx])  # (n,) entity index per person
     entities: list[Entity] = []
     for p in range(int(part.max()) + 1):
         members = np.flatnonzero(part == p)
         if members.size == 1:
             j = int(members[0])
-            entities.append(Entity(int(replay.ped_ids[idx[j]]), "person", 1, hist[j], PERSON_RADIUS_M, stamp_s, replay.dt_s))
+            pid = int(replay.ped_ids[idx[j]])
+            entities.append(Entity(pid, "person", 1, hist[j], PERSON_RADIUS_M, stamp_s, replay.dt_s))
             continue
         rows = min(hist[j].shape[0] for j in members.tolist())
         stacked = np.stack([hist[j][-rows:] for j in members.tolist()])  # (n_members, rows, 2)
@@ -304,16 +320,18 @@ def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def run_episode(replay: Replay, episode: Episode, controller: Controller, config: RunConfig) -> EpisodeResult:
     car = controller.config.car
+    controller.reset()
     start = np.array(episode.start_m)
     goal = np.array(episode.goal_m)
     straight_s = episode.length_m / car.speed_max_mps
     limit_steps = int(math.ceil(config.time_limit_factor * straight_s / SIM_DT_S))
+    observe_every = max(1, round(1.0 / (config.observation_hz * SIM_DT_S)))
     heading = math.atan2(goal[1] - start[1], goal[0] - start[0])
     k0 = episode.start_step
     robot = RobotState(float(start[0]), float(start[1]), heading, 0.0, 0.0, k0 * replay.dt_s)
     contact_m = car.radius_m + PERSON_RADIUS_M
     collided: set[int] = set()
-    at_fault = other = splits = fallback = 0
+    at_fault = other = splits = blocked = 0
     min_dist = math.inf
     entities: list[Entity] = []
     step_ns: list[int] = []
@@ -327,14 +345,14 @@ def run_episode(replay: Replay, episode: Episode, controller: Controller, config
         k, sub = k0 + i // SUBSTEPS_PER_OBS, i % SUBSTEPS_PER_OBS
         if k + 1 >= replay.n_steps:
             break
-        if sub == 0:
-            entities = observe(replay, k, np.array([robot.x_m, robot.y_m]), config)
+        if i % observe_every == 0:
+            entities = observe(replay, k, sub / SUBSTEPS_PER_OBS, np.array([robot.x_m, robot.y_m]), config)
         t0 = time.perf_counter_ns()
         cmd = controller.step(robot, entities, goal)
         step_ns.append(time.perf_counter_ns() - t0)
         n_entities.append(len(entities))
         if controller.debug is not None and controller.debug.mode != "feasible":
-            fallback += 1
+            blocked += 1
         new = car_step(robot, cmd.speed_mps, cmd.steer_rad, SIM_DT_S, car)
         pos_next = _interp(replay, k + (sub + 1) // SUBSTEPS_PER_OBS, ((sub + 1) % SUBSTEPS_PER_OBS) / SUBSTEPS_PER_OBS)
         r0, r1 = np.array([robot.x_m, robot.y_m]), np.array([new.x_m, new.y_m])
@@ -390,7 +408,7 @@ def run_episode(replay: Replay, episode: Episode, controller: Controller, config
         other=other,
         splits=splits,
         min_distance_m=min_dist,
-        fallback_steps=fallback,
+        blocked_steps=blocked,
         step_ns=step_ns,
         n_entities=n_entities,
         events=events,

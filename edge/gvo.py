@@ -1,0 +1,309 @@
+"""Generalized Velocity Obstacles for a car-like robot among predicted, group-aware entities.
+
+Wilkie, van den Berg, Manocha (IROS 2009): a control u = (u_s, u_phi) held
+for the horizon is infeasible when the robot's trajectory under it comes
+within the combined radius of any obstacle's predicted trajectory; choose the
+feasible control nearest the preferred one.
+
+One `Controller.step(robot_state, entities, goal)`:
+1. roll out K = n_speeds x n_steers held controls with the car model the
+   firmware enforces (speed, braking and steering-rate limits; see
+   `gvo_kinematics`), sampled every plan_dt_s over horizon_s;
+2. turn entities into obstacles (`gvo_obstacles`): predicted mean + a margin
+   growing with sigma, growing disks for new entities, one footprint per
+   group (its members' inflated hull);
+3. time to collision of every control, with the exact minimum distance
+   inside every sample interval (`gvo_check`); with someone already inside
+   the margin, a control that moves toward them at once collides now;
+4. among the feasible controls (no collision within the horizon) minimise
+
+       cost = w.preferred * ((u_s - u*_s) / v_max)^2 + ((u_phi - u*_phi) / (2 phi_max))^2
+            + w.time_to_collision * (1 - min(t_comfort, T) / T)
+            - w.progress * (h(now) - min over the path of h) / (v_max T)
+
+   where u* is the preferred control (below), t_comfort the first time the
+   control comes within the comfort zone (radius + comfort_m), and
+   h = distance to goal + r_min |bearing of the goal| a car's cost-to-go
+   (a goal behind costs the half turn it needs) -> mode "feasible";
+5. if nothing is feasible, the same rows with only tight_margin_m (no sigma
+   growth) for controls up to tight_speed_max_mps, still never toward anyone
+   inside the full margin: the cheapest of those -> mode "tight" (dense
+   crowds leave gaps narrower than the margins; creeping through them slowly
+   beats waiting for a non-reactive crowd to part);
+6. if even that is empty, take the longest time to collision; controls
+   within tie_ttc_s of it are ties, broken toward the lowest speed (then the
+   cost), so "nothing is safe" never means "full speed into the crowd"
+   -> mode "fallback";
+7. if a walking group has walked into the robot (its disk overlaps the
+   group's footprint now), brake to a stop whatever was chosen -> mode
+   "group_hold": moving then could cut between members.
+
+Preferred control: pure pursuit to the goal (curvature 2 sin(alpha) / d),
+except that with the goal behind (|alpha| > 90 deg, where pure pursuit's
+steering goes to zero and the car would drive away) it steers at full lock
+toward the goal's side at half speed, and with the goal inside the tightest
+turning circle it drives straight to make room. Speed falls off as
+sqrt(2 b d) near the goal so the robot can stop there.
+
+Bad input: a robot state or goal that is not finite gives a stop command
+(speed 0, steering held) and debug.mode == "invalid_input" with the reason;
+it does not raise, because the caller is the control loop and stopping is the
+safe action. Contract violations (an entity that is not an `Entity`, a goal
+that is not 2 numbers) raise `TypeError`/`ValueError`. Entities are validated
+when they are built (`edge.entities`), and an entity whose prediction is not
+finite is treated as new (a growing disk), never ignored.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from edge.entities import Entity
+from edge.gvo_check import CollisionCheck, path_clearance_m
+from edge.gvo_config import CarConfig, GVOConfig
+from edge.gvo_kinematics import RobotState, Rollout
+from edge.gvo_obstacles import build_obstacles
+from edge.gvo_predict import ConstantVelocityPredictor, Predictor
+
+STOPPED_MPS = 0.05  # at or below this speed the robot counts as standing still
+
+__all__ = ["Command", "Controller", "StepDebug", "preferred_control"]
+
+
+@dataclass(frozen=True)
+class Command:
+    """The paper's control pair for a car with wheelbase L (DESIGN.md section 3)."""
+
+    speed_mps: float
+    steer_rad: float
+
+
+@dataclass(frozen=True, eq=False)
+class StepDebug:
+    """What one step saw and chose, for the sim, plots and logs (arrays are fresh per step)."""
+
+    mode: str  # "feasible" | "tight" | "fallback" | "group_hold" | "invalid_input"
+    reason: str
+    command: Command
+    preferred: Command
+    controls: np.ndarray  # (K, 2) [speed_mps, steer_rad] of every sampled control (shared, read-only)
+    feasible: np.ndarray  # (K,) bool: no collision within the horizon
+    ttc_s: np.ndarray  # (K,) time to collision, inf when none within the horizon
+    cost: np.ndarray  # (K,)
+    chosen: int  # index into controls, -1 for invalid input
+    min_clearance_m: float  # chosen path: min over horizon of centre distance - contact, rows within reach (else inf)
+    times_s: np.ndarray  # (S+1,) plan times from now
+    path_m: np.ndarray  # (S+1, 2) chosen control's predicted path, odometry frame
+    obstacle_centres_m: np.ndarray  # (M, S+1, 2) odometry frame
+    obstacle_radii_m: np.ndarray  # (M, S+1) combined radii
+    obstacle_entity: np.ndarray  # (M,) index into the entities of each obstacle row (a group hull has several)
+    n_checked: int  # obstacle rows left after the reach filter
+
+    @property
+    def feasible_controls(self) -> np.ndarray:  # (n_feasible, 2)
+        return self.controls[self.feasible]
+
+
+def preferred_control(state: RobotState, goal_m: np.ndarray, car: CarConfig, goal_tolerance_m: float) -> Command:
+    """Pure pursuit toward the goal, with the goal-behind and inside-the-turning-circle cases."""
+    dx, dy = float(goal_m[0]) - state.x_m, float(goal_m[1]) - state.y_m
+    c, s = math.cos(state.heading_rad), math.sin(state.heading_rad)
+    gx, gy = c * dx + s * dy, -s * dx + c * dy  # goal in the robot frame
+    dist_m = math.hypot(gx, gy)
+    alpha = math.atan2(gy, gx)
+    side = 1.0 if alpha >= 0.0 else -1.0
+    r_min = car.turn_radius_min_m
+    if dist_m <= goal_tolerance_m:
+        return Command(0.0, 0.0)
+    if math.hypot(gx, gy - side * r_min) < r_min:
+        steer = 0.0  # unreachable on the tightest circle: straighten out to make room
+    elif abs(alpha) > math.pi / 2:
+        steer = side * car.steer_max_rad  # pure pursuit would steer ~0 here and drive away
+    else:
+        steer = math.atan(2.0 * car.wheelbase_m * math.sin(alpha) / dist_m)
+        steer = max(-car.steer_max_rad, min(car.steer_max_rad, steer))
+    speed = car.speed_max_mps if abs(alpha) <= math.pi / 2 else 0.5 * car.speed_max_mps
+    speed = min(speed, math.sqrt(2.0 * car.brake_max_mps2 * (dist_m - goal_tolerance_m)))
+    return Command(speed, steer)
+
+
+class Controller:
+    """GVO over a fixed grid of held controls; see the module docstring."""
+
+    def __init__(self, config: GVOConfig | None = None, predictor: Predictor | None = None) -> None:
+        self.config = config if config is not None else GVOConfig()
+        if not isinstance(self.config, GVOConfig):
+            raise TypeError(f"config must be a GVOConfig, got {type(self.config).__name__}")
+        self.predictor = predictor if predictor is not None else ConstantVelocityPredictor()
+        cfg, car = self.config, self.config.car
+        speeds = np.linspace(0.0, car.speed_max_mps, cfg.n_speeds)
+        steers = np.linspace(-car.steer_max_rad, car.steer_max_rad, cfg.n_steers)
+        controls = np.stack([np.repeat(speeds, steers.size), np.tile(steers, speeds.size)], axis=1)  # (K, 2)
+        controls.setflags(write=False)
+        self.controls = controls
+        self.times_s = np.arange(cfg.n_segments + 1, dtype=np.float64) * cfg.plan_dt_s  # (S+1,)
+        self.times_s.setflags(write=False)
+        # The robot's arc leaves its chord between samples by at most the sagitta c^2 k / 8.
+        chord_m = car.speed_max_mps * cfg.plan_dt_s
+        self.pad_m = chord_m * chord_m * math.tan(car.steer_max_rad) / car.wheelbase_m / 8.0
+        self._rollout = Rollout(car, cfg.plan_dt_s, cfg.n_segments, cfg.rollout_substeps)
+        self._check = CollisionCheck(self.times_s.size, controls.shape[0])
+        self.debug: StepDebug | None = None
+        # The only state kept between steps: since when the robot stands, until when it must go.
+        self._stopped_since_s: float | None = None
+        self._go_until_s = -math.inf
+
+    def reset(self) -> None:
+        """Forget the stop timers (a new episode or a relocalised robot)."""
+        self._stopped_since_s = None
+        self._go_until_s = -math.inf
+
+    def step(self, robot_state: RobotState, entities: Sequence[Entity], goal: Sequence[float]) -> Command:
+        """One control decision; the debug record of it is left in `self.debug`.
+
+        robot_state: pose, speed and steering now (its stamp_s is the clock entities are stamped on);
+        entities: what the tracker reports; goal: (x_m, y_m) in the odometry frame.
+        """
+        cfg, car = self.config, self.config.car
+        goal_m = np.asarray(goal, dtype=np.float64).reshape(-1)
+        if goal_m.shape != (2,):
+            raise ValueError(f"goal must be 2 numbers (x_m, y_m), got shape {np.shape(goal)}")
+        for ent in entities:
+            if not isinstance(ent, Entity):
+                raise TypeError(f"entities must be edge.entities.Entity, got {type(ent).__name__}")
+        if not isinstance(robot_state, RobotState):
+            raise TypeError(f"robot_state must be a RobotState, got {type(robot_state).__name__}")
+        if not robot_state.is_finite() or not np.all(np.isfinite(goal_m)):
+            return self._invalid("robot state or goal is not finite", robot_state)
+
+        times = self.times_s
+        speeds, steers = self.controls[:, 0], self.controls[:, 1]
+        robot_rel, heading = self._rollout.run(robot_state, speeds, steers)  # (S+1, K, 2), (S+1, K)
+        robot_xy = np.array([robot_state.x_m, robot_state.y_m])
+        obst = build_obstacles(entities, self.predictor, robot_xy, robot_state.stamp_s, times, cfg, self.pad_m)
+        ttc, soft_ttc, n_checked = self._check.run(robot_rel, obst.centres_m, obst.radii_m, cfg.comfort_m, times)
+        near = self._check.kept  # rows within reach: the only ones the chosen path's clearance can hinge on
+        approach = np.zeros(ttc.shape, dtype=bool)  # (K,)
+        if obst.inside.any():
+            # Someone is already within the margin: moving toward them now is a collision in the making
+            # (the prediction is least reliable this close), whatever the predicted paths say.
+            approach = np.any(robot_rel[1] @ obst.centres_m[obst.inside, 0].T > 1e-9, axis=1)
+            ttc = np.where(approach, 0.0, ttc)
+
+        pref = preferred_control(robot_state, goal_m, car, cfg.goal_tolerance_m)
+        horizon = cfg.horizon_s
+        goal_rel = goal_m - robot_xy
+        # Cost-to-go of a car: distance to the goal plus the arc it needs to face it,
+        # h = d + r_min |bearing|. Progress is its best (smallest) value along the path, so a
+        # path that reaches the goal early is not penalised for running past it, and a loop
+        # that turns a car around toward a goal behind it beats standing still. It is never
+        # negative: moving aside scores like standing, which in a stream of people who do not
+        # yield is the better of the two (scored on the end value instead: 88-95% success, not 95-96%).
+        gdx, gdy = goal_rel[0] - robot_rel[..., 0], goal_rel[1] - robot_rel[..., 1]  # (S+1, K)
+        bearing = np.remainder(np.arctan2(gdy, gdx) - heading + np.pi, 2.0 * np.pi) - np.pi
+        to_go = np.hypot(gdx, gdy) + car.turn_radius_min_m * np.abs(bearing)  # (S+1, K)
+        progress = (to_go[0] - to_go.min(axis=0)) / (car.speed_max_mps * horizon)  # (K,) in [0, ~1]
+        pref_dist = ((speeds - pref.speed_mps) / car.speed_max_mps) ** 2 + (
+            (steers - pref.steer_rad) / (2.0 * car.steer_max_rad)
+        ) ** 2
+        cost = (
+            cfg.cost.preferred * pref_dist
+            + cfg.cost.time_to_collision * (1.0 - np.minimum(soft_ttc, horizon) / horizon)
+            - cfg.cost.progress * progress
+        )  # (K,)
+
+        feasible = np.isinf(ttc)
+        must_move = self._patience(robot_state)
+        chosen, mode, reason = self._select(feasible, must_move, cost, ttc, approach, obst, robot_rel)
+        command = Command(float(speeds[chosen]), float(steers[chosen]))
+        path_rel = robot_rel[:, chosen]  # (S+1, 2)
+        self.debug = StepDebug(
+            mode=mode,
+            reason=reason,
+            command=command,
+            preferred=pref,
+            controls=self.controls,
+            feasible=feasible,
+            ttc_s=ttc,
+            cost=cost,
+            chosen=chosen,
+            min_clearance_m=path_clearance_m(path_rel, obst.centres_m[near], obst.contact_m[near]),
+            times_s=times,
+            path_m=path_rel + robot_xy,
+            obstacle_centres_m=obst.centres_m + robot_xy,
+            obstacle_radii_m=obst.radii_m,
+            obstacle_entity=obst.entity_index,
+            n_checked=n_checked,
+        )
+        return command
+
+    def _patience(self, state: RobotState) -> bool:
+        """Whether the robot has stood still long enough that it must take a moving control."""
+        if state.speed_mps > STOPPED_MPS:
+            self._stopped_since_s = None
+        elif self._stopped_since_s is None:
+            self._stopped_since_s = state.stamp_s
+        elif state.stamp_s - self._stopped_since_s >= self.config.patience_s:
+            self._go_until_s = state.stamp_s + self.config.patience_s  # stood long enough: go, for a while
+        return state.stamp_s < self._go_until_s
+
+    def _select(self, feasible, must_move, cost, ttc, approach, obst, robot_rel) -> tuple[int, str, str]:
+        """Steps 4-7 of the module docstring: (chosen index, mode, reason)."""
+        cfg = self.config
+        speeds, steers = self.controls[:, 0], self.controls[:, 1]
+        if feasible.any():
+            choice = feasible
+            moving = feasible & (speeds > 0.0)
+            if must_move and moving.any():
+                choice = moving
+            chosen, mode, reason = int(np.argmin(np.where(choice, cost, np.inf))), "feasible", ""
+        else:
+            tight_ok = np.zeros_like(feasible)
+            if cfg.tight_speed_max_mps > 0:
+                tight = obst.reinflated(cfg.tight_margin_m, 0.0, 0.0)
+                tight_ttc, _, _ = self._check.run(robot_rel, tight.centres_m, tight.radii_m, 0.0, self.times_s)
+                tight_ok = np.isinf(tight_ttc) & (speeds <= cfg.tight_speed_max_mps + 1e-9) & ~approach
+            if tight_ok.any():
+                chosen = int(np.argmin(np.where(tight_ok, cost, np.inf)))
+                mode, reason = "tight", "no control clears the margins: slow, clear of contact"
+            else:
+                best = float(ttc.max())
+                tied = ttc >= best - cfg.tie_ttc_s
+                pick = tied & (speeds <= speeds[tied].min() + 1e-9)  # ties go to the slowest
+                chosen = int(np.argmin(np.where(pick, cost, np.inf)))
+                mode, reason = "fallback", f"no feasible control; longest time to collision {best:.2f} s"
+        if obst.inside_group:
+            # Members walked into the robot: any motion now may cut between them. Brake (keep the
+            # chosen steering) until the group has passed.
+            chosen = int(np.flatnonzero((speeds == 0.0) & (steers == steers[chosen]))[0])
+            mode, reason = "group_hold", "a walking group has walked into the robot: holding still"
+        return chosen, mode, reason
+
+    def _invalid(self, reason: str, state: RobotState) -> Command:
+        steer = state.steer_rad if math.isfinite(state.steer_rad) else 0.0
+        steer = max(-self.config.car.steer_max_rad, min(self.config.car.steer_max_rad, steer))
+        command = Command(0.0, float(steer))
+        k, s1 = self.controls.shape[0], self.times_s.size
+        self.debug = StepDebug(
+            mode="invalid_input",
+            reason=reason,
+            command=command,
+            preferred=command,
+            controls=self.controls,
+            feasible=np.zeros(k, dtype=bool),
+            ttc_s=np.zeros(k),
+            cost=np.full(k, np.inf),
+            chosen=-1,
+            min_clearance_m=float("nan"),
+            times_s=self.times_s,
+            path_m=np.full((s1, 2), np.nan),
+            obstacle_centres_m=np.zeros((0, s1, 2)),
+            obstacle_radii_m=np.zeros((0, s1)),
+            obstacle_entity=np.zeros(0, dtype=np.int64),
+            n_checked=0,
+        )
+        return command
