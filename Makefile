@@ -47,6 +47,7 @@ train: setup
 bench: setup
 	$(BIN)/sgnav bench bridge --json runs/bench_bridge.json
 	$(BIN)/sgnav bench gvo --json runs/bench_gvo.json
+	$(BIN)/sgnav bench predictors --json runs/bench_predictors.json
 
 readme: setup
 	$(BIN)/python -m training.readme_tables --models $(EVAL_MODELS)
