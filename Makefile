@@ -40,6 +40,11 @@ eval: setup
 	$(BIN)/sgnav eval --protocol paper --models $(EVAL_MODELS) --json runs/eval_paper.json
 	$(BIN)/sgnav groups --json runs/groups.json
 
+# int8 edge model files in models/ from the float checkpoints (bit-identical on rerun), plus the parity report
+quantize: setup
+	$(BIN)/sgnav quantize --models all --splits all --protocols all --json runs/quantize.json
+	$(BIN)/sgnav quantize parity --json runs/parity.json
+
 # Every learned model on every split for both protocols, two runs side by side.
 train: setup
 	$(BIN)/sgnav train --model all --split all --protocol all --jobs 2 --json runs/train_summary.json
@@ -48,6 +53,7 @@ bench: setup
 	$(BIN)/sgnav bench bridge --json runs/bench_bridge.json
 	$(BIN)/sgnav bench gvo --json runs/bench_gvo.json
 	$(BIN)/sgnav bench predictors --json runs/bench_predictors.json
+	$(BIN)/sgnav bench runtime --json runs/bench_runtime.json
 
 readme: setup
 	$(BIN)/python -m training.readme_tables --models $(EVAL_MODELS)

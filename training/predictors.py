@@ -10,6 +10,10 @@ CHECKPOINT_ROOT_ENV = "SGNAV_CHECKPOINTS"
 
 
 def load_predictor(name: str, split: str, protocol: Protocol, runtime: str = "torch", root: Path | None = None):
+    if runtime == "edge":  # the int8 model file through the NumPy runtime: no torch
+        from quantize.edge_eval import load_edge_predictor
+
+        return load_edge_predictor(name, split, protocol)
     import os
 
     import torch
@@ -19,7 +23,7 @@ def load_predictor(name: str, split: str, protocol: Protocol, runtime: str = "to
     torch.set_num_threads(1)
     root = root or Path(os.environ.get(CHECKPOINT_ROOT_ENV, CHECKPOINTS))
     if runtime != "torch":
-        raise ValueError(f"runtime {runtime!r} is not available yet for {name}; use --runtime torch")
+        raise ValueError(f"unknown runtime {runtime!r}; use torch or edge")
     net, meta = load_checkpoint(name, split, protocol.name, root)
     if (meta["obs_len"], meta["pred_len"]) != (protocol.obs_len, protocol.pred_len):
         raise ValueError(f"checkpoint {name}/{split} was trained for observe {meta['obs_len']} / predict "

@@ -1,0 +1,193 @@
+"""One trained model, six runtimes, one call signature (for `sgnav bench runtime` and its tests).
+
+Every runtime is a callable `(obs_m (n, obs_len, 2) float64, labels (n,), dt_s) -> mean_m (n, pred_len, 2)`
+doing one full prediction of a scene: SG-LSTM's entity formation
+(`edge.predictor.form_entities`, the same NumPy code for all), the network on
+every agent, and each member's prediction. All use the same trained weights:
+
+    edge-int8           edge.Predictor on the int8 model file (models/, or the same bytes built in memory)
+    edge-fp32           edge.Predictor on the float checkpoint's weights (unit scales)
+    torch-fp32          the PyTorch model, eager
+    torch-dynamic-int8  torch.ao.quantization.quantize_dynamic(Linear, LSTMCell -> qint8)
+    ort-fp32            ONNX Runtime on `quantize.onnx_export` float graph
+    ort-int8            ONNX Runtime on the int8 QDQ graph (model-file weights, calibrated activations)
+
+The peers run the model's own formulation: every ordered pair of the scene
+and the dense grid (ONNX Runtime gets the pair indices as inputs, computed in
+NumPy inside the timed call).
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from edge.model_file import ModelFile, decode_model_bytes, encode_model_bytes
+from edge.predictor import Predictor, form_entities
+from edge.predictor_config import MODEL_POOLING, NetConfig
+
+RUNTIMES = ("edge-int8", "edge-fp32", "torch-fp32", "torch-dynamic-int8", "ort-fp32", "ort-int8")
+EDGE_RUNTIMES = ("edge-int8", "edge-fp32")
+
+Runtime = Callable[[np.ndarray, np.ndarray, float], np.ndarray]
+
+
+@dataclass
+class ModelRuntimes:
+    model: str
+    config: NetConfig
+    obs_len: int
+    pred_len: int
+    weights: str  # "trained" or "untrained"
+    edge_source: str  # where edge-int8's file came from
+    factories: dict[str, Callable[[int], Runtime]]  # runtime name -> (threads -> Runtime)
+    edge: dict[str, Predictor]
+    int8_file: ModelFile  # what edge-int8 runs
+    net: object  # the float torch.nn.Module
+
+    def agents(self, obs_m: np.ndarray, labels: np.ndarray, dt_s: float) -> int:
+        """How many agents the network runs on for this scene (entities for SG-LSTM)."""
+        if self.model != "sg-lstm":
+            return obs_m.shape[0]
+        _, centroid, _ = form_entities(obs_m, labels, dt_s, self.config.group_link_m, self.config.group_link_dv_mps)
+        return obs_m.shape[0] if centroid is None else centroid.shape[0]
+
+    def dense_gflop(self, n_agents: int) -> float:
+        """Multiply-adds x 2 of one prediction in the dense formulation (the model's nominal cost)."""
+        c = self.config
+        per_step = 2 * n_agents * (2 * c.embed_dim + c.lstm_in_dim * 4 * c.hidden_dim + c.hidden_dim * 4 * c.hidden_dim)
+        if c.pooling == "social":
+            per_step += 2 * n_agents * c.n_cells * (c.hidden_dim + (5 if c.pool_motion else 0)) * c.pool_embed_dim
+        elif c.pooling == "occupancy":
+            per_step += 2 * n_agents * c.n_cells * c.pool_embed_dim
+        head = 2 * n_agents * c.hidden_dim * 5 * c.pred_len
+        return ((self.obs_len - 1) * per_step + head) / 1e9
+
+
+def _members(model: str, cfg: NetConfig, obs_m, labels, dt_s):
+    """(agents (n_a, T, 2), ent (n,) or None, offset (n, 2) or None)."""
+    if model != "sg-lstm":
+        return obs_m, None, None
+    ent, centroid, offset = form_entities(obs_m, labels, dt_s, cfg.group_link_m, cfg.group_link_dv_mps)
+    if centroid is None:
+        return obs_m, None, None
+    return centroid, ent, offset
+
+
+def _expand(pred: np.ndarray, ent, offset) -> np.ndarray:
+    return pred if ent is None else pred[ent] + offset[:, None, :]
+
+
+def edge_file_bytes(net, ck_meta: dict, checkpoint_sha256: str, config_sha256: str, dt_s: float) -> bytes:
+    from quantize.convert import build_meta, state_to_tensors
+
+    cfg = NetConfig.from_dict(net.config.to_dict())
+    meta = build_meta(ck_meta, cfg, checkpoint_sha256, config_sha256, "float32", {}, None, dt_s)
+    return encode_model_bytes(state_to_tensors(net.state_dict(), cfg), meta)
+
+
+def build_runtimes(model: str, split: str, protocol: str, checkpoint_root: Path | None = None,
+                   models_root: Path | None = None, which: tuple[str, ...] = RUNTIMES,
+                   calib_windows: int = 500) -> ModelRuntimes:
+    import onnxruntime as ort
+    import torch
+
+    from quantize.calibrate import calibrate, training_windows
+    from quantize.convert import MODELS_DIR, file_sha256, model_path
+    from quantize.onnx_export import build_onnx, float_tensors, scene_pair_indices
+    from training.models import BackboneConfig, build_model
+    from training.protocols import get_protocol
+    from training.train import CHECKPOINTS, checkpoint_paths, load_checkpoint
+
+    checkpoint_root = Path(checkpoint_root or CHECKPOINTS)
+    models_root = Path(models_root or MODELS_DIR)
+    proto = get_protocol(protocol)
+    try:
+        net, ck_meta = load_checkpoint(model, split, protocol, checkpoint_root)
+        weights = "trained"
+        paths = checkpoint_paths(model, split, protocol, checkpoint_root)
+        ck_sha, cfg_sha = file_sha256(paths["weights"]), file_sha256(paths["config"])
+    except FileNotFoundError:
+        torch.manual_seed(0)
+        net = build_model(model, BackboneConfig(pooling=MODEL_POOLING[model], pred_len=proto.pred_len)).eval()
+        ck_meta = {"model": model, "split": split, "protocol": protocol, "obs_len": proto.obs_len,
+                   "pred_len": proto.pred_len, "train_data_sha256": "0" * 64}
+        weights, ck_sha, cfg_sha = "untrained", "0" * 64, "0" * 64
+    cfg = NetConfig.from_dict(net.config.to_dict())
+    in_memory = decode_model_bytes(edge_file_bytes(net, ck_meta, ck_sha, cfg_sha, 0.4),
+                                   where=f"<{model}_{split} int8, in memory>")
+    int8_file, edge_source = in_memory, "in memory (same bytes as `sgnav quantize` writes)"
+    shipped = model_path(model, split, protocol, models_root)
+    if shipped.is_file() and weights == "trained":
+        loaded = Predictor.load(shipped)
+        if loaded.meta["source"]["checkpoint_sha256"] == ck_sha:
+            int8_file, edge_source = decode_model_bytes(shipped.read_bytes(), where=str(shipped)), str(shipped)
+        else:
+            warnings.warn(f"{shipped} was made from another checkpoint; timing the in-memory int8 model",
+                          stacklevel=2)
+    float_file = ModelFile(meta=in_memory.meta, tensors=float_tensors(net.state_dict(), cfg), sha256="",
+                           version=in_memory.version, path=f"<{model}_{split} float32 weights>")
+    edge = {"edge-int8": Predictor(int8_file), "edge-fp32": Predictor(float_file)}
+    factories: dict[str, Callable[[int], Runtime]] = {}
+    for name in EDGE_RUNTIMES:
+        factories[name] = (lambda pr: (lambda threads: (lambda obs, labels, dt: pr.predict(obs, labels, dt)[0])))(
+            edge[name])
+
+    def torch_factory(module) -> Callable[[int], Runtime]:
+        def run(obs, labels, dt):
+            agents, ent, offset = _members(model, cfg, obs, labels, dt)
+            with torch.no_grad():
+                out = module(torch.from_numpy(agents.astype(np.float32)),
+                             torch.zeros(agents.shape[0], dtype=torch.long), proto.pred_len)
+            return _expand(out["pred"].numpy().astype(np.float64), ent, offset)
+        return lambda threads: run
+
+    factories["torch-fp32"] = torch_factory(net)
+    if "torch-dynamic-int8" in which:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            from torch.ao.quantization import quantize_dynamic
+
+            qnet = quantize_dynamic(net, {torch.nn.Linear, torch.nn.LSTMCell}, dtype=torch.qint8)
+        factories["torch-dynamic-int8"] = torch_factory(qnet)
+
+    def ort_factory(blob: bytes) -> Callable[[int], Runtime]:
+        sessions: dict[int, object] = {}
+
+        def for_threads(threads: int) -> Runtime:
+            if threads not in sessions:
+                so = ort.SessionOptions()
+                so.intra_op_num_threads = threads
+                so.inter_op_num_threads = 1
+                so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+                so.log_severity_level = 3
+                sessions[threads] = ort.InferenceSession(blob, so, providers=["CPUExecutionProvider"])
+            sess = sessions[threads]
+
+            def run(obs, labels, dt):
+                agents, ent, offset = _members(model, cfg, obs, labels, dt)
+                feeds = {"obs": agents.astype(np.float32)}
+                if cfg.pooling != "none":
+                    feeds["pair_i"], feeds["pair_j"] = scene_pair_indices(agents.shape[0])
+                pred = sess.run(["pred"], feeds)[0]
+                return _expand(pred.astype(np.float64), ent, offset)
+            return run
+        return for_threads
+
+    if "ort-fp32" in which:
+        graph = build_onnx(float_tensors(net.state_dict(), cfg), cfg, proto.obs_len, f"{model}_fp32")
+        factories["ort-fp32"] = ort_factory(graph.SerializeToString())
+    if "ort-int8" in which:
+        if weights == "trained":
+            scales, _ = calibrate(net, model, training_windows(split, protocol), calib_windows, 99.99)
+        else:
+            scales = {k: 1.0 / 127 for k in ("e", "a", "h", "grid_h", "grid_m", "occ")}
+        graph = build_onnx(dict(int8_file.tensors), cfg, proto.obs_len, f"{model}_int8", act_scales=scales)
+        factories["ort-int8"] = ort_factory(graph.SerializeToString())
+    factories = {k: v for k, v in factories.items() if k in which}
+    return ModelRuntimes(model, cfg, proto.obs_len, proto.pred_len, weights, edge_source, factories, edge,
+                         int8_file, net)
