@@ -83,8 +83,31 @@ class ConstantVelocityPredictor:
         return mean_m, np.repeat(sigma[:, :, None], 2, axis=2)
 
 
+class EdgeModelPredictor:
+    """A learned model file (int8, `edge.predictor.Predictor`) behind the GVO predictor interface.
+
+    GVO hands it entities that are already groups or people (a group's history is
+    its members' centroid), so every entity is predicted as its own agent; the
+    model's sigma is its per-axis standard deviation (rho is not used by GVO).
+    """
+
+    def __init__(self, model_path: str) -> None:
+        from edge.predictor import Predictor as EdgePredictor
+
+        self._model = EdgePredictor.load(model_path)
+        self.name = str(self._model.name)
+        self.obs_len = int(self._model.obs_len)
+        self.pred_len = int(self._model.pred_len)
+        self.dt_s = float(self._model.dt_s)
+
+    def predict(self, obs_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        mean_m, sigma_m, _rho = self._model.predict(obs_m, None, self.dt_s)
+        return mean_m, sigma_m
+
+
 PREDICTORS: dict[str, Callable[..., Predictor]] = {
     "cv": ConstantVelocityPredictor,
+    "sg-lstm": EdgeModelPredictor,  # needs model_path=...: the bench picks each scene's held-out model
 }
 
 

@@ -168,6 +168,18 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     return args
 
 
+# raw replay scene -> the leave-one-out split whose test scene it is (its model never saw it)
+HELD_OUT_SPLIT = {"eth": "eth", "hotel": "hotel", "zara01": "zara1", "zara02": "zara2", "students03": "univ"}
+MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
+
+
+def _predictor_for(name: str, scene: str):
+    """CV as it is; a learned model from the int8 file trained without this scene (standard protocol)."""
+    if name == "cv":
+        return make_predictor(name)
+    return make_predictor(name, model_path=str(MODELS_DIR / "standard" / f"{name}_{HELD_OUT_SPLIT[scene]}.sgm"))
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(list(argv or []))
     values = json.loads(args.config.read_text()) if args.config else {}
@@ -189,12 +201,12 @@ def main(argv: list[str] | None = None) -> int:
     }
     report: dict[str, dict] = {}
     for name in args.predictors:
-        predictor = make_predictor(name)
-        controller = Controller(config, predictor)
+        controllers = {scene: Controller(config, _predictor_for(name, scene)) for scene in episodes}
+        controller = next(iter(controllers.values()))
         t0 = time.perf_counter()
         by_scene: dict[str, list[EpisodeResult]] = {}
         for scene, eps in episodes.items():
-            by_scene[scene] = [run_episode(replays[scene], ep, controller, run_config) for ep in eps]
+            by_scene[scene] = [run_episode(replays[scene], ep, controllers[scene], run_config) for ep in eps]
             if args.verbose:
                 for ep, r in zip(eps, by_scene[scene], strict=True):
                     print(

@@ -218,3 +218,19 @@ def test_trap_goal_straight_behind_turns_around_instead_of_driving_away():
     path = _drive(Controller(config), robot, goal, lambda t: [], 20.0)
     assert math.dist(path[-1], goal) < 0.3
     assert np.max(path[:, 0]) < 2.0  # it turned around, it did not drive off
+
+
+def test_sg_lstm_model_file_plugs_into_the_controller():
+    """The shipped int8 SG-LSTM file behind the GVO predictor interface: finite, shaped, used by step()."""
+    from pathlib import Path
+
+    from edge.gvo_predict import make_predictor
+
+    path = Path(__file__).resolve().parents[2] / "models" / "standard" / "sg-lstm_eth.sgm"
+    predictor = make_predictor("sg-lstm", model_path=str(path))
+    assert (predictor.obs_len, predictor.pred_len) == (8, 12)
+    obs = np.stack([np.stack([np.arange(8) * 0.5, np.full(8, y)], axis=1) for y in (0.0, 3.0)])  # (2, 8, 2)
+    mean, sigma = predictor.predict(obs)
+    assert mean.shape == (2, 12, 2) and sigma.shape == (2, 12, 2)
+    assert np.all(np.isfinite(mean)) and np.all(sigma > 0)
+    assert mean[0, -1, 0] > obs[0, -1, 0]  # a walker keeps walking forward
