@@ -1,7 +1,11 @@
 """The gait controller seam: VelocityCommand + LowState -> LowCmd.
 
-The trot itself arrives with the MuJoCo issue; until then `StandGait` holds
-the damped stand whatever it is asked, which is always safe.
+Implementations:
+    StandGait                 holds the damped stand whatever it is asked (always safe)
+    gait_trot.TrotGait        the Go2 trot (foot placement, leg IK, stance forces), which
+                              also needs a base-velocity estimate (gait_estimate.BaseEstimator)
+Building blocks of the trot: gait_kinematics (leg FK/IK/Jacobians), gait_balance
+(stance-force distribution), gait_estimate (what the state estimator provides).
 """
 
 from __future__ import annotations

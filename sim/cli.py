@@ -1,0 +1,125 @@
+"""`sgnav sim`: MuJoCo hardware-in-the-loop benches, scenarios and suites.
+
+    sgnav sim --bench gait [--minutes 10] [--seed 0] [--estimator truth|legs] [--json PATH]
+    sgnav sim --scenario NAME [--out DIR] [--video] [--json PATH]
+    sgnav sim --suite [--episodes-per-scene 10] [--scenes a,b] [--out DIR] [--json PATH]
+
+Scenario and suite runs write run folders under --out (default runs/sim):
+metrics.json, can.blf, topdown.png (and camera.mp4 with --video).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+BENCHES = ("gait",)
+DEFAULT_OUT = Path("runs") / "sim"
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="sgnav sim", description="MuJoCo Go2 hardware-in-the-loop")
+    what = p.add_mutually_exclusive_group(required=True)
+    what.add_argument("--bench", choices=BENCHES, help="a bench")
+    what.add_argument("--scenario", metavar="NAME", help="one closed-loop scenario (sim/scenarios/NAME.json)")
+    what.add_argument("--suite", action="store_true", help="closed-loop episodes over the five scenes")
+    what.add_argument("--list", action="store_true", help="list the scenario files")
+    p.add_argument("--minutes", type=float, default=10.0, help="gait bench: simulated minutes of random steps")
+    p.add_argument("--seed", type=int, default=0, help="gait commands / suite episode draw")
+    p.add_argument(
+        "--estimator",
+        choices=("truth", "legs"),
+        default="truth",
+        help="gait's base velocity: the sim's odometry channel (default) or leg kinematics + IMU",
+    )
+    p.add_argument("--episodes-per-scene", type=int, default=10, help="suite: crossings per scene")
+    p.add_argument("--scenes", default="", help="suite: comma-separated subset of the five scenes")
+    p.add_argument("--predictor", default="cv", help="edge predictor by registered name")
+    p.add_argument("--camera-hz", type=float, default=15.0, help="head RGB-D camera rate (0: off)")
+    p.add_argument("--video", action="store_true", help="write the camera view to camera.mp4 in each run folder")
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="run folders go here (default runs/sim)")
+    p.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
+    if args.list:
+        from sim.scenario import scenario_names
+
+        print("\n".join(scenario_names()))
+        return 0
+    if args.bench:
+        return _bench(args)
+    return _closed_loop(args)
+
+
+def _bench(args: argparse.Namespace) -> int:
+    if args.minutes <= 0:
+        print("sgnav sim: --minutes must be > 0", file=sys.stderr)
+        return 2
+    from sim.bench_gait import GaitBenchConfig, print_result, run_gait_bench, write_json
+
+    result = run_gait_bench(GaitBenchConfig(minutes=args.minutes, seed=args.seed, estimator=args.estimator))
+    print_result(result)
+    if args.json:
+        write_json(result, args.json)
+    ok = (
+        result.falls == 0 and result.rms_vx_mps <= 0.1 and result.rms_yaw_rate_rps <= 0.15 and result.stop_time_s <= 1.0
+    )
+    return 0 if ok else 1
+
+
+def _closed_loop(args: argparse.Namespace) -> int:
+    from edge.gvo_config import GVOConfig
+    from firmware_bridge.errors import ConfigError
+    from sim.closed_loop import ClosedLoopConfig, run_episode
+    from sim.scenario import load_scenario
+    from sim.suite import run_suite
+    from training.replay_crowd import SCENES
+
+    try:
+        cfg = ClosedLoopConfig(
+            camera_hz=args.camera_hz, predictor=args.predictor, estimator=args.estimator, video=args.video
+        )
+        gvo = GVOConfig()
+        if args.scenario:
+            scenario = load_scenario(args.scenario)
+            out_dir = args.out / scenario.name
+            m = run_episode(scenario, cfg, gvo, out_dir)
+            verdict = "ok" if m.success else ("FALL" if m.fell else "FAIL")
+            print(
+                f"{scenario.name}: {verdict}, {m.time_s:.1f} s (straight line {m.straight_s:.1f} s), "
+                f"at-fault {m.at_fault_collisions}, other {m.other_collisions}, splits {m.group_splits}, "
+                f"group space {m.group_space_s:.1f} s, min distance {m.min_distance_m:.2f} m, "
+                f"controller p50 {m.controller_ms_p50:.2f} ms, realtime {m.realtime_factor:.2f}x "
+                f"(camera {cfg.camera_hz:g} Hz)"
+            )
+            for line in m.events:
+                print(f"  {line}")
+            print(f"run folder: {out_dir}")
+            figures = m.to_json()
+        else:
+            scenes = tuple(s for s in args.scenes.split(",") if s) or SCENES
+            bad = [s for s in scenes if s not in SCENES]
+            if bad:
+                print(f"sgnav sim: unknown scene(s) {','.join(bad)}; choose from {','.join(SCENES)}", file=sys.stderr)
+                return 2
+            if args.episodes_per_scene < 1:
+                print("sgnav sim: --episodes-per-scene must be >= 1", file=sys.stderr)
+                return 2
+            print(
+                f"sim suite: {len(scenes)} scenes x {args.episodes_per_scene} episodes, predictor {cfg.predictor}, "
+                f"ground-truth perception, camera {cfg.camera_hz:g} Hz, gait estimator {cfg.estimator}"
+            )
+            figures = run_suite(scenes, args.episodes_per_scene, args.seed, cfg, gvo, args.out / "suite")
+    except ConfigError as exc:
+        print(f"sgnav sim: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        path = Path(args.json)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(figures, indent=2) + "\n")
+    return 0

@@ -1,0 +1,72 @@
+"""The simulated robot as a whole: world + motor drivers + the firmware that runs on it.
+
+    robot = SimRobot(Go2World())          # DirectLink by default; the closed loop passes a CAN link
+    robot.link.heartbeat(t); robot.link.command(vx, yaw, t)   # (DirectLink) what the host sends
+    out = robot.tick()                    # one 500 Hz period: node -> gait -> LowCmd bytes -> physics
+
+The firmware part is exactly `firmware_bridge`: FirmwareNode (failsafe, rate
+limits), FirmwareRuntime (damped stand in STAND, the gait otherwise) and
+TrotGait; the sim only supplies the LowLevel, the odometry channel and time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from firmware_bridge.clock import SimClock, s_to_ns
+from firmware_bridge.errors import ConfigError
+from firmware_bridge.firmware_link import FirmwareLink
+from firmware_bridge.firmware_node import FirmwareConfig, FirmwareNode
+from firmware_bridge.firmware_runtime import FirmwareRuntime
+from firmware_bridge.gait_estimate import LegOdometryEstimator
+from firmware_bridge.gait_trot import TrotConfig, TrotGait
+from firmware_bridge.messages import VelocityCommand
+from sim.direct_link import DirectLink
+from sim.go2_world import Go2World
+from sim.motor_driver import MotorDriverConfig
+from sim.sim_lowlevel import CONTROL_DT_S, SimLowLevel
+from sim.truth_estimator import TruthBaseEstimator
+
+ESTIMATORS = ("truth", "legs")
+
+
+class SimRobot:
+    def __init__(
+        self,
+        world: Go2World,
+        link_factory: Callable[[FirmwareNode], FirmwareLink] = DirectLink,
+        firmware: FirmwareConfig | None = None,
+        trot: TrotConfig | None = None,
+        drivers: MotorDriverConfig | None = None,
+        estimator: str = "truth",
+    ) -> None:
+        self.world = world
+        self.clock = SimClock()
+        self.node = FirmwareNode(firmware, self.clock)
+        self.link = link_factory(self.node)
+        self.lowlevel = SimLowLevel(world, drivers, CONTROL_DT_S)
+        if estimator not in ESTIMATORS:
+            raise ConfigError(f"SimRobot: estimator must be one of {ESTIMATORS}, got {estimator!r}")
+        # "truth": the sim's odometry channel; "legs": the firmware's own, from LowState alone
+        self.estimator = TruthBaseEstimator(world) if estimator == "truth" else LegOdometryEstimator()
+        self.gait = TrotGait(self.estimator, trot)
+        self.runtime = FirmwareRuntime(self.link, self.gait, self.lowlevel)
+        self._dt_ns = s_to_ns(CONTROL_DT_S)
+
+    @property
+    def t_ns(self) -> int:
+        return self.clock.now_ns()
+
+    def tick(self) -> VelocityCommand:
+        """One control period; the clock moves on by 2 ms afterwards."""
+        out = self.runtime.step(self.world.odometry(), self.clock.now_ns())
+        self.lowlevel.step_control()
+        self.clock.advance(self._dt_ns)
+        return out
+
+    def recover(self) -> None:
+        """After a fall: put the robot back at the home pose where it lies; the gait starts over."""
+        w = self.world
+        x, y = w.base_pos_m()[0:2]
+        w.rehome(float(x), float(y), w.base_yaw_rad())
+        self.gait.reset(self.lowlevel.read_lowstate())

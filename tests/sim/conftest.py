@@ -1,0 +1,5 @@
+"""Sim tests: headless rendering must be chosen before mujoco is first imported."""
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")

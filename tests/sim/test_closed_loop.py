@@ -1,0 +1,119 @@
+"""Crowd replay, ground-truth perception, episode metrics and one closed-loop episode through CAN."""
+
+import json
+
+import can
+import numpy as np
+import pytest
+
+mujoco = pytest.importorskip("mujoco")
+
+from firmware_bridge.messages import Command, StatePose  # noqa: E402
+from firmware_bridge.protocol_can import decode_can_message  # noqa: E402
+from sim.closed_loop import ClosedLoopConfig, run_episode  # noqa: E402
+from sim.crowd import CrowdReplay  # noqa: E402
+from sim.crowd_perception import GroundTruthTracker  # noqa: E402
+from sim.episode_metrics import EpisodeMetrics, MetricsRecorder, point_hull_distance  # noqa: E402
+from sim.scenario import Scenario, load_scenario, scenario_names  # noqa: E402
+from training.replay_crowd import load_replay  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def zara01():
+    return load_replay("zara01")
+
+
+def test_crowd_passes_through_the_annotations_with_continuous_velocity(zara01):
+    crowd = CrowdReplay.window(zara01, 100, 200)
+    dt = crowd.dt_s
+    for k in (110, 150):
+        np.testing.assert_array_equal(crowd.positions_at(k * dt), zara01.positions_m[k][_ids(zara01, crowd)])
+    both = ~np.isnan(crowd.positions_at(149 * dt)[:, 0]) & ~np.isnan(crowd.positions_at(151 * dt)[:, 0])
+    eps = 1e-4
+    left = (crowd.positions_at(150 * dt) - crowd.positions_at(150 * dt - eps)) / eps
+    right = (crowd.positions_at(150 * dt + eps) - crowd.positions_at(150 * dt)) / eps
+    np.testing.assert_allclose(left[both], right[both], atol=1e-2)  # C1 at a knot: no 0.4 s jerk
+    assert np.all(np.isnan(crowd.positions_at(1000 * dt)))  # outside the window: nobody
+
+
+def _ids(replay, crowd):
+    """Column of each windowed person in the full replay."""
+    column = {int(p): j for j, p in enumerate(replay.ped_ids)}
+    return np.array([column[int(p)] for p in crowd.ped_ids])
+
+
+def test_ground_truth_tracker_reports_people_and_linked_groups(zara01):
+    crowd = CrowdReplay.window(zara01, 0, 400)
+    tracker = GroundTruthTracker(crowd, sense_range_m=30.0)
+    found_group = False
+    for k in range(20, 400, 20):
+        ents = tracker.observe(k * crowd.dt_s, np.array([5.0, 8.0]))
+        for e in ents:
+            assert e.stamp_s == pytest.approx(k * crowd.dt_s) and 1 <= e.history_m.shape[0] <= 8
+        found_group |= any(e.kind == "group" and e.member_count >= 2 for e in ents)
+    assert found_group
+
+
+def test_point_hull_distance():
+    square = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0], [1.0, 1.0]])
+    assert point_hull_distance(np.array([1.0, 0.5]), square) == 0.0
+    assert point_hull_distance(np.array([3.0, 1.0]), square) == pytest.approx(1.0)
+    assert point_hull_distance(np.array([3.0, 3.0]), square) == pytest.approx(np.sqrt(2))
+    pair = np.array([[0.0, 0.0], [2.0, 0.0]])
+    assert point_hull_distance(np.array([1.0, 0.3]), pair) == pytest.approx(0.3)
+
+
+def test_collisions_are_classified_at_first_contact():
+    ids, labels = np.array([1, 2, 3]), np.array([-1, -1, -1])
+    seen = np.array([0.0, 0.0, 9.5])  # person 3 appeared 0.5 s before t = 10
+    m = EpisodeMetrics("x", "zara01")
+    rec = MetricsRecorder(m, ids, labels, seen)
+    robot, people = np.array([0.0, 0.0]), np.array([[0.5, 0.0], [-0.5, 0.0], [0.0, 0.5]])
+    rec.on_tick(10.0, 1.0, robot, np.array([0.5, 0.0]), people, np.array([True, False, False]))  # driving into 1
+    rec.on_tick(10.0, 1.0, robot, np.array([0.5, 0.0]), people, np.array([True, True, False]))  # 2 is behind
+    rec.on_tick(10.0, 1.0, robot, np.array([0.0, 0.5]), people, np.array([True, True, True]))  # 3 is new
+    rec.on_tick(10.0, 1.0, robot, np.array([0.5, 0.0]), people, np.array([True, True, True]))  # no recount
+    assert (m.at_fault_collisions, m.other_collisions) == (1, 2)
+    assert m.min_distance_m == pytest.approx(0.5)
+
+
+def test_scenario_files_load():
+    names = scenario_names()
+    assert {"eth_00", "hotel_00", "zara01_00", "zara02_00", "students03_00"} <= set(names)
+    for name in names:
+        assert load_scenario(name).name == name
+    with pytest.raises(ValueError, match="unknown key"):
+        Scenario.from_json(
+            {"name": "x", "scene": "eth", "start_step": 0, "start_m": [0, 0], "goal_m": [5, 0], "speed": 1}
+        )
+
+
+def test_ten_second_closed_loop_episode_writes_its_run_folder(tmp_path, zara01):
+    base = load_scenario("zara01_00")
+    scenario = Scenario("zara01_10s", base.scene, base.start_step, base.start_m, base.goal_m, time_limit_s=10.0)
+    m = run_episode(scenario, ClosedLoopConfig(camera_hz=15.0), out_dir=tmp_path, replay=zara01)
+    assert not m.fell and m.sim_s == pytest.approx(11.0, abs=0.01)  # 1 s stand-up + 10 s
+    assert m.camera_frames == pytest.approx(11.0 * 15, abs=2)
+    assert m.controller_ms_p50 > 0
+    doc = json.loads((tmp_path / "metrics.json").read_text())
+    for key in (
+        "success",
+        "at_fault_collisions",
+        "other_collisions",
+        "group_splits",
+        "group_space_s",
+        "min_distance_m",
+        "time_ratio",
+        "fell",
+        "realtime_factor",
+    ):
+        assert key in doc["metrics"], key
+    assert doc["scenario"]["name"] == "zara01_10s"
+    assert (tmp_path / "topdown.png").stat().st_size > 1000
+    frames = [decode_can_message(msg) for msg in can.LogReader(str(tmp_path / "can.blf"))]
+    commands = [f for f in frames if isinstance(f, Command)]
+    poses = [f for f in frames if isinstance(f, StatePose)]
+    assert len(commands) > 400 and len(poses) > 400  # 50 Hz each way for 11 s
+    assert max(c.speed_mps for c in commands) > 0.5  # the controller drove it
+    moved_m = max(np.hypot(p.x_m, p.y_m) for p in poses)
+    assert moved_m > 5.0  # the odometry the firmware reported: it walked
