@@ -55,6 +55,11 @@ bench: setup
 	$(BIN)/sgnav bench predictors --json runs/bench_predictors.json
 	$(BIN)/sgnav bench runtime --json runs/bench_runtime.json
 
+# MuJoCo: gait tracking bench, then the 5-scene x 10-episode closed-loop suite
+sim: setup
+	$(BIN)/sgnav sim --bench gait --json runs/sim_gait.json
+	$(BIN)/sgnav sim --suite --json runs/sim_suite.json
+
 readme: setup
 	$(BIN)/python -m training.readme_tables --models $(EVAL_MODELS)
 

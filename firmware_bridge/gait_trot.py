@@ -274,7 +274,7 @@ class TrotGait(Gait):
                 and abs(w_w[2]) < c.stop_yaw_rps
             ):
                 self.mode = GaitMode.STAND
-                self._int_v[:] = 0.0  # hold position from here, not from where the stop began
+                self._int_v[:] = 0.0  # the velocity integral belongs to trotting
         if self.mode == GaitMode.TROT:
             first_half = self._phase < 0.5
             swing = PAIR_A if first_half else PAIR_B  # (4,) read-only
@@ -307,7 +307,7 @@ class TrotGait(Gait):
             leak = 1.0 - dt / c.idle_leak_s
             iv *= leak
             self._int_yaw *= leak
-        if self.mode == GaitMode.TROT:  # standing, the velocity loop alone damps; no position spring
+        if self.mode == GaitMode.TROT:  # standing: no integral (the rest-spot spring below instead)
             iv[0] = min(max(iv[0] + e_vx * dt, -c.int_xy_max_m), c.int_xy_max_m)
             iv[1] = min(max(iv[1] + e_vy * dt, -c.int_xy_max_m), c.int_xy_max_m)
         else:

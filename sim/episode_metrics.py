@@ -25,7 +25,7 @@ import numpy as np
 
 from edge.entities import PERSON_RADIUS_M
 from edge.group_linking import link_groups
-from training.replay_crowd import AT_FAULT_VISIBLE_S, MOVING_MPS, _split_crossings
+from training.replay_crowd import AT_FAULT_VISIBLE_S, MOVING_MPS, split_crossings
 
 GROUP_SPACE_INFLATE_M = PERSON_RADIUS_M
 
@@ -63,7 +63,7 @@ class EpisodeMetrics:
 
 
 class _Labels:
-    """The one attribute `_split_crossings` reads from a replay."""
+    """The one attribute `split_crossings` reads from a replay."""
 
     def __init__(self, labels: np.ndarray) -> None:
         self.labels = labels
@@ -123,7 +123,7 @@ class MetricsRecorder:
     ) -> None:
         """Every control period: the robot moved r0 -> r1 (2,) while people moved pos0 -> pos1 (n, 2)."""
         if speed_mps > MOVING_MPS:
-            crossed = _split_crossings(self._adapter, pos0, pos1, r0, r1)
+            crossed = split_crossings(self._adapter, pos0, pos1, r0, r1)
             if crossed:
                 self.m.group_splits += crossed
                 self.m.events.append(f"t={episode_t_s:5.1f} s group split x{crossed}: robot {speed_mps:.2f} m/s")

@@ -283,7 +283,7 @@ def _segment_min_dist(r0, r1, p0, p1) -> np.ndarray:
     return np.hypot(closest[:, 0], closest[:, 1])
 
 
-def _split_crossings(replay: Replay, pos0: np.ndarray, pos1: np.ndarray, r0, r1) -> int:
+def split_crossings(replay: Replay, pos0: np.ndarray, pos1: np.ndarray, r0, r1) -> int:
     """Group parts whose member segment the robot's centre crossed during this step."""
     lab = replay.labels
     both = ~np.isnan(pos0[:, 0]) & ~np.isnan(pos1[:, 0]) & (lab >= 0)
@@ -386,7 +386,7 @@ def run_episode(replay: Replay, episode: Episode, controller: Controller, config
             )
         in_contact = touching
         if max(robot.speed_mps, new.speed_mps) > MOVING_MPS:
-            crossed = _split_crossings(replay, pos_prev, pos_next, r0, r1)
+            crossed = split_crossings(replay, pos_prev, pos_next, r0, r1)
             if crossed:
                 splits += crossed
                 mode = controller.debug.mode if controller.debug is not None else "?"
