@@ -44,3 +44,13 @@ def open_bus(spec: str, **kwargs: Any) -> can.BusABC:
         return can.Bus(**args)
     except (can.CanError, OSError, ValueError, ImportError) as exc:
         raise TransportError(f"cannot open CAN bus {spec!r}: {exc}") from exc
+
+
+def send_logged(bus: can.BusABC, msg: can.Message, log: Any = None, timeout_s: float = 0.1) -> None:
+    """Send one frame, then hand it to the log (a python-can Listener) so the log holds what was sent."""
+    try:
+        bus.send(msg, timeout=timeout_s)
+    except can.CanError as exc:
+        raise TransportError(f"CAN send failed: {exc}") from exc
+    if log is not None:
+        log.on_message_received(msg)

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import can
 
 from firmware_bridge.byte_port import BytePort, open_port
-from firmware_bridge.can_bus import open_bus
+from firmware_bridge.can_bus import open_bus, send_logged
 from firmware_bridge.can_log import CanLog
 from firmware_bridge.clock import s_to_ns
 from firmware_bridge.config import FrozenConfig, require_positive
@@ -188,12 +188,7 @@ class FirmwareCanLink(FirmwareLink):
     def _send(self, message: Message) -> None:
         can_id, data = encode(message)
         msg = can.Message(arbitration_id=can_id, data=data, is_extended_id=False, is_rx=False)
-        try:
-            self._bus.send(msg, timeout=0.1)
-        except can.CanError as exc:
-            raise TransportError(f"CAN send failed: {exc}") from exc
-        if self._log is not None:
-            self._log.on_message_received(msg)
+        send_logged(self._bus, msg, self._log)
 
     def _send_state(self, t_ns: int, odom: Odometry, out: VelocityCommand) -> None:
         self._send(

@@ -7,10 +7,10 @@ from dataclasses import dataclass
 
 import can
 
-from firmware_bridge.can_bus import open_bus, parse_bus_spec
+from firmware_bridge.can_bus import open_bus, parse_bus_spec, send_logged
 from firmware_bridge.can_log import CanLog
 from firmware_bridge.clock import Clock
-from firmware_bridge.errors import ConfigError, FrameError, TransportError, UnknownFrameError
+from firmware_bridge.errors import ConfigError, FrameError, UnknownFrameError
 from firmware_bridge.host import HostConfig, StreamingHost
 from firmware_bridge.messages import (
     Command,
@@ -100,12 +100,7 @@ class CanHost(StreamingHost):
             is_rx=False,
             channel=self._channel,
         )
-        try:
-            self._bus.send(msg, timeout=0.1)
-        except can.CanError as exc:
-            raise TransportError(f"CAN send failed: {exc}") from exc
-        if self._log is not None:
-            self._log.on_message_received(msg)
+        send_logged(self._bus, msg, self._log)
 
     def _send_command(self, speed_mps: float, steer_rad: float, drive_enable: bool) -> None:
         self._send(Command(speed_mps, steer_rad, self._next("cmd"), drive_enable))
