@@ -36,7 +36,7 @@ def densest_univ_windows(obs_len: int, count: int) -> list[np.ndarray]:
             found.append((int(n_full[s]), table.name, int(s), table.positions_m[s : s + obs_len, full[s]]))
     found.sort(key=lambda f: -f[0])
     chosen, used = [], []
-    for n, name, s, obs in found:  # distinct windows: at least obs_len frames apart
+    for _n, name, s, obs in found:  # distinct windows: at least obs_len frames apart
         if all(name != u[0] or abs(s - u[1]) >= obs_len for u in used):
             chosen.append(obs.transpose(1, 0, 2).copy())
             used.append((name, s))

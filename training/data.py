@@ -274,15 +274,3 @@ def load_raw_scene(scene: str, root: Path | None = None) -> TrackTable:
     folder = (root or data_root()) / RAW_SCENES[scene]
     rows = read_obsmat(folder / "obsmat.txt")
     return _table_from_rows(scene, folder / "obsmat.txt", rows[:, :4], RAW_DT_S, load_raw_groups(scene, root))
-
-
-def load_raw_velocities(scene: str, root: Path | None = None) -> np.ndarray:
-    """(n_frames, n_peds, 2) annotated velocities of a raw scene, NaN where absent."""
-    folder = (root or data_root()) / RAW_SCENES[scene]
-    rows = read_obsmat(folder / "obsmat.txt")
-    frames, f_idx = np.unique(rows[:, 0], return_inverse=True)
-    _, p_idx = np.unique(rows[:, 1].astype(np.int64), return_inverse=True)
-    vel = np.full((frames.size, p_idx.max() + 1, 2), np.nan)
-    vel[f_idx, p_idx] = rows[:, 4:6]
-    return vel
-

@@ -15,6 +15,7 @@ import numpy as np
 
 from edge.classical import CLASSICAL
 from edge.metrics import displacement_errors
+from training.agents import label_source
 from training.data import SPLITS, load_split_tables
 from training.protocols import SGAN_MIN_PEDS, Protocol, WindowSet, get_protocol, sample_windows
 
@@ -73,9 +74,7 @@ def evaluate(
     windows: dict[str, dict] = {}
     for split in splits:
         ws = sample_windows(load_split_tables(split, "test"), protocol, min_peds=min_peds)
-        windows[split] = {"windows": ws.n_windows, "samples": ws.n_samples,
-                          "group_source": {name: ("groups.txt" if has else "trajectory detector")
-                                           for name, has in zip(ws.tables, ws.has_groups, strict=True)}}
+        windows[split] = {"windows": ws.n_windows, "samples": ws.n_samples, "group_source": label_source(ws)}
         for model in models:
             pred = resolve_predictor(model, split, protocol, runtime)(ws)
             ade, fde = displacement_errors(pred, ws.fut_m)
