@@ -11,7 +11,7 @@ export OPENBLAS_NUM_THREADS ?= 1
 export MKL_NUM_THREADS ?= 1
 export MUJOCO_GL ?= egl
 
-.PHONY: setup run test train quantize eval bench sim lint readme clean-venv
+.PHONY: setup run test train quantize eval bench sim faults soak fuzz lint readme clean-venv
 
 LEARNED := lstm,o-lstm,s-lstm,sg-lstm
 # learned models join the tables once their checkpoints exist (make train)
@@ -26,11 +26,13 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
-# The main job (see README). Until edge-run lands it is the evaluation table.
+# The main job (see README): edge-run on the embedded default scenario, a dense real crowd crossing
+# with groups (students03_00: the univ scene, up to ~50 people in range, ~15 groups), for a fixed
+# simulated duration; prints success, collisions, group splits, per-stage p99, misses, the run folder.
+RUN_SCENARIO ?= students03_00
+RUN_SECONDS  ?= 35
 run: setup
-	$(BIN)/sgnav eval --protocol standard --models $(EVAL_MODELS)
-	$(BIN)/sgnav eval --protocol paper --models $(EVAL_MODELS)
-	$(BIN)/sgnav groups
+	$(BIN)/edge-run --sim $(RUN_SCENARIO) --duration $(RUN_SECONDS)
 
 test: setup
 	$(BIN)/python -m pytest -q tests
@@ -44,6 +46,7 @@ eval: setup
 quantize: setup
 	$(BIN)/sgnav quantize --models all --splits all --protocols all --json runs/quantize.json
 	$(BIN)/sgnav quantize parity --json runs/parity.json
+	$(if $(wildcard checkpoints/detector/detector.pt),$(BIN)/sgnav quantize --detector --json runs/quantize_detector.json,@echo "no detector checkpoint (checkpoints/detector/detector.pt): models/detector.sgm not rebuilt")
 
 # Every learned model on every split for both protocols, two runs side by side.
 train: setup
@@ -59,6 +62,20 @@ bench: setup
 sim: setup
 	$(BIN)/sgnav sim --bench gait --json runs/sim_gait.json
 	$(BIN)/sgnav sim --suite --json runs/sim_suite.json
+
+# Fault injection (not in `make test`): the suite once per fault class, fuzzing, a simulated-hour soak.
+# FAULT_EPISODES crossings per scene per fault class (the full 10 takes hours on a 2-core board).
+FAULT_EPISODES ?= 2
+SOAK_MINUTES ?= 60
+faults: setup
+	$(BIN)/sgnav sim --suite --faults all --episodes-per-scene $(FAULT_EPISODES) --json runs/sim_faults.json
+	$(BIN)/sgnav bench fuzz --json runs/bench_fuzz.json
+
+soak: setup
+	$(BIN)/sgnav sim --soak $(SOAK_MINUTES) --json runs/sim_soak.json
+
+fuzz: setup
+	$(BIN)/sgnav bench fuzz --json runs/bench_fuzz.json
 
 readme: setup
 	$(BIN)/python -m training.readme_tables --models $(EVAL_MODELS)

@@ -3,6 +3,10 @@
     sgnav sim --bench gait [--minutes 10] [--seed 0] [--estimator truth|legs] [--json PATH]
     sgnav sim --scenario NAME [--out DIR] [--video] [--json PATH]
     sgnav sim --suite [--episodes-per-scene 10] [--scenes a,b] [--out DIR] [--json PATH]
+    sgnav sim --suite --faults SPEC|all [...]      the suite per fault class (sim.fault_suite)
+    sgnav sim --scenario NAME --faults SPEC          one episode with faults (sim.faults: SPEC grammar)
+    sgnav sim --soak MINUTES [--seed 0]              crowd crossings back to back with random faults
+    sgnav sim --scenario NAME --record DIR [--camera-hz 30] [--duration S]   an RGB-D sequence (edge/replay.py)
 
 Scenario and suite runs write run folders under --out (default runs/sim):
 metrics.json, can.blf, topdown.png (and camera.mp4 with --video).
@@ -26,6 +30,10 @@ def _parser() -> argparse.ArgumentParser:
     what.add_argument("--scenario", metavar="NAME", help="one closed-loop scenario (sim/scenarios/NAME.json)")
     what.add_argument("--suite", action="store_true", help="closed-loop episodes over the five scenes")
     what.add_argument("--list", action="store_true", help="list the scenario files")
+    what.add_argument("--soak", type=float, metavar="MINUTES", help="simulated minutes of crossings with faults")
+    p.add_argument(
+        "--faults", metavar="SPEC", default="", help="inject faults: all, or e.g. loss=0.1,delay_ms=50,busoff@5s"
+    )
     p.add_argument("--minutes", type=float, default=10.0, help="gait bench: simulated minutes of random steps")
     p.add_argument("--seed", type=int, default=0, help="gait commands / suite episode draw")
     p.add_argument(
@@ -41,6 +49,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--video", action="store_true", help="write the camera view to camera.mp4 in each run folder")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="run folders go here (default runs/sim)")
     p.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
+    p.add_argument("--record", metavar="DIR", type=Path, help="with --scenario: write the run as an RGB-D sequence")
+    p.add_argument("--duration", type=float, default=0.0, help="--record: simulated seconds (0: the time limit)")
     return p
 
 
@@ -53,6 +63,10 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.bench:
         return _bench(args)
+    if args.record is not None:
+        return _record(args)
+    if args.soak is not None or args.faults:
+        return _faults(args)
     return _closed_loop(args)
 
 
@@ -122,4 +136,77 @@ def _closed_loop(args: argparse.Namespace) -> int:
         path = Path(args.json)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(figures, indent=2) + "\n")
+    return 0
+
+
+def _faults(args: argparse.Namespace) -> int:
+    from edge.gvo_config import GVOConfig
+    from firmware_bridge.errors import ConfigError
+    from sim.closed_loop import ClosedLoopConfig
+
+    try:
+        cfg = ClosedLoopConfig(camera_hz=args.camera_hz, predictor=args.predictor, estimator=args.estimator)
+        gvo = GVOConfig()
+        if args.soak is not None:
+            from sim.soak import SoakConfig, run_soak
+
+            if args.faults:
+                print("sgnav sim: --soak draws its own faults; drop --faults", file=sys.stderr)
+                return 2
+            result = run_soak(SoakConfig(minutes=args.soak, seed=args.seed), cfg, gvo, args.out / "soak")
+            figures, ok = result, not result["broken"]
+        elif args.suite:
+            from sim.fault_suite import run_fault_suite
+            from training.replay_crowd import SCENES
+
+            scenes = tuple(s for s in args.scenes.split(",") if s) or SCENES
+            bad = [s for s in scenes if s not in SCENES]
+            if bad or args.episodes_per_scene < 1:
+                print(
+                    f"sgnav sim: scenes must be among {','.join(SCENES)} and --episodes-per-scene >= 1", file=sys.stderr
+                )
+                return 2
+            figures = run_fault_suite(
+                args.faults, scenes, args.episodes_per_scene, args.seed, cfg, gvo, args.out / "faults"
+            )
+            ok = not any(r["broken"] for r in figures["rows"])
+        elif args.scenario:
+            from sim.closed_loop import run_episode
+            from sim.faults import FaultPlan, parse_fault_spec
+            from sim.scenario import load_scenario
+
+            scenario = load_scenario(args.scenario)
+            plan = FaultPlan(parse_fault_spec(args.faults), seed=args.seed)
+            out_dir = args.out / scenario.name
+            m = run_episode(scenario, cfg, gvo, out_dir, faults=plan)
+            figures = {"metrics": m.to_json(), "faults": plan.report}
+            print(json.dumps(figures, indent=2))
+            ok = not m.fell and plan.report["frames_logged"] == plan.report["frames_sent"]
+        else:
+            print("sgnav sim: --faults goes with --suite or --scenario", file=sys.stderr)
+            return 2
+    except ConfigError as exc:
+        print(f"sgnav sim: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        path = Path(args.json)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(figures, indent=2) + "\n")
+    return 0 if ok else 1
+
+
+def _record(args: argparse.Namespace) -> int:
+    from firmware_bridge.errors import ConfigError
+    from sim.record import record_scenario
+    from sim.scenario import load_scenario
+
+    if not args.scenario or args.camera_hz <= 0 or args.duration < 0:
+        print("sgnav sim: --record needs --scenario NAME, --camera-hz > 0 and --duration >= 0", file=sys.stderr)
+        return 2
+    try:
+        result = record_scenario(load_scenario(args.scenario), args.record, args.camera_hz, args.duration)
+    except ConfigError as exc:
+        print(f"sgnav sim: {exc}", file=sys.stderr)
+        return 2
+    print(f"recorded {result.frames} frames ({result.sim_s:.1f} s simulated) to {result.out_dir}")
     return 0

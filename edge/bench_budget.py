@@ -1,0 +1,373 @@
+"""`sgnav bench budget`: does this board hold the frame budget? A pass/fail check with numbers.
+
+    sgnav bench budget [--cores 2] [--fps 30] [--minutes 10] [--scenario students03_00]
+                       [--replay DIR] [--perception truth|detector] [--json PATH]
+
+Runs the whole edge pipeline (edge.pipeline) in REAL time, frames at --fps on the wall
+clock, pinned to --cores CPUs with BLAS capped at that many threads, for --minutes:
+
+- frames: by default simulated dense-crowd frames, computed once before the timed loop:
+  the real crowd of the scenario's scene (students03 by default, the densest) at the frame
+  rate, people within 10 m of the robot through ground-truth perception (the capture stage
+  selects them), and a car-model robot crossing the scene back and forth under the
+  pipeline's own commands; the crowd loops with new identities. With --replay DIR, a
+  recorded sequence (sgnav sim --record) played in a loop, images decoded in the capture
+  stage (the detector needs them: --perception detector).
+- commands: the host's 50 Hz stream thread (CanHost, stream=True) on a python-can virtual
+  bus to a firmware node (FirmwareCanLink + FirmwareNode on its own thread) that stamps
+  every command it receives; the largest gap between two is reported in stream periods.
+
+Prints per-stage and end-to-end p50/p99/max, deadline misses and the miss rate, dropped
+frames, the command gap and the load average; exits 1 when the end-to-end p99 exceeds the
+frame budget (1000 / fps ms). --json writes
+
+    {"fps", "cores", "frames", "e2e_ms": {"p50", "p99", "max"}, "stages_ms": {STAGE: {"p50", "p99"}},
+     "miss_rate", "max_command_gap_periods", "load_avg"}
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # effective only when NumPy is not loaded yet
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import math  # noqa: E402
+import sys  # noqa: E402
+import threading  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from edge.pipeline import Frame  # noqa: E402
+from edge.scheduler import STAGES  # noqa: E402
+
+TARGET_E2E_P99_MS = 20.0
+TARGET_MISS_RATE = 0.001
+TARGET_GAP_PERIODS = 2.0
+SENSE_RANGE_M = 10.0
+ID_STRIDE = 1_000_000  # identities of a crowd loop: ids + loop * stride
+
+
+class CrowdFrames:
+    """A real crowd at the frame rate, precomputed: (n_frames, n_people, 2) positions, NaN absent."""
+
+    def __init__(self, scenario_name: str, fps: float) -> None:
+        from sim.crowd import CrowdReplay
+        from sim.scenario import load_scenario
+        from training.replay_crowd import load_replay
+
+        self.scenario = load_scenario(scenario_name)
+        replay = load_replay(self.scenario.scene)
+        crowd = CrowdReplay.window(replay, 0, replay.n_steps - 1)
+        t0, t1 = crowd.first_step * crowd.dt_s, crowd.t_end_s
+        times = np.arange(t0, t1, 1.0 / fps)
+        self.xy_m = np.stack([crowd.positions_at(t) for t in times]).astype(np.float64)  # (n_frames, n, 2)
+        self.ids = crowd.ped_ids.astype(np.int64)  # (n,)
+        self.labels = crowd.labels.astype(np.int64)
+        self.fps = fps
+        self.start_k = int(round((self.scenario.start_step * crowd.dt_s - t0) * fps))
+
+    def people(self, k: int, robot_xy: tuple[float, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        n = self.xy_m.shape[0]
+        loop, i = divmod(self.start_k + k, n)
+        xy = self.xy_m[i]
+        d = np.hypot(xy[:, 0] - robot_xy[0], xy[:, 1] - robot_xy[1])
+        seen = np.flatnonzero(d <= SENSE_RANGE_M)  # NaN compares False
+        return xy[seen], self.ids[seen] + loop * ID_STRIDE, self.labels[seen]
+
+
+class CarRobot:
+    """The car model the planner assumes, crossing start -> goal -> start under the pipeline's commands."""
+
+    def __init__(self, start_m, goal_m, fps: float, time_limit_s: float = 40.0) -> None:
+        from edge.gvo_config import GVOConfig
+        from edge.gvo_kinematics import RobotState
+
+        self.car = GVOConfig().car
+        self.start, self.goal = np.array(start_m, float), np.array(goal_m, float)
+        self.dt_s = 1.0 / fps
+        self.limit_s = time_limit_s
+        yaw = math.atan2(*(self.goal - self.start)[::-1])
+        self.state = RobotState(float(self.start[0]), float(self.start[1]), yaw, 0.0, 0.0, 0.0)
+        self.leg_s = 0.0
+        self.crossings = 0
+
+    def step(self, speed_mps: float, steer_rad: float) -> bool:
+        """Advance one frame; True when a crossing ended and the goal flipped."""
+        from edge.gvo_kinematics import car_step
+
+        self.state = car_step(self.state, speed_mps, steer_rad, self.dt_s, self.car)
+        self.leg_s += self.dt_s
+        here = np.array([self.state.x_m, self.state.y_m])
+        if np.hypot(*(here - self.goal)) <= 0.5 or self.leg_s >= self.limit_s:
+            self.start, self.goal = self.goal, self.start
+            self.leg_s = 0.0
+            self.crossings += 1
+            return True
+        return False
+
+
+class CommandReceiver:
+    """A firmware node on the bus, on its own thread, stamping every command frame it takes."""
+
+    def __init__(self, bus) -> None:
+        from firmware_bridge.firmware_link import FirmwareCanLink
+        from firmware_bridge.firmware_node import FirmwareNode
+        from firmware_bridge.messages import Command
+        from firmware_bridge.protocol_spec import BY_TYPE
+
+        self.bus = bus
+        self.node = FirmwareNode()
+        self.link = FirmwareCanLink(bus, self.node)
+        self.command_id = BY_TYPE[Command].can_id
+        self.arrivals_ns: list[int] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="bench-firmware", daemon=True)
+        self._thread.start()
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            msg = self.bus.recv(0.05)
+            t = time.monotonic_ns()
+            if msg is not None:
+                self.link.handle_message(msg, t)
+                if msg.arbitration_id == self.command_id:
+                    self.arrivals_ns.append(t)
+            self.node.tick(t)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    def max_gap_periods(self, period_s: float, after_ns: int) -> float:
+        t = np.array([a for a in self.arrivals_ns if a >= after_ns], dtype=np.int64)
+        if t.size < 2:
+            return math.inf
+        return float(np.diff(t).max() * 1e-9 / period_s)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="sgnav bench budget", description="real-time frame budget check")
+    p.add_argument("--cores", type=int, default=2)
+    p.add_argument("--fps", type=float, default=30.0)
+    p.add_argument("--minutes", type=float, default=10.0)
+    p.add_argument("--scenario", default="students03_00", help="the crowd (its scene) and the crossing")
+    p.add_argument("--replay", type=Path, default=None, help="a recorded sequence instead of simulated frames")
+    p.add_argument("--perception", choices=("truth", "detector"), default="truth")
+    p.add_argument("--model", type=Path, default=None, help="SG-LSTM model file")
+    p.add_argument("--json", metavar="PATH")
+    return p
+
+
+def _limit_threads(cores: int) -> str:
+    """Cap BLAS pools at `cores` threads now that NumPy is loaded; says how."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return f"env {os.environ.get('OPENBLAS_NUM_THREADS')}"
+    threadpool_limits(min(cores, int(os.environ.get("OPENBLAS_NUM_THREADS", cores) or cores)))
+    return f"threadpoolctl, OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
+    if args.fps <= 0 or args.minutes <= 0 or args.cores < 1:
+        print("sgnav bench budget: --fps and --minutes must be > 0 and --cores >= 1", file=sys.stderr)
+        return 2
+    from edge.cli import DEFAULT_DETECTOR, MODELS_DIR, StartupError, apply_cores
+
+    try:
+        cpus = apply_cores(args.cores)
+    except ValueError as exc:
+        print(f"sgnav bench budget: {exc}", file=sys.stderr)
+        return 2
+    threads = _limit_threads(args.cores)
+    try:
+        result = run_budget(args, cpus, threads, MODELS_DIR, DEFAULT_DETECTOR)
+    except StartupError as exc:
+        print(f"sgnav bench budget: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        path = Path(args.json)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(result, indent=2) + "\n")
+    return 0 if result["e2e_ms"]["p99"] is not None and result["e2e_ms"]["p99"] <= 1000.0 / args.fps else 1
+
+
+def run_budget(args, cpus: list[int], threads: str, models_dir: Path, detector_path: Path) -> dict:
+    import can
+
+    from edge.cli import StartupError, load_predictor, make_perception
+    from edge.gvo import Controller
+    from edge.gvo_config import GVOConfig
+    from edge.pipeline import Pipeline
+    from edge.replay import ReplayError, ReplayReader
+    from edge.scheduler import FrameTicker, Scheduler, SchedulerConfig, percentiles_ms
+    from firmware_bridge.host_can import CanHost, CanHostConfig
+    from firmware_bridge.messages import EStopReason
+
+    # ---- frames, once, outside the timed loop -------------------------------------------------------
+    t_prep = time.perf_counter()
+    reader = crowd = robot = None
+    if args.replay is not None:
+        try:
+            reader = ReplayReader(args.replay)
+        except ReplayError as exc:
+            raise StartupError(str(exc)) from exc
+        source = f"replay {args.replay} ({len(reader)} frames, looped)"
+    else:
+        if args.perception == "detector":
+            raise StartupError(
+                "--perception detector needs camera frames: record them (sgnav sim --record) and pass --replay DIR"
+            )
+        crowd = CrowdFrames(args.scenario, args.fps)
+        sc = crowd.scenario
+        robot = CarRobot(sc.start_m, sc.goal_m, args.fps)
+        source = (
+            f"simulated {sc.scene} crowd ({crowd.xy_m.shape[1]} people over "
+            f"{crowd.xy_m.shape[0] / args.fps:.0f} s, looped), car robot crossing {sc.name}"
+        )
+    prep_s = time.perf_counter() - t_prep
+
+    ns = argparse.Namespace(predictor="sg-lstm", perception=args.perception, fps=args.fps, detector_model=detector_path)
+    predictor, model_path = load_predictor(ns, Path(args.model or models_dir / "standard" / "sg-lstm_univ.sgm"))
+    perception, _ = make_perception(ns, predictor.obs_len, predictor.dt_s, None)
+
+    channel = f"sgnav-bench-budget-{os.getpid()}"
+    host_bus = can.Bus(interface="virtual", channel=channel)
+    fw_bus = can.Bus(interface="virtual", channel=channel)
+    receiver = CommandReceiver(fw_bus)
+    host = CanHost(host_bus, CanHostConfig(stream=True))
+    scheduler = Scheduler(SchedulerConfig(fps=args.fps))
+    goal = robot.goal if robot is not None else (reader.goal_m or (10.0, 0.0))
+    pipeline = Pipeline(perception, predictor, Controller(GVOConfig()), host, scheduler, goal)
+
+    period_ns = round(1e9 / args.fps)
+    ticker = FrameTicker(period_ns)
+    n_ticks = int(round(args.minutes * 60.0 * args.fps))
+    print(
+        f"bench budget: {args.minutes:g} min at {args.fps:g} fps on CPUs {cpus} (BLAS: {threads}); {source}; "
+        f"frames prepared in {prep_s:.1f} s; model {model_path}",
+        flush=True,
+    )
+    load_start = os.getloadavg()[0]
+    t0_ns = None
+    t_first_ns = None
+    last_key = (0, -1)
+    k_tick = 0
+    stale = 0
+    cpu_ns: list[int] = []  # CPU time of this thread per frame: wall >> CPU means the OS ran something else
+    try:
+        while True:
+            tick = ticker.wait()
+            t0_ns = tick if t0_ns is None else t0_ns
+            k_tick = int((tick - t0_ns) // period_ns)
+            if k_tick >= n_ticks:
+                break
+            if reader is not None:
+                loop, k_rel = divmod(k_tick, len(reader))
+                k = reader.index_at(k_rel / args.fps)
+                if (loop, k) <= last_key:
+                    continue  # no new frame yet
+                last_key = (loop, k)
+
+                def read(k=k, loop=loop):
+                    f = reader.frame(k, load_images=args.perception == "detector")
+                    t_s = f.t_s + loop * (reader.duration_s + 1.0 / args.fps)
+                    ids = None if f.truth_ids is None else f.truth_ids + loop * ID_STRIDE
+                    return Frame(
+                        t_s, f.x_m, f.y_m, f.yaw_rad, f.speed_mps, f.rgb, f.depth_m, f.truth_xy_m, ids, f.truth_labels
+                    )
+            else:
+                st = robot.state
+
+                def read(k=k_tick, st=st):
+                    xy, ids, labels = crowd.people(k, (st.x_m, st.y_m))
+                    return Frame(
+                        k / args.fps, st.x_m, st.y_m, st.heading_rad, st.speed_mps, None, None, xy, ids, labels
+                    )
+
+            c0 = time.thread_time_ns()
+            result = pipeline.run_frame(read)
+            cpu_ns.append(time.thread_time_ns() - c0)
+            if t_first_ns is None:
+                t_first_ns = time.monotonic_ns()
+            if robot is not None and result.command is not None:
+                if robot.step(result.command.speed_mps, result.command.steer_rad):
+                    pipeline.goal_m = robot.goal.copy()
+                    pipeline.controller.reset()
+    finally:
+        trips = receiver.node.counters.trips  # failsafe trips while running (the final EStop trips too)
+        host.set_setpoint(0.0, 0.0)
+        host.estop(EStopReason.OPERATOR)
+        time.sleep(0.05)
+        host_stats = host.stats()
+        host.close()
+        receiver.stop()
+        host_bus.shutdown()
+        fw_bus.shutdown()
+    scheduler.dropped_frames = ticker.dropped + stale
+    summary = scheduler.summary()
+    gap = receiver.max_gap_periods(1.0 / host.config.rate_hz, t_first_ns or 0)
+    load_avg = os.getloadavg()[0]
+    out = {
+        "fps": args.fps,
+        "cores": args.cores,
+        "frames": summary["frames"],
+        "e2e_ms": summary["e2e_ms"],
+        "stages_ms": {
+            s: {"p50": summary["stages_ms"][s]["p50"], "p99": summary["stages_ms"][s]["p99"]} for s in STAGES
+        },
+        "miss_rate": summary["miss_rate"],
+        "max_command_gap_periods": round(gap, 3) if math.isfinite(gap) else None,
+        "load_avg": round(load_avg, 2),
+    }
+    wall_ms = scheduler.log.e2e_ms()
+    cpu_ms = np.asarray(cpu_ns, dtype=np.float64)[: wall_ms.size] / 1e6
+    _print(out, summary, args, host_stats, receiver, load_start, robot, trips)
+    c = percentiles_ms(cpu_ms)
+    preempted = int(np.count_nonzero(wall_ms - cpu_ms > 5.0))
+    print(
+        f"end-to-end CPU time of the pipeline thread: p50 {c['p50']} ms, p99 {c['p99']} ms, max {c['max']} ms; "
+        f"{preempted} frames spent > 5 ms waiting (off-CPU: other load, or the GIL held by another thread)"
+    )
+    return out
+
+
+def _print(out, summary, args, host_stats, receiver, load_start, robot, trips: int) -> None:
+    print(f"{'stage':<11} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'budget':>7}")
+    for s in STAGES:
+        v = summary["stages_ms"][s]
+        if v["p50"] is None:
+            print(f"{s:<11} {'-':>8} {'-':>8} {'-':>8} {v['budget']:>7.1f}")
+        else:
+            print(f"{s:<11} {v['p50']:>8.3f} {v['p99']:>8.3f} {v['max']:>8.3f} {v['budget']:>7.1f}")
+    e = out["e2e_ms"]
+    budget_ms = 1000.0 / args.fps
+    print(f"{'end-to-end':<11} {e['p50']:>8.3f} {e['p99']:>8.3f} {e['max']:>8.3f} {budget_ms:>7.1f}")
+    gap = out["max_command_gap_periods"]
+    print(
+        f"frames {out['frames']}, deadline misses {summary['deadline_misses']} ({100 * out['miss_rate']:.3f}%), "
+        f"skips {summary['skips']}, dropped frames {summary['dropped_frames']}"
+    )
+    print(
+        f"command stream at the firmware: {len(receiver.arrivals_ns)} commands, max gap "
+        f"{gap if gap is not None else 'n/a'} periods; host overruns {host_stats.overruns}, "
+        f"firmware failsafe trips before the final EStop {trips}"
+    )
+    if robot is not None:
+        print(f"robot crossings completed: {robot.crossings}")
+    print(f"load average: {load_start:.2f} at start, {out['load_avg']:.2f} at end ({os.cpu_count()} CPUs)")
+    ok_p99 = e["p99"] <= TARGET_E2E_P99_MS
+    ok_miss = out["miss_rate"] <= TARGET_MISS_RATE
+    ok_gap = gap is not None and gap <= TARGET_GAP_PERIODS
+    print(
+        f"targets: e2e p99 <= {TARGET_E2E_P99_MS:g} ms {'ok' if ok_p99 else 'MISSED'}; misses <= "
+        f"{100 * TARGET_MISS_RATE:g}% {'ok' if ok_miss else 'MISSED'}; command gap <= {TARGET_GAP_PERIODS:g} "
+        f"periods {'ok' if ok_gap else 'MISSED'}; pass/fail (e2e p99 <= frame budget {budget_ms:.1f} ms): "
+        f"{'PASS' if e['p99'] <= budget_ms else 'FAIL'}"
+    )

@@ -1,0 +1,603 @@
+"""`edge-run`: the robot-side runtime (DESIGN.md section 1).
+
+    edge-run --sim SCENARIO [--duration S]        MuJoCo Go2 in this process, lockstep in sim time
+    edge-run --replay DIR                         a recorded RGB-D sequence, in real time
+    edge-run --camera N                           OpenCV camera N, in real time (depth optional)
+    outputs:  --can INTERFACE:CHANNEL | --mavlink DEVICE | --dry-run
+    options:  --perception truth|detector  --predictor sg-lstm|cv  --model PATH  --detector-model PATH
+              --fps 30  --cores N  --goal X,Y  --out DIR  --no-plots
+
+Model files are loaded and validated before anything moves (a bad file: refuse, exit 2,
+with the reason). SIGINT/SIGTERM stop cleanly: zero setpoint, then an EStop (the firmware
+latches it), logs flushed, the whole run folder written. Without --sim nothing imports torch
+or mujoco. --cores N pins the process to N CPUs and caps BLAS threads at N (set before NumPy
+loads; the Makefile already asks for one thread).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+BLAS_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+DEFAULT_OUT = Path("runs") / "edge"
+MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
+DEFAULT_MODEL = MODELS_DIR / "standard" / "sg-lstm_univ.sgm"
+DEFAULT_DETECTOR = MODELS_DIR / "detector.sgm"
+STOP_PERIODS = 3  # zero commands streamed before the EStop
+MAX_FRAME_FAULTS = 30  # frames that raised before edge-run stops the robot and exits
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="edge-run", description="SG-LSTM + GVO edge runtime")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--sim", metavar="SCENARIO", help="MuJoCo scenario (sim/scenarios/NAME.json), in-process")
+    src.add_argument("--replay", metavar="DIR", type=Path, help="recorded RGB-D sequence (edge/replay.py format)")
+    src.add_argument("--camera", metavar="N", type=int, help="OpenCV camera index")
+    out = p.add_mutually_exclusive_group()
+    out.add_argument("--can", metavar="INTERFACE:CHANNEL", help="python-can bus, e.g. virtual:ch0, socketcan:can0")
+    out.add_argument("--mavlink", metavar="DEVICE", help="serial device or pymavlink connection string")
+    out.add_argument("--dry-run", action="store_true", help="compute commands, send nothing")
+    p.add_argument(
+        "--perception",
+        choices=("truth", "detector"),
+        default=None,
+        help="truth: ground-truth people (sim, annotated replay); detector: camera detector stages",
+    )
+    p.add_argument("--predictor", choices=("sg-lstm", "cv"), default="sg-lstm")
+    p.add_argument("--model", type=Path, default=None, help="SG-LSTM model file (default: models/standard/...)")
+    p.add_argument("--detector-model", type=Path, default=DEFAULT_DETECTOR)
+    p.add_argument("--fps", type=float, default=30.0, help="perception frame rate (default 30)")
+    p.add_argument("--duration", type=float, default=0.0, help="seconds to run (sim: simulated; 0: to the end)")
+    p.add_argument("--cores", type=int, default=0, help="pin to N CPUs and cap BLAS threads at N")
+    p.add_argument("--goal", default="10,0", help="replay/camera goal X,Y in the odometry frame (m)")
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="run folders go under here (default runs/edge)")
+    p.add_argument("--name", default="", help="run folder name (default: scenario or input + time)")
+    p.add_argument("--no-plots", action="store_true", help="skip latency/path plots")
+    return p
+
+
+def apply_cores(n: int) -> list[int]:
+    """Pin this process to the first n allowed CPUs and cap BLAS threads at n; returns the CPUs."""
+    allowed = sorted(os.sched_getaffinity(0))
+    if n > len(allowed):
+        raise ValueError(f"--cores {n}: only {len(allowed)} CPU(s) are available to this process")
+    cpus = allowed[:n]
+    os.sched_setaffinity(0, cpus)
+    for var in BLAS_VARS:
+        current = os.environ.get(var, "")
+        os.environ[var] = str(min(int(current), n)) if current.isdigit() and int(current) > 0 else str(n)
+    return cpus
+
+
+def process_age_s() -> float | None:
+    """Seconds since this process started (from /proc; 10 ms resolution), None where unavailable."""
+    try:
+        with open("/proc/self/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        with open("/proc/uptime") as f:
+            uptime_s = float(f.read().split()[0])
+        return uptime_s - int(fields[19]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def peak_rss_mb() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+class StopFlag:
+    """SIGINT/SIGTERM set it; the loops poll it once per frame."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self.signal_name = ""
+
+    def install(self) -> None:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._handler)
+
+    def _handler(self, signum, _frame) -> None:
+        self.signal_name = signal.Signals(signum).name
+        self.event.set()
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
+    try:
+        return _main(args)
+    except KeyboardInterrupt:
+        return 130
+
+
+def _fail(message: str) -> int:
+    print(f"edge-run: {message}", file=sys.stderr)
+    return 2
+
+
+class StartupError(RuntimeError):
+    """A model file or an input that `edge-run` refuses to start with; the message says why."""
+
+
+def _main(args: argparse.Namespace) -> int:
+    t_main = time.perf_counter()
+    stop = StopFlag()
+    stop.install()
+    if args.fps <= 0 or args.duration < 0:
+        return _fail("--fps must be > 0 and --duration >= 0")
+    cpus: list[int] = []
+    if args.cores:
+        if args.cores < 1:
+            return _fail("--cores must be >= 1")
+        try:
+            cpus = apply_cores(args.cores)
+        except ValueError as exc:
+            return _fail(str(exc))
+    if args.sim is None and not (args.can or args.mavlink or args.dry_run):
+        return _fail("give an output: --can INTERFACE:CHANNEL, --mavlink DEVICE or --dry-run")
+    if args.sim is not None and (args.mavlink or args.dry_run):
+        return _fail(
+            "--sim runs the firmware in this process on a python-can virtual bus: give --can virtual:NAME or no output"
+        )
+    if args.sim is not None and args.can and not args.can.startswith("virtual:"):
+        return _fail(f"--sim needs a virtual bus (the firmware runs in this process), got --can {args.can}")
+    perception = args.perception or ("detector" if args.camera is not None else "truth")
+    if args.camera is not None and perception == "truth":
+        return _fail("--camera has no ground truth: use --perception detector")
+    try:
+        goal = tuple(float(v) for v in args.goal.split(","))
+        if len(goal) != 2:
+            raise ValueError
+    except ValueError:
+        return _fail(f"--goal must be X,Y in metres, got {args.goal!r}")
+    args.goal_m = goal
+    args.perception = perception
+    try:
+        if args.sim is not None:
+            return _run_sim(args, stop, cpus, t_main)
+        return _run_live(args, stop, cpus, t_main)
+    except StartupError as exc:
+        return _fail(f"refusing to start: {exc}")
+
+
+# ---- start-up: models, perception, scheduler ---------------------------------------------------------
+def load_predictor(args: argparse.Namespace, model_path: Path):
+    """The predictor the pipeline runs; a bad model file is a StartupError naming the problem."""
+    from edge.gvo_predict import ConstantVelocityPredictor, EdgeModelPredictor
+    from edge.model_file import ModelFileError
+
+    if args.predictor == "cv":
+        return ConstantVelocityPredictor(obs_len=8, pred_len=12, dt_s=0.4), ""
+    if not model_path.is_file():
+        raise StartupError(f"model file {model_path} does not exist (make quantize writes models/)")
+    try:
+        return EdgeModelPredictor(str(model_path)), str(model_path)
+    except (ModelFileError, ValueError) as exc:
+        raise StartupError(f"model file {model_path}: {exc}") from exc
+
+
+def make_perception(args: argparse.Namespace, obs_len: int, dt_s: float, camera_spec: dict | None):
+    from edge.pipeline import DetectorPerception, TruthPerception
+
+    if args.perception == "truth":
+        return TruthPerception(obs_len, dt_s, args.fps), ""
+    try:
+        from edge.detector import Detector
+        from edge.model_file import ModelFileError
+        from edge.projection import BoxProjector, PinholeCamera
+        from edge.tracker import Tracker, TrackerConfig
+    except ImportError as exc:
+        raise StartupError(f"the detector stages are not in this build ({exc}); use --perception truth") from exc
+    path = Path(args.detector_model)
+    if not path.is_file():
+        raise StartupError(f"detector model {path} does not exist")
+    try:
+        detector = Detector.load(path)
+    except (ModelFileError, ValueError) as exc:
+        raise StartupError(f"detector model {path}: {exc}") from exc
+    spec = camera_spec or {}
+    camera = PinholeCamera.from_fov(
+        detector.config.width_px,
+        detector.config.height_px,
+        float(spec.get("fovy_deg", 58.0)),
+        tuple(spec.get("mount_m", (0.34, 0.0, 0.03))),
+        float(spec.get("pitch_down_deg", 0.0)),
+    )
+    tracker = Tracker(TrackerConfig(dt_s=dt_s, obs_len=obs_len, max_frame_hz=max(60.0, args.fps)))
+    return DetectorPerception(detector, BoxProjector(camera), tracker), str(path)
+
+
+def _make_pipeline(args, perception, predictor, sink, goal_m):
+    from edge.gvo import Controller
+    from edge.gvo_config import GVOConfig
+    from edge.pipeline import Pipeline
+    from edge.scheduler import Scheduler, SchedulerConfig
+
+    scheduler = Scheduler(SchedulerConfig(fps=args.fps))
+    return Pipeline(perception, predictor, Controller(GVOConfig()), sink, scheduler, goal_m)
+
+
+def _summary(args, pipeline, cpus, model_path, detector_path, extra: dict) -> dict:
+    from edge.scheduler import FALLBACKS, SKIP_ORDER
+
+    timing = pipeline.scheduler.summary()
+    return {
+        "edge_run": {
+            "input": f"sim:{args.sim}"
+            if args.sim
+            else (f"replay:{args.replay}" if args.replay else f"camera:{args.camera}"),
+            "output": f"can:{args.can}" if args.can else (f"mavlink:{args.mavlink}" if args.mavlink else "dry-run"),
+            "perception": args.perception,
+            "predictor": args.predictor,
+            "model": model_path,
+            "detector_model": detector_path,
+            "fps": args.fps,
+            "cores": args.cores or None,
+            "cpus": cpus,
+            "blas_threads": {v: os.environ.get(v) for v in BLAS_VARS},
+        },
+        "timing": timing,
+        "overrun_policy": {"skip_order": list(SKIP_ORDER), "fallbacks": FALLBACKS},
+        "commands_planned": pipeline.commands_sent,
+        "crowd": {
+            "people_max": pipeline.people_max,
+            "entities_max": pipeline.entities_max,
+            "groups_max": pipeline.groups_max,
+        },
+        "predictions_mismatched": pipeline.planned.mismatches,
+        "peak_rss_mb": round(peak_rss_mb(), 1),
+        **extra,
+    }
+
+
+def _print_timing(summary: dict, out_dir: Path) -> None:
+    t = summary["timing"]
+    p99 = ", ".join(f"{name} {v['p99']:.2f}" for name, v in t["stages_ms"].items() if v["p99"] is not None)
+    e2e = t["e2e_ms"]
+    if e2e["p99"] is not None:
+        print(
+            f"end-to-end ms: p50 {e2e['p50']:.2f}, p99 {e2e['p99']:.2f}, max {e2e['max']:.2f} "
+            f"(deadline {t['deadline_ms']:.1f} ms)"
+        )
+    print(f"per-stage p99 ms: {p99}")
+    print(
+        f"deadline misses: {t['deadline_misses']} of {t['frames']} frames ({100 * t['miss_rate']:.2f}%), "
+        f"skips {t['skips']}, dropped frames {t['dropped_frames']}"
+    )
+    print(f"peak RSS {summary['peak_rss_mb']:.0f} MB")
+    if summary.get("plots_skipped"):
+        print(f"plots: {summary['plots_skipped']}")
+    print(f"run folder: {out_dir}")
+
+
+def _note_rss_after_plots(out_dir: Path, summary: dict) -> dict:
+    """peak_rss_mb is the runtime's (taken before plotting); matplotlib adds its own on top."""
+    from edge.run_folder import write_summary
+
+    if summary.get("plots"):
+        summary = {**summary, "peak_rss_mb_with_plots": round(peak_rss_mb(), 1)}
+        write_summary(out_dir, summary)
+    return summary
+
+
+def _run_name(args: argparse.Namespace) -> str:
+    if args.name:
+        return args.name
+    if args.sim:
+        return args.sim
+    return ("replay" if args.replay else f"camera{args.camera}") + time.strftime("-%Y%m%d-%H%M%S")
+
+
+# ---- --sim: lockstep in simulated time -----------------------------------------------------------------
+def _run_sim(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main: float) -> int:
+    from edge.run_folder import CAN_LOG, write_run_folder
+    from edge.status_line import StatusLine, format_status
+    from firmware_bridge.errors import ConfigError
+    from sim.edge_sim import EdgeSimConfig, run_edge_sim
+    from sim.scenario import load_scenario
+    from sim.topdown import draw_topdown
+    from training.bench_gvo import HELD_OUT_SPLIT
+
+    try:
+        scenario = load_scenario(args.sim)
+    except ConfigError as exc:
+        raise StartupError(str(exc)) from exc
+    model = args.model or MODELS_DIR / "standard" / f"sg-lstm_{HELD_OUT_SPLIT[scenario.scene]}.sgm"
+    predictor, model_path = load_predictor(args, Path(model))
+    perception, detector_path = make_perception(args, predictor.obs_len, predictor.dt_s, None)
+    out_dir = args.out / _run_name(args)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    status = StatusLine()
+    holder: dict = {}
+
+    def make(sink):
+        holder["p"] = _make_pipeline(args, perception, predictor, sink, (0.0, 0.0))
+        return holder["p"]
+
+    def on_frame(result) -> None:
+        if result.command is not None:
+            p = holder["p"]
+            status.update(
+                format_status(
+                    status.note_frame(),
+                    result.report,
+                    p.scheduler.log.misses(),
+                    len(result.entities),
+                    result.command.speed_mps,
+                    result.command.steer_rad,
+                )
+            )
+
+    try:
+        cfg = EdgeSimConfig(
+            fps=args.fps,
+            duration_s=args.duration,
+            render=args.perception == "detector",
+            bus_channel=args.can.partition(":")[2] if args.can else "",
+        )
+    except ConfigError as exc:
+        raise StartupError(str(exc)) from exc
+    loaded_s = time.perf_counter() - t_main
+    result = run_edge_sim(scenario, make, cfg, out_dir / CAN_LOG, stop.event, on_frame)
+    status.finish()
+    pipeline = holder["p"]
+    m = result.metrics
+    title = (
+        f"{scenario.name}: {'ok' if m.success else 'FAIL'} t={m.time_s:.1f} s at-fault {m.at_fault_collisions} "
+        f"other {m.other_collisions} splits {m.group_splits}"
+    )
+    draw_topdown(out_dir / "topdown.png", result.trace, scenario.start_m, scenario.goal_m, result.person_rgb, title)
+    stopped_by = stop.signal_name or ("goal" if m.reached else ("fall" if m.fell else "time"))
+    summary = _summary(
+        args,
+        pipeline,
+        cpus,
+        model_path,
+        detector_path,
+        {
+            "stopped_by": stopped_by,
+            "commands_sent": result.host.commands_sent,
+            "command_stream": {
+                "estops_sent": result.host.estops_sent,
+                "heartbeats_sent": result.host.heartbeats_sent,
+                "frames_received": result.host.frames_received,
+                "bad_frames": result.host.bad_frames,
+            },
+            "faults": {
+                "firmware_trips": result.firmware_trips,
+                "host_last_error": result.host.last_error,
+                "fell": m.fell,
+            },
+            "models_loaded_s": round(loaded_s, 3),
+            "episode": m.to_json(),
+            "can_log": CAN_LOG,
+            "scenario": scenario.to_json(),
+        },
+    )
+    summary = write_run_folder(
+        out_dir,
+        summary,
+        pipeline.scheduler.log,
+        pipeline.scheduler.config.frame_deadline_ms,
+        result.path_odom_m,
+        result.goal_odom_m,
+        plots=not args.no_plots,
+    )
+    summary = _note_rss_after_plots(out_dir, summary)
+    verdict = "success" if m.success else ("FALL" if m.fell else "no success")
+    print(
+        f"{scenario.name} ({scenario.scene}, {args.perception} perception, {args.predictor}): {verdict}; "
+        f"{m.time_s:.1f} s simulated (straight line {m.straight_s:.1f} s), reached goal: {m.reached}, "
+        f"stopped by {stopped_by}"
+    )
+    print(
+        f"collisions: at-fault {m.at_fault_collisions}, other {m.other_collisions}; "
+        f"group splits {m.group_splits}; min distance {m.min_distance_m:.2f} m; "
+        f"commands sent {result.host.commands_sent}, firmware trips {result.firmware_trips}"
+    )
+    for line in m.events:
+        print(f"  {line}")
+    _print_timing(summary, out_dir)
+    return 0
+
+
+# ---- --replay / --camera: real time ---------------------------------------------------------------------
+class _CameraSource:
+    """OpenCV capture: RGB only (depth-less cameras: the projection gets no range and reports nothing);
+    odometry from the firmware's State frames."""
+
+    def __init__(self, index: int, host) -> None:
+        import cv2
+
+        self._cv2 = cv2
+        self.cap = cv2.VideoCapture(index)
+        if not self.cap.isOpened():
+            raise StartupError(f"camera {index} cannot be opened")
+        self.host = host
+        self.t0 = time.monotonic()
+
+    def read(self):
+        from edge.pipeline import Frame
+
+        ok, bgr = self.cap.read()
+        if not ok:
+            return None
+        state = self.host.latest_state() if hasattr(self.host, "latest_state") else None
+        x, y, yaw, v = (0.0, 0.0, 0.0, 0.0) if state is None else (state.x_m, state.y_m, state.yaw_rad, state.vx_mps)
+        return Frame(time.monotonic() - self.t0, x, y, yaw, v, bgr[:, :, ::-1].copy(), None)
+
+    def close(self) -> None:
+        self.cap.release()
+
+
+def _open_sink(args: argparse.Namespace, out_dir: Path):
+    from edge.pipeline import DryRunSink
+    from edge.run_folder import CAN_LOG
+    from firmware_bridge.errors import BridgeError
+    from firmware_bridge.transport import open_host_transport
+
+    if args.dry_run:
+        return DryRunSink(), ""
+    try:
+        if args.can:
+            return open_host_transport(can=args.can, config={"log_path": str(out_dir / CAN_LOG)}), CAN_LOG
+        return open_host_transport(mavlink=args.mavlink), ""
+    except BridgeError as exc:
+        raise StartupError(str(exc)) from exc
+
+
+def _run_live(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main: float) -> int:
+    from edge.replay import ReplayError, ReplayReader
+    from edge.run_folder import write_run_folder
+    from edge.scheduler import FrameTicker
+    from edge.status_line import StatusLine, format_status
+    from firmware_bridge.messages import EStopReason
+
+    reader = None
+    if args.replay is not None:
+        try:
+            reader = ReplayReader(args.replay)
+        except ReplayError as exc:
+            raise StartupError(str(exc)) from exc
+        if args.perception == "truth" and not reader.has_people:
+            raise StartupError(f"{args.replay}: no people.csv, so no ground truth: use --perception detector")
+        if args.perception == "detector" and not reader.rows[0][6]:
+            raise StartupError(f"{args.replay}: frames have no RGB images for the detector")
+    predictor, model_path = load_predictor(args, Path(args.model or DEFAULT_MODEL))
+    perception, detector_path = make_perception(args, predictor.obs_len, predictor.dt_s, None)
+    out_dir = args.out / _run_name(args)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    sink, can_log = _open_sink(args, out_dir)
+    goal = reader.goal_m if reader is not None and reader.goal_m is not None else args.goal_m
+    pipeline = _make_pipeline(args, perception, predictor, sink, goal)
+    camera = _CameraSource(args.camera, sink) if args.camera is not None else None
+    status = StatusLine()
+    ticker = FrameTicker(round(1e9 / args.fps))
+    stats = getattr(sink, "stats", None)
+    sent_before = None
+    startup_s = None
+    first_command_s = None
+    path: list[tuple[float, float]] = []
+    last_k = -1
+    stale = 0
+    t0_ns = None
+    faults: list[str] = []
+    stopped_by = "end"
+    print(
+        f"edge-run: running ({args.perception} perception, {args.predictor}, {args.fps:g} fps); run folder {out_dir}",
+        flush=True,
+    )
+    try:
+        while True:
+            if stop.event.is_set():
+                stopped_by = stop.signal_name
+                break
+            tick = ticker.wait()
+            t0_ns = tick if t0_ns is None else t0_ns
+            t_rel_s = (tick - t0_ns) * 1e-9
+            if args.duration and t_rel_s >= args.duration:
+                stopped_by = "duration"
+                break
+            if reader is not None:
+                k = reader.index_at(t_rel_s)
+                if k >= len(reader) - 1 and last_k >= len(reader) - 1:
+                    break
+                if k <= last_k:
+                    continue  # no new frame yet
+                stale += max(k - last_k - 1, 0)  # frames that arrived while we were busy: never processed
+                last_k = k
+
+                def read(k=k):
+                    return reader.frame(k, load_images=args.perception == "detector")
+            else:
+                read = camera.read
+            try:
+                result = pipeline.run_frame(read)
+            except (ValueError, RuntimeError, OSError) as exc:
+                # The one place frame errors are caught: the frame is dropped (counted), the host keeps
+                # streaming the last setpoint, and a run that keeps failing stops and tells the firmware.
+                faults.append(f"t={t_rel_s:.2f} s: {type(exc).__name__}: {exc}")
+                if len(faults) >= MAX_FRAME_FAULTS:
+                    stopped_by = f"error: {MAX_FRAME_FAULTS} frames failed, the last with {exc}"
+                    break
+                continue
+            if result.frame is None:
+                break
+            path.append((result.frame.x_m, result.frame.y_m))
+            if first_command_s is None:
+                first_command_s = process_age_s()
+                sent_before = stats().commands_sent if stats else None
+            if startup_s is None and sent_before is not None and stats().commands_sent > sent_before:
+                startup_s = process_age_s()  # the stream thread put a planned command on the wire
+            if startup_s is None and stats is None:
+                startup_s = first_command_s
+            status.update(
+                format_status(
+                    status.note_frame(),
+                    result.report,
+                    pipeline.scheduler.log.misses(),
+                    len(result.entities),
+                    result.command.speed_mps,
+                    result.command.steer_rad,
+                )
+            )
+    finally:
+        status.finish()
+        pipeline.scheduler.dropped_frames = ticker.dropped + stale
+        if stats is not None:  # tell the firmware to stop: zero setpoint, then a latched EStop
+            sink.set_setpoint(0.0, 0.0)
+            time.sleep(STOP_PERIODS / sink.config.rate_hz)
+            sink.estop(EStopReason.OPERATOR)
+            time.sleep(2.0 / sink.config.rate_hz)
+            host_stats = stats()
+            sink.close()
+        if camera is not None:
+            camera.close()
+    extra = {
+        "stopped_by": stopped_by,
+        "commands_sent": host_stats.commands_sent if stats is not None else getattr(sink, "count", 0),
+        "command_stream": (
+            {
+                "estops_sent": host_stats.estops_sent,
+                "heartbeats_sent": host_stats.heartbeats_sent,
+                "overruns": host_stats.overruns,
+                "frames_received": host_stats.frames_received,
+                "bad_frames": host_stats.bad_frames,
+            }
+            if stats is not None
+            else {}
+        ),
+        "faults": {
+            "frames_dropped_for_errors": len(faults),
+            "messages": faults[:20],
+            "host_last_error": host_stats.last_error if stats is not None else "",
+        },
+        "startup_s": None if startup_s is None else round(startup_s, 3),
+        "first_command_planned_s": None if first_command_s is None else round(first_command_s, 3),
+        "can_log": can_log,
+    }
+    summary = _summary(args, pipeline, cpus, model_path, detector_path, extra)
+    summary = write_run_folder(
+        out_dir,
+        summary,
+        pipeline.scheduler.log,
+        pipeline.scheduler.config.frame_deadline_ms,
+        path,
+        tuple(goal),
+        plots=not args.no_plots,
+    )
+    summary = _note_rss_after_plots(out_dir, summary)
+    code = 1 if stopped_by.startswith("error") else 0
+    print(
+        f"stopped by {stopped_by}; {pipeline.scheduler.frames} frames, commands sent {extra['commands_sent']}, "
+        f"start-up {extra['startup_s']} s (process start to first planned command on the wire)"
+    )
+    _print_timing(summary, out_dir)
+    return code

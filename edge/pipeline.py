@@ -1,0 +1,463 @@
+"""The per-frame pipeline: capture -> detector -> projection -> tracker -> grouping -> SG-LSTM -> GVO -> command.
+
+    pipeline = Pipeline(perception, predictor, controller, sink, scheduler, goal_m)
+    result = pipeline.run_frame(source.read)        # one frame, every stage timed
+
+Stages and what each hands on (everything in the odometry frame, metres):
+
+    capture     source.read() -> Frame (RGB-D, robot odometry, time; ground truth in the sim)
+    detector    perception.detect(frame) -> detections (boxes; `TruthPerception`: the sim's people)
+    projection  perception.project(frame, detections) -> Observations (n, 2) positions + ids/labels
+    tracker     perception.track(t_s, observations | None) -> Tracks (per-person histories 0.4 s apart)
+    grouping    Tracks -> partition: entity index per track (labelled members linked within 2.5 m now)
+    predictor   entities (people and groups) -> SG-LSTM mean + sigma per entity (cached for GVO)
+    gvo         Controller.step -> (u_s, u_phi)
+    command     sink.set_setpoint(u_s, u_phi): the host streams it on its own period
+
+Perception is pluggable (`Perception`): `TruthPerception` feeds ground-truth positions
+(the sim's, or a replay's) through the same tracker/grouping/predictor/GVO stages;
+the camera detector, projection and tracker modules plug in as `DetectorPerception`.
+
+Overrun fallbacks (`edge.scheduler.FALLBACKS`), when the scheduler says a stage does not run:
+detector -> no new detections (projection does not run either; the tracker extrapolates);
+predictor -> constant-velocity predictions; grouping -> the previous frame's partition by
+track id. A fallback's cost is part of the frame's end-to-end time, not of the stage.
+NumPy only.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from edge.entities import PERSON_RADIUS_M, Entity, group_entity
+from edge.group_linking import link_groups
+from edge.gvo import Command, Controller
+from edge.gvo_kinematics import RobotState
+from edge.gvo_predict import ConstantVelocityPredictor, Predictor
+from edge.scheduler import FrameReport, Scheduler
+
+GROUP_ENTITY_BASE = 1_000_000  # a group entity's id: base + its smallest member id (as the sim's tracker)
+
+
+class PipelineError(RuntimeError):
+    """A stage produced something the next stage cannot use; the message names the stage."""
+
+
+@dataclass(frozen=True, eq=False)
+class Frame:
+    """One captured frame; the robot's odometry at capture time."""
+
+    t_s: float  # odometry clock
+    x_m: float
+    y_m: float
+    yaw_rad: float
+    speed_mps: float
+    rgb: np.ndarray | None = None  # (H, W, 3) uint8
+    depth_m: np.ndarray | None = None  # (H, W) float32 metres, 0 = no return
+    truth_xy_m: np.ndarray | None = None  # (n, 2) people, odometry frame (sim / annotated replay)
+    truth_ids: np.ndarray | None = None  # (n,) int64
+    truth_labels: np.ndarray | None = None  # (n,) int64 group label, -1 = alone
+
+
+@dataclass(frozen=True, eq=False)
+class Observations:
+    """People seen in one frame, odometry frame."""
+
+    xy_m: np.ndarray  # (n, 2)
+    ids: np.ndarray | None = None  # (n,) int64 track ids when the source knows them (ground truth)
+    labels: np.ndarray | None = None  # (n,) int64 group labels, -1 = alone, when known
+    person_group: np.ndarray | None = None  # detector path: (n_person,) group detection owning each person row
+
+
+@dataclass(frozen=True, eq=False)
+class Tracks:
+    """Confirmed tracks at time t_s: per-person histories, rows dt_s apart, the last at t_s."""
+
+    t_s: float
+    dt_s: float
+    ids: np.ndarray  # (n,) int64
+    xy_m: np.ndarray  # (n, 2) now
+    histories_m: list[np.ndarray]  # n arrays (rows_i >= 1, 2), oldest first
+    labels: np.ndarray | None = None  # (n,) int64 group labels, -1 = alone; None: nothing known
+    entities: list[Entity] | None = None  # a tracker that forms groups itself hands its entities on
+
+    @staticmethod
+    def empty(t_s: float, dt_s: float) -> Tracks:
+        return Tracks(t_s, dt_s, np.zeros(0, np.int64), np.zeros((0, 2)), [], np.zeros(0, np.int64))
+
+
+class Perception(Protocol):
+    name: str
+
+    def detect(self, frame: Frame) -> Any: ...
+
+    def project(self, frame: Frame, detections: Any) -> Observations: ...
+
+    def track(self, frame: Frame, observations: Observations | None) -> Tracks: ...
+
+
+class CommandSink(Protocol):
+    def set_setpoint(self, speed_mps: float, steer_rad: float) -> None: ...
+
+
+class DryRunSink:
+    """`--dry-run`: commands go nowhere but are counted."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.last: tuple[float, float] | None = None
+
+    def set_setpoint(self, speed_mps: float, steer_rad: float) -> None:
+        self.count += 1
+        self.last = (float(speed_mps), float(steer_rad))
+
+
+class FrameHistory:
+    """Per-id positions over the last frames, resampled dt_s apart (vectorised over ids).
+
+    A ring of the last `n_frames` frame times and a (capacity, n_frames, 2) position
+    buffer (NaN where an id was not seen); a history is the rows at t, t - dt, ...
+    (linear between frames), only as far back as the id was seen without a gap.
+    """
+
+    def __init__(self, obs_len: int, dt_s: float, fps: float, capacity: int = 512) -> None:
+        if obs_len < 2 or not (dt_s > 0 and fps > 0) or capacity < 1:
+            raise ValueError(f"FrameHistory: need obs_len >= 2, dt_s > 0, fps > 0, got {obs_len}, {dt_s}, {fps}")
+        self.obs_len, self.dt_s = int(obs_len), float(dt_s)
+        self.n_frames = int(math.ceil((obs_len - 1) * dt_s * fps)) + 3
+        self.capacity = int(capacity)
+        self._t = np.full(self.n_frames, -np.inf)  # (n_frames,) ring of frame times
+        self._xy = np.full((self.capacity, self.n_frames, 2), np.nan)  # (capacity, n_frames, 2)
+        self._head = -1
+        self._slot_of: dict[int, int] = {}
+        self._id_of = np.full(self.capacity, -1, dtype=np.int64)
+        self._last_seen = np.full(self.capacity, -np.inf)
+        self._lags = np.arange(self.obs_len - 1, -1, -1, dtype=np.float64) * self.dt_s  # (obs_len,) oldest first
+
+    def _slot(self, track_id: int, t_s: float) -> int:
+        slot = self._slot_of.get(track_id)
+        if slot is not None:
+            return slot
+        free = np.flatnonzero(self._id_of < 0)
+        if free.size:
+            slot = int(free[0])
+        else:  # reuse the longest-unseen slot
+            slot = int(np.argmin(self._last_seen))
+            del self._slot_of[int(self._id_of[slot])]
+        self._id_of[slot] = track_id
+        self._slot_of[track_id] = slot
+        self._xy[slot] = np.nan
+        return slot
+
+    def update(self, t_s: float, ids: np.ndarray, xy_m: np.ndarray) -> list[np.ndarray]:
+        """Add one frame; returns each given id's history (rows_i, 2), oldest first."""
+        if self._head >= 0 and t_s <= self._t[self._head]:
+            raise PipelineError(f"tracker: frame time {t_s} s does not move forward (last {self._t[self._head]} s)")
+        self._head = (self._head + 1) % self.n_frames
+        self._t[self._head] = t_s
+        self._xy[:, self._head] = np.nan
+        slots = np.array([self._slot(int(i), t_s) for i in ids.tolist()], dtype=np.int64)  # (n,)
+        if slots.size == 0:
+            return []
+        self._xy[slots, self._head] = xy_m
+        self._last_seen[slots] = t_s
+        order = (self._head + 1 + np.arange(self.n_frames)) % self.n_frames  # oldest frame first
+        times = self._t[order]  # (n_frames,) ascending, -inf where unfilled
+        query = t_s - self._lags  # (obs_len,)
+        hi = np.clip(np.searchsorted(times, query, side="left"), 1, self.n_frames - 1)  # (obs_len,)
+        lo = hi - 1
+        with np.errstate(invalid="ignore"):  # -inf (unfilled ring slots) minus -inf
+            span = times[hi] - times[lo]
+            valid = np.isfinite(span) & (span > 0)
+            w = np.where(valid, (query - times[lo]) / np.where(valid, span, 1.0), 1.0)
+        w = np.clip(w, 0.0, 1.0)
+        too_old = query < times[np.isfinite(times)][0] - 1e-9  # before the oldest frame kept
+        buf = self._xy[slots][:, order]  # (n, n_frames, 2)
+        a, b = buf[:, lo], buf[:, hi]  # (n, obs_len, 2) the frames either side of each row
+        mixed = a + w[None, :, None] * (b - a)
+        rows = np.where((w >= 1.0 - 1e-6)[None, :, None], b, np.where((w <= 1e-6)[None, :, None], a, mixed))
+        rows[:, too_old] = np.nan
+        rows[:, -1] = xy_m  # exactly now
+        ok = ~np.isnan(rows[..., 0])  # (n, obs_len)
+        run = np.cumprod(ok[:, ::-1], axis=1).sum(axis=1)  # (n,) contiguous rows up to now
+        return [rows[j, self.obs_len - r :] for j, r in enumerate(run.tolist())]
+
+
+class TruthPerception:
+    """Ground-truth people (the sim's, or an annotated replay's) as the detector stage's output.
+
+    detect: the frame's truth positions; project: nothing to do (already metric, odometry
+    frame); track: per-id histories 0.4 s apart. Coasting (detector skipped) moves every
+    track on at its last velocity.
+    """
+
+    name = "truth"
+
+    def __init__(self, obs_len: int, dt_s: float, fps: float) -> None:
+        self.history = FrameHistory(obs_len, dt_s, fps)
+        self.dt_s = float(dt_s)
+        self._last: tuple[float, Observations] | None = None
+        self._vel = np.zeros((0, 2))
+
+    def detect(self, frame: Frame) -> Observations:
+        if frame.truth_xy_m is None or frame.truth_ids is None:
+            raise PipelineError("detector (truth): this frame carries no ground-truth people")
+        xy = np.asarray(frame.truth_xy_m, dtype=np.float64).reshape(-1, 2)
+        keep = np.all(np.isfinite(xy), axis=1)
+        ids = np.asarray(frame.truth_ids, dtype=np.int64)[keep]
+        labels = None if frame.truth_labels is None else np.asarray(frame.truth_labels, dtype=np.int64)[keep]
+        return Observations(xy[keep], ids, labels)
+
+    def project(self, frame: Frame, detections: Observations) -> Observations:
+        return detections
+
+    def track(self, frame: Frame, observations: Observations | None) -> Tracks:
+        t_s = frame.t_s
+        if observations is None:  # coast on the last velocities
+            if self._last is None:
+                return Tracks.empty(t_s, self.dt_s)
+            t0, prev = self._last
+            observations = Observations(prev.xy_m + self._vel * (t_s - t0), prev.ids, prev.labels)
+        elif self._last is not None and observations.ids is not None:
+            t0, prev = self._last
+            index = {int(i): k for k, i in enumerate(prev.ids.tolist())}
+            vel = np.zeros_like(observations.xy_m)
+            for k, i in enumerate(observations.ids.tolist()):
+                j = index.get(int(i))
+                if j is not None and t_s > t0:
+                    vel[k] = (observations.xy_m[k] - prev.xy_m[j]) / (t_s - t0)
+            self._vel = vel
+        else:
+            self._vel = np.zeros_like(observations.xy_m)
+        if observations.ids is None:
+            raise PipelineError("tracker (truth): observations need ids")
+        hist = self.history.update(t_s, observations.ids, observations.xy_m)
+        self._last = (t_s, observations)
+        return Tracks(t_s, self.dt_s, observations.ids, observations.xy_m, hist, observations.labels)
+
+
+def partition_tracks(tracks: Tracks, link_m: float) -> np.ndarray:
+    """(n,) entity index per track: members of one label linked within link_m now."""
+    n = tracks.ids.shape[0]
+    if n == 0 or tracks.entities is not None:  # nothing to link, or the tracker formed the groups
+        return np.arange(n, dtype=np.int64)
+    labels = tracks.labels if tracks.labels is not None else np.full(n, -1, np.int64)
+    return link_groups(tracks.xy_m, labels, link_m)
+
+
+def reuse_partition(tracks: Tracks, prev_ids: np.ndarray, prev_part: np.ndarray) -> np.ndarray:
+    """The previous frame's partition for the tracks still present; new tracks are alone."""
+    key: dict[int, int] = {int(i): int(p) for i, p in zip(prev_ids.tolist(), prev_part.tolist(), strict=True)}
+    base = int(prev_part.max()) + 1 if prev_part.size else 0
+    raw = np.array([key.get(int(i), base + k) for k, i in enumerate(tracks.ids.tolist())], dtype=np.int64)
+    _, part = np.unique(raw, return_inverse=True)
+    return part.astype(np.int64)
+
+
+def form_entities(tracks: Tracks, part: np.ndarray) -> list[Entity]:
+    """People and groups (a linked part of two or more is ONE group entity) from tracks and a partition."""
+    out: list[Entity] = []
+    if part.size == 0:
+        return out
+    for p in range(int(part.max()) + 1):
+        members = np.flatnonzero(part == p)
+        if members.size == 0:
+            continue
+        if members.size == 1:
+            j = int(members[0])
+            out.append(
+                Entity(int(tracks.ids[j]), "person", 1, tracks.histories_m[j], PERSON_RADIUS_M, tracks.t_s, tracks.dt_s)
+            )
+            continue
+        rows = min(tracks.histories_m[j].shape[0] for j in members.tolist())
+        stacked = np.stack([tracks.histories_m[j][-rows:] for j in members.tolist()])  # (n_members, rows, 2)
+        gid = GROUP_ENTITY_BASE + int(tracks.ids[members].min())
+        out.append(group_entity(gid, stacked, tracks.t_s, tracks.dt_s, PERSON_RADIUS_M))
+    return out
+
+
+def predictor_input(entities: Sequence[Entity], obs_len: int) -> np.ndarray:
+    """(n_known, obs_len, 2): the observed window of every entity with a velocity, as GVO builds it
+    (a short history extended backward at its first velocity)."""
+    known = [e for e in entities if e.history_m.shape[0] > 1]
+    obs = np.empty((len(known), obs_len, 2))
+    for row, ent in enumerate(known):
+        h = ent.history_m
+        n = h.shape[0]
+        if n >= obs_len:
+            obs[row] = h[n - obs_len :]
+        else:
+            back = np.arange(obs_len - n, 0, -1, dtype=np.float64)[:, None]  # (obs_len - n, 1)
+            obs[row, : obs_len - n] = h[0] - back * (h[1] - h[0])
+            obs[row, obs_len - n :] = h
+    return obs
+
+
+class PlannedPredictions:
+    """The GVO controller's predictor: hands back the predictor stage's output for the same input.
+
+    Anything else (which would mean the two stages disagree on the input) is predicted with
+    constant velocity and counted in `mismatches`.
+    """
+
+    def __init__(self, obs_len: int, pred_len: int, dt_s: float, name: str) -> None:
+        self.obs_len, self.pred_len, self.dt_s, self.name = obs_len, pred_len, dt_s, name
+        self._fallback = ConstantVelocityPredictor(obs_len=obs_len, pred_len=pred_len, dt_s=dt_s)
+        self._obs: np.ndarray | None = None
+        self._mean = self._sigma = np.zeros((0, pred_len, 2))
+        self.mismatches = 0
+
+    def set(self, obs_m: np.ndarray, mean_m: np.ndarray, sigma_m: np.ndarray) -> None:
+        self._obs, self._mean, self._sigma = obs_m, mean_m, sigma_m
+
+    def predict(self, obs_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self._obs is not None and obs_m.shape == self._obs.shape and np.array_equal(obs_m, self._obs):
+            return self._mean, self._sigma
+        self.mismatches += 1
+        return self._fallback.predict(obs_m)
+
+
+@dataclass
+class FrameResult:
+    report: FrameReport
+    frame: Frame | None
+    command: Command | None
+    entities: list[Entity] = field(default_factory=list)
+    mode: str = ""  # the controller's decision mode
+
+
+class Pipeline:
+    def __init__(
+        self,
+        perception: Perception,
+        predictor: Predictor,
+        controller: Controller,
+        sink: CommandSink,
+        scheduler: Scheduler,
+        goal_m: Sequence[float],
+        link_m: float = 2.5,
+    ) -> None:
+        self.perception = perception
+        self.predictor = predictor
+        self.controller = controller
+        self.sink = sink
+        self.scheduler = scheduler
+        self.goal_m = np.asarray(goal_m, dtype=np.float64).reshape(2)
+        self.link_m = float(link_m)
+        self.planned = PlannedPredictions(predictor.obs_len, predictor.pred_len, predictor.dt_s, predictor.name)
+        self.cv = ConstantVelocityPredictor(obs_len=predictor.obs_len, pred_len=predictor.pred_len, dt_s=predictor.dt_s)
+        controller.predictor = self.planned
+        self.steer_rad = 0.0
+        self.commands_sent = 0
+        self.entities_max = self.groups_max = self.people_max = 0  # most seen in one frame
+        self._prev_ids = np.zeros(0, np.int64)
+        self._prev_part = np.zeros(0, np.int64)
+
+    def run_frame(self, read: Callable[[], Frame | None], capture_ns: int | None = None) -> FrameResult:
+        """One frame through every stage; `read` returns None at the end of the input (no command then).
+
+        A stage that raises aborts the frame (counted by the scheduler, no command) and the error
+        propagates to the caller's one handler; the host keeps streaming the previous setpoint.
+        """
+        self.scheduler.begin_frame(capture_ns)
+        try:
+            return self._run_frame(read)
+        except BaseException:
+            self.scheduler.abort_frame()
+            raise
+
+    def _run_frame(self, read: Callable[[], Frame | None]) -> FrameResult:
+        s = self.scheduler
+        frame = s.run("capture", read)
+        if frame is None:
+            return FrameResult(s.end_frame(), None, None)
+        p = self.perception
+        if s.should_run("detector"):
+            detections = s.run("detector", p.detect, frame)
+            observations = s.run("projection", p.project, frame, detections)
+        else:
+            observations = None  # keep the previous detections: the tracker extrapolates
+        tracks = s.run("tracker", p.track, frame, observations)
+        if s.should_run("grouping"):
+            part = s.run("grouping", partition_tracks, tracks, self.link_m)
+        else:
+            part = reuse_partition(tracks, self._prev_ids, self._prev_part)
+        self._prev_ids, self._prev_part = tracks.ids, part
+        if s.should_run("predictor"):
+            entities = s.run("predictor", self._predict, tracks, part, self.predictor)
+        else:
+            entities = self._predict(tracks, part, self.cv)
+        state = RobotState(frame.x_m, frame.y_m, frame.yaw_rad, max(frame.speed_mps, 0.0), self.steer_rad, frame.t_s)
+        command = s.run("gvo", self.controller.step, state, entities, self.goal_m)
+        s.run("command", self.sink.set_setpoint, command.speed_mps, command.steer_rad)
+        self.steer_rad = command.steer_rad
+        self.commands_sent += 1
+        self.entities_max = max(self.entities_max, len(entities))
+        self.groups_max = max(self.groups_max, sum(e.kind == "group" for e in entities))
+        self.people_max = max(self.people_max, sum(e.member_count for e in entities))
+        debug = self.controller.debug
+        return FrameResult(s.end_frame(), frame, command, entities, debug.mode if debug is not None else "")
+
+    def _predict(self, tracks: Tracks, part: np.ndarray, model: Predictor) -> list[Entity]:
+        entities = tracks.entities if tracks.entities is not None else form_entities(tracks, part)
+        obs = predictor_input(entities, model.obs_len)  # (n_known, obs_len, 2)
+        if obs.shape[0]:
+            mean_m, sigma_m = model.predict(obs)
+        else:
+            mean_m = sigma_m = np.zeros((0, model.pred_len, 2))
+        self.planned.set(obs, mean_m, sigma_m)
+        return entities
+
+
+class DetectorPerception:
+    """The camera path: `edge.detector.Detector` -> `edge.projection.BoxProjector` -> `edge.tracker.Tracker`.
+
+    detect: boxes of people and groups from RGB (+ depth for an RGB-D model); project: boxes +
+    depth -> positions in the base frame (a frame without depth projects nothing and is counted
+    in `frames_without_depth`: with no depth there is no range); track: base frame -> odometry
+    frame with the frame's pose, tracks and group entities (coasting when the detector is skipped).
+    """
+
+    name = "detector"
+
+    def __init__(self, detector: Any, projector: Any, tracker: Any) -> None:
+        self.detector, self.projector, self.tracker = detector, projector, tracker
+        self.dt_s = float(tracker.config.dt_s)
+        self.frames_without_depth = 0
+
+    def detect(self, frame: Frame) -> Any:
+        if frame.rgb is None:
+            raise PipelineError("detector: this frame has no RGB image")
+        uses_depth = getattr(self.detector.config, "in_channels", 3) == 4
+        return self.detector.detect(frame.rgb, frame.depth_m if uses_depth else None)
+
+    def project(self, frame: Frame, detections: Any) -> Observations:
+        from edge.projection import box_owner
+
+        if frame.depth_m is None:
+            self.frames_without_depth += 1
+            return Observations(np.zeros((0, 2)), labels=np.zeros(0, np.int64))
+        proj = self.projector.project_detections(detections, frame.depth_m)
+        cls = proj.classes.astype(np.int64)  # (k,) class per projected row: 0 person, 1 group
+        boxes = np.asarray(detections.boxes_px)[proj.box_index]  # (k, 4) the boxes that got a position
+        owner = box_owner(boxes[cls == 0], boxes[cls == 1])  # (n_person,) index among the group rows
+        return Observations(proj.positions_m, labels=cls, person_group=owner)
+
+    def track(self, frame: Frame, observations: Observations | None) -> Tracks:
+        pose = (frame.x_m, frame.y_m, frame.yaw_rad)
+        owner = None
+        if observations is None:
+            people = groups = np.zeros((0, 2))
+        else:
+            cls = observations.labels if observations.labels is not None else np.zeros(len(observations.xy_m))
+            people, groups = observations.xy_m[cls == 0], observations.xy_m[cls == 1]
+            owner = observations.person_group
+        entities = self.tracker.update(frame.t_s, pose, people, groups, owner)
+        ids = np.array([e.entity_id for e in entities], dtype=np.int64)
+        xy = np.array([e.position_m for e in entities], dtype=np.float64).reshape(-1, 2)
+        return Tracks(frame.t_s, self.dt_s, ids, xy, [e.history_m for e in entities], None, entities)

@@ -1,0 +1,334 @@
+"""Recorded RGB-D sequences: `sgnav sim --record DIR` writes one, `edge-run --replay DIR` reads it.
+
+    DIR/index.json    {"format": "sgnav-rgbd", "version": 1, "width_px", "height_px",
+                       "depth": "png16" | "npy" | "none", "depth_unit_m" (png16: metres per count),
+                       "fps", "goal_m": [x, y] | null, "source": "..."}
+    DIR/frames.csv    index,t_s,x_m,y_m,yaw_rad,speed_mps,rgb,depth
+                      one row per frame, t_s strictly increasing (odometry clock), the robot's
+                      odometry at capture; rgb / depth: file names relative to DIR ("" = none)
+    DIR/people.csv    frame,id,label,x_m,y_m   (optional) ground-truth people per frame in the
+                      odometry frame, label -1 = alone; `--perception truth` needs it
+    DIR/rgb/NNNNNN.png     8-bit RGB (stored BGR by OpenCV as PNG always is)
+    DIR/depth/NNNNNN.png   16-bit depth, count * depth_unit_m metres, 0 = no return; or .npy float32 metres
+
+`ReplayReader(DIR)` validates the index, every row of the CSVs and that every named file
+exists before the first frame is read, and raises one `ReplayError` naming the file and
+the problem (a bad PNG is found when its frame is read). NumPy + OpenCV only.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from edge.pipeline import Frame
+
+FORMAT = "sgnav-rgbd"
+VERSION = 1
+DEPTH_KINDS = ("png16", "npy", "none")
+FRAME_COLUMNS = ("index", "t_s", "x_m", "y_m", "yaw_rad", "speed_mps", "rgb", "depth")
+PEOPLE_COLUMNS = ("frame", "id", "label", "x_m", "y_m")
+INDEX_KEYS = {"format", "version", "width_px", "height_px", "depth", "depth_unit_m", "fps", "goal_m", "source"}
+DEFAULT_DEPTH_UNIT_M = 0.001  # png16: millimetres, up to 65.535 m
+
+
+class ReplayError(ValueError):
+    """A recorded sequence is unusable; the message names the file and what is wrong with it."""
+
+
+def _cv2():
+    import cv2  # the camera-input dependency of edge (DESIGN.md section 2)
+
+    return cv2
+
+
+class ReplayReader:
+    def __init__(self, root: str | Path) -> None:
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise ReplayError(f"{self.root}: not a directory (a recorded sequence is a folder with index.json)")
+        self.meta = self._read_index(self.root / "index.json")
+        self.width_px = self.meta["width_px"]
+        self.height_px = self.meta["height_px"]
+        self.depth_kind = self.meta["depth"]
+        self.depth_unit_m = float(self.meta.get("depth_unit_m", DEFAULT_DEPTH_UNIT_M))
+        self.goal_m = tuple(self.meta["goal_m"]) if self.meta.get("goal_m") is not None else None
+        self.rows = self._read_frames(self.root / "frames.csv")
+        self.times_s = np.array([r[1] for r in self.rows], dtype=np.float64)  # (n_frames,)
+        self.people = self._read_people(self.root / "people.csv")
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    @property
+    def has_people(self) -> bool:
+        return self.people is not None
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.times_s[-1] - self.times_s[0])
+
+    # ---- validation ---------------------------------------------------------------------------------
+    def _read_index(self, path: Path) -> dict:
+        if not path.is_file():
+            raise ReplayError(f"{path}: missing (every recorded sequence has an index.json)")
+        try:
+            meta = json.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ReplayError(f"{path}: not readable JSON ({exc})") from exc
+        if not isinstance(meta, dict):
+            raise ReplayError(f"{path}: must hold a JSON object")
+        unknown = sorted(set(meta) - INDEX_KEYS)
+        if unknown:
+            raise ReplayError(f"{path}: unknown key(s) {', '.join(unknown)}")
+        if meta.get("format") != FORMAT:
+            raise ReplayError(f"{path}: format must be {FORMAT!r}, got {meta.get('format')!r}")
+        if meta.get("version") != VERSION:
+            raise ReplayError(f"{path}: version {meta.get('version')!r} is not supported (this reader: {VERSION})")
+        for key in ("width_px", "height_px"):
+            v = meta.get(key)
+            if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 8192:
+                raise ReplayError(f"{path}: {key} must be an int in [1, 8192], got {v!r}")
+        if meta.get("depth") not in DEPTH_KINDS:
+            raise ReplayError(f"{path}: depth must be one of {', '.join(DEPTH_KINDS)}, got {meta.get('depth')!r}")
+        unit = meta.get("depth_unit_m", DEFAULT_DEPTH_UNIT_M)
+        if isinstance(unit, bool) or not isinstance(unit, int | float) or not (math.isfinite(unit) and unit > 0):
+            raise ReplayError(f"{path}: depth_unit_m must be a number > 0, got {unit!r}")
+        fps = meta.get("fps")
+        if isinstance(fps, bool) or not isinstance(fps, int | float) or not (math.isfinite(fps) and fps > 0):
+            raise ReplayError(f"{path}: fps must be a number > 0, got {fps!r}")
+        goal = meta.get("goal_m")
+        if goal is not None and (
+            not isinstance(goal, list)
+            or len(goal) != 2
+            or not all(isinstance(g, int | float) and not isinstance(g, bool) and math.isfinite(g) for g in goal)
+        ):
+            raise ReplayError(f"{path}: goal_m must be [x, y] (finite numbers) or null, got {goal!r}")
+        return meta
+
+    def _read_frames(self, path: Path) -> list[tuple]:
+        if not path.is_file():
+            raise ReplayError(f"{path}: missing (one row per frame: {','.join(FRAME_COLUMNS)})")
+        rows: list[tuple] = []
+        try:
+            with path.open(newline="") as f:
+                reader = csv.reader(f)
+                header = next(reader, None)
+                if header is None or tuple(header) != FRAME_COLUMNS:
+                    raise ReplayError(f"{path}: header must be {','.join(FRAME_COLUMNS)}, got {header}")
+                for line_no, rec in enumerate(reader, start=2):
+                    rows.append(self._frame_row(path, line_no, rec, len(rows), rows[-1][1] if rows else None))
+        except (OSError, UnicodeDecodeError, csv.Error) as exc:
+            raise ReplayError(f"{path}: not readable ({exc})") from exc
+        if not rows:
+            raise ReplayError(f"{path}: no frames")
+        return rows
+
+    def _frame_row(self, path: Path, line_no: int, rec: list[str], expect: int, prev_t: float | None) -> tuple:
+        where = f"{path} line {line_no}"
+        if len(rec) != len(FRAME_COLUMNS):
+            raise ReplayError(f"{where}: {len(rec)} fields, expected {len(FRAME_COLUMNS)}")
+        try:
+            index = int(rec[0])
+            t_s, x, y, yaw, v = (float(s) for s in rec[1:6])
+        except ValueError as exc:
+            raise ReplayError(f"{where}: {exc}") from exc
+        if index != expect:
+            raise ReplayError(f"{where}: frame index {index}, expected {expect} (rows in order, from 0)")
+        if not all(math.isfinite(a) for a in (t_s, x, y, yaw, v)):
+            raise ReplayError(f"{where}: t_s and odometry must be finite")
+        if prev_t is not None and t_s <= prev_t:
+            raise ReplayError(f"{where}: t_s {t_s} does not increase (previous {prev_t})")
+        rgb, depth = rec[6], rec[7]
+        for name, kind in ((rgb, "rgb"), (depth, "depth")):
+            if name and not (self.root / name).is_file():
+                raise ReplayError(f"{where}: {kind} file {self.root / name} is missing")
+        if self.depth_kind == "none" and depth:
+            raise ReplayError(f"{where}: the index says depth none, but this row names {depth}")
+        return (index, t_s, x, y, yaw, v, rgb, depth)
+
+    def _read_people(self, path: Path) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]] | None:
+        if not path.exists():
+            return None
+        per_frame: list[list[tuple[int, int, float, float]]] = [[] for _ in self.rows]
+        try:
+            with path.open(newline="") as f:
+                reader = csv.reader(f)
+                header = next(reader, None)
+                if header is None or tuple(header) != PEOPLE_COLUMNS:
+                    raise ReplayError(f"{path}: header must be {','.join(PEOPLE_COLUMNS)}, got {header}")
+                for line_no, rec in enumerate(reader, start=2):
+                    where = f"{path} line {line_no}"
+                    if len(rec) != len(PEOPLE_COLUMNS):
+                        raise ReplayError(f"{where}: {len(rec)} fields, expected {len(PEOPLE_COLUMNS)}")
+                    try:
+                        k, pid, label = int(rec[0]), int(rec[1]), int(rec[2])
+                        x, y = float(rec[3]), float(rec[4])
+                    except ValueError as exc:
+                        raise ReplayError(f"{where}: {exc}") from exc
+                    if not 0 <= k < len(self.rows):
+                        raise ReplayError(f"{where}: frame {k} is not in frames.csv (0..{len(self.rows) - 1})")
+                    if not (math.isfinite(x) and math.isfinite(y)) or label < -1:
+                        raise ReplayError(f"{where}: positions must be finite and label >= -1")
+                    per_frame[k].append((pid, label, x, y))
+        except (OSError, UnicodeDecodeError, csv.Error) as exc:
+            raise ReplayError(f"{path}: not readable ({exc})") from exc
+        out = []
+        for k, people in enumerate(per_frame):
+            ids = np.array([p[0] for p in people], dtype=np.int64)
+            if np.unique(ids).size != ids.size:
+                raise ReplayError(f"{path}: frame {k} lists a person id twice")
+            labels = np.array([p[1] for p in people], dtype=np.int64)
+            xy = np.array([(p[2], p[3]) for p in people], dtype=np.float64).reshape(-1, 2)
+            out.append((ids, labels, xy))
+        return out
+
+    # ---- frames -------------------------------------------------------------------------------------
+    def index_at(self, t_rel_s: float) -> int:
+        """The newest frame captured at or before t_rel_s after the first one (-1: none yet)."""
+        return int(np.searchsorted(self.times_s - self.times_s[0], t_rel_s + 1e-9, side="right")) - 1
+
+    def frame(self, k: int, load_images: bool = True) -> Frame:
+        if not 0 <= k < len(self.rows):
+            raise ReplayError(f"{self.root}: frame {k} is out of range (0..{len(self.rows) - 1})")
+        _, t_s, x, y, yaw, v, rgb_name, depth_name = self.rows[k]
+        rgb = depth = None
+        if load_images and rgb_name:
+            rgb = self._read_rgb(self.root / rgb_name)
+        if load_images and depth_name:
+            depth = self._read_depth(self.root / depth_name)
+        ids = labels = xy = None
+        if self.people is not None:
+            ids, labels, xy = self.people[k]
+        return Frame(t_s, x, y, yaw, v, rgb, depth, xy, ids, labels)
+
+    def _read_rgb(self, path: Path) -> np.ndarray:
+        cv2 = _cv2()
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if img is None:
+            raise ReplayError(f"{path}: not a readable image")
+        if img.shape != (self.height_px, self.width_px, 3):
+            raise ReplayError(f"{path}: image is {img.shape}, the index says ({self.height_px}, {self.width_px}, 3)")
+        return np.ascontiguousarray(img[:, :, ::-1])  # (H, W, 3) RGB
+
+    def _read_depth(self, path: Path) -> np.ndarray:
+        shape = (self.height_px, self.width_px)
+        if self.depth_kind == "npy":
+            try:
+                depth = np.load(path, allow_pickle=False)
+            except (OSError, ValueError) as exc:
+                raise ReplayError(f"{path}: not a readable .npy ({exc})") from exc
+            if depth.shape != shape or depth.dtype != np.float32:
+                raise ReplayError(f"{path}: depth must be float32 {shape}, got {depth.dtype} {depth.shape}")
+            if not np.all(np.isfinite(depth)) or depth.min() < 0:
+                raise ReplayError(f"{path}: depth must be finite metres >= 0 (0 = no return)")
+            return depth
+        cv2 = _cv2()
+        raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if raw is None:
+            raise ReplayError(f"{path}: not a readable image")
+        if raw.dtype != np.uint16 or raw.shape != shape:
+            raise ReplayError(f"{path}: depth PNG must be 16-bit single-channel {shape}, got {raw.dtype} {raw.shape}")
+        return raw.astype(np.float32) * np.float32(self.depth_unit_m)
+
+
+class ReplayWriter:
+    """Writes a sequence frame by frame; `close()` (or the context manager) finishes the CSVs."""
+
+    def __init__(
+        self,
+        root: str | Path,
+        width_px: int,
+        height_px: int,
+        fps: float,
+        depth: str = "png16",
+        goal_m: tuple[float, float] | None = None,
+        source: str = "",
+        depth_unit_m: float = DEFAULT_DEPTH_UNIT_M,
+    ) -> None:
+        if depth not in DEPTH_KINDS:
+            raise ReplayError(f"depth must be one of {', '.join(DEPTH_KINDS)}, got {depth!r}")
+        self.root = Path(root)
+        self.root.mkdir(parents=True, exist_ok=True)
+        (self.root / "rgb").mkdir(exist_ok=True)
+        if depth != "none":
+            (self.root / "depth").mkdir(exist_ok=True)
+        self.width_px, self.height_px, self.depth, self.depth_unit_m = width_px, height_px, depth, depth_unit_m
+        meta = {
+            "format": FORMAT,
+            "version": VERSION,
+            "width_px": int(width_px),
+            "height_px": int(height_px),
+            "depth": depth,
+            "depth_unit_m": float(depth_unit_m),
+            "fps": float(fps),
+            "goal_m": None if goal_m is None else [float(goal_m[0]), float(goal_m[1])],
+            "source": source,
+        }
+        (self.root / "index.json").write_text(json.dumps(meta, indent=2) + "\n")
+        self._frames = (self.root / "frames.csv").open("w", newline="")
+        self._people = (self.root / "people.csv").open("w", newline="")
+        self._fw = csv.writer(self._frames)
+        self._pw = csv.writer(self._people)
+        self._fw.writerow(FRAME_COLUMNS)
+        self._pw.writerow(PEOPLE_COLUMNS)
+        self.n = 0
+        self._last_t: float | None = None
+
+    def write(self, frame: Frame) -> None:
+        if self._last_t is not None and frame.t_s <= self._last_t:
+            raise ReplayError(f"{self.root}: frame time {frame.t_s} does not increase (previous {self._last_t})")
+        cv2 = _cv2()
+        k = self.n
+        rgb_name = depth_name = ""
+        if frame.rgb is not None:
+            if frame.rgb.shape != (self.height_px, self.width_px, 3) or frame.rgb.dtype != np.uint8:
+                raise ReplayError(f"frame {k}: rgb must be uint8 ({self.height_px}, {self.width_px}, 3)")
+            rgb_name = f"rgb/{k:06d}.png"
+            cv2.imwrite(str(self.root / rgb_name), np.ascontiguousarray(frame.rgb[:, :, ::-1]))
+        if frame.depth_m is not None and self.depth != "none":
+            d = np.asarray(frame.depth_m, dtype=np.float32)
+            if d.shape != (self.height_px, self.width_px):
+                raise ReplayError(f"frame {k}: depth must be ({self.height_px}, {self.width_px})")
+            if self.depth == "npy":
+                depth_name = f"depth/{k:06d}.npy"
+                np.save(self.root / depth_name, d)
+            else:
+                depth_name = f"depth/{k:06d}.png"
+                counts = np.clip(np.round(d / self.depth_unit_m), 0, 65535).astype(np.uint16)
+                cv2.imwrite(str(self.root / depth_name), counts)
+        self._fw.writerow(
+            [
+                k,
+                repr(float(frame.t_s)),
+                repr(frame.x_m),
+                repr(frame.y_m),
+                repr(frame.yaw_rad),
+                repr(frame.speed_mps),
+                rgb_name,
+                depth_name,
+            ]
+        )
+        if frame.truth_xy_m is not None and frame.truth_ids is not None:
+            labels = frame.truth_labels if frame.truth_labels is not None else np.full(len(frame.truth_ids), -1)
+            for pid, label, (x, y) in zip(
+                frame.truth_ids.tolist(), labels.tolist(), frame.truth_xy_m.tolist(), strict=True
+            ):
+                self._pw.writerow([k, int(pid), int(label), repr(float(x)), repr(float(y))])
+        self.n += 1
+        self._last_t = frame.t_s
+
+    def close(self) -> None:
+        if not self._frames.closed:
+            self._frames.close()
+            self._people.close()
+
+    def __enter__(self) -> ReplayWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,295 @@
+"""The in-process MuJoCo source for `edge-run --sim SCENARIO`, in lockstep on the sim clock.
+
+    result = run_edge_sim(scenario, make_pipeline, EdgeSimConfig(fps=30), can_log_path, stop=event)
+
+Everything but the edge compute runs in simulated time, one thread, deterministic
+(the same order of events as `sim.closed_loop`): physics and the firmware every 2 ms
+(SimRobot), the host's 50 Hz command stream and 10 Hz heartbeat (CanHost with its stream
+thread off, `send_now` on the sim clock) over python-can `virtual` on a private channel,
+and a perception frame every 1/fps of sim time. A frame is the firmware's odometry (the
+host's latest State: the robot's start frame is the odometry frame) plus, for
+ground-truth perception, the people within `sense_range_m` in that frame (and, with
+`render`, the head camera's RGB-D). The edge pipeline's compute is measured with
+perf_counter_ns and the scheduler applies its overrun policy from those measurements;
+the sim clock does not wait for it (the command is applied at the frame's sim time), and a
+frame whose measured compute ran past the next frames' capture times drops those frames, as
+in real time. Results are deterministic as long as the policy skips and drops nothing.
+
+Metrics are the closed loop's (`sim.episode_metrics`): success, at-fault and other
+collisions, robot-caused group splits, group space, minimum distance.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import os
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+import numpy as np
+
+from edge.pipeline import CommandSink, Frame, FrameResult, Pipeline
+from firmware_bridge.can_log import CanLog
+from firmware_bridge.clock import s_to_ns
+from firmware_bridge.config import FrozenConfig, require_positive
+from firmware_bridge.errors import ConfigError, TransportError
+from firmware_bridge.firmware_link import FirmwareCanLink
+from firmware_bridge.host import HostStats
+from firmware_bridge.host_can import CanHost, CanHostConfig
+from firmware_bridge.messages import EStopReason
+from sim.camera import RgbdCamera
+from sim.crowd import CrowdReplay, parked
+from sim.crowd_contact import CrowdContact
+from sim.episode_metrics import EpisodeMetrics, MetricsRecorder
+from sim.go2_world import Go2World
+from sim.scenario import Scenario
+from sim.sim_robot import ESTIMATORS, SimRobot
+from sim.topdown import Trace
+from training.replay_crowd import load_replay
+
+_CHANNELS = itertools.count()
+STOP_TICKS = 50  # 0.1 s of sim after an EStop so the firmware takes it before the bus closes
+
+
+@dataclass(frozen=True)
+class EdgeSimConfig(FrozenConfig):
+    fps: float = 30.0
+    host_hz: float = 50.0
+    duration_s: float = 0.0  # simulated seconds after the stand-up; 0: the scenario's time limit
+    warmup_s: float = 1.0
+    goal_radius_m: float = 0.5
+    time_limit_factor: float = 3.0
+    sense_range_m: float = 10.0
+    obs_len: int = 8  # replay context before the start
+    render: bool = False  # head camera RGB-D into every frame (the detector needs it)
+    estimator: str = "truth"
+    bus_channel: str = ""  # python-can virtual channel; "": a private one
+
+    def __post_init__(self) -> None:
+        require_positive(
+            "EdgeSimConfig",
+            fps=self.fps,
+            host_hz=self.host_hz,
+            goal_radius_m=self.goal_radius_m,
+            time_limit_factor=self.time_limit_factor,
+            sense_range_m=self.sense_range_m,
+        )
+        if self.duration_s < 0 or self.warmup_s < 0:
+            raise ConfigError("EdgeSimConfig: duration_s and warmup_s must be >= 0")
+        if self.estimator not in ESTIMATORS:
+            raise ConfigError(f"EdgeSimConfig.estimator must be one of {', '.join(ESTIMATORS)}")
+
+
+@dataclass
+class EdgeSimResult:
+    metrics: EpisodeMetrics
+    trace: Trace
+    person_rgb: np.ndarray  # (n, 3) colours for the top-down plot
+    host: HostStats
+    firmware_trips: int  # failsafe trips before the final EStop
+    firmware_accepted: int
+    path_odom_m: list[tuple[float, float]] = field(default_factory=list)
+    stopped_by_signal: bool = False
+    goal_odom_m: tuple[float, float] = (0.0, 0.0)
+
+
+class SimSource:
+    """Builds each frame from the sim: odometry from the host's State, people in the odometry frame."""
+
+    def __init__(
+        self, scenario: Scenario, crowd: CrowdReplay, host: CanHost, camera: RgbdCamera | None, range_m: float
+    ):
+        self.crowd = crowd
+        self.host = host
+        self.camera = camera
+        self.range_m = range_m
+        self.x0, self.y0 = scenario.start_m
+        yaw0 = scenario.start_yaw_rad
+        self.c0, self.s0 = math.cos(yaw0), math.sin(yaw0)
+        self.t_s = 0.0
+        self.replay_t_s = 0.0
+
+    def to_odom(self, xy_m: np.ndarray) -> np.ndarray:
+        """(n, 2) scene (world) frame -> odometry frame (the robot's start pose)."""
+        dx, dy = xy_m[:, 0] - self.x0, xy_m[:, 1] - self.y0
+        return np.stack([self.c0 * dx + self.s0 * dy, -self.s0 * dx + self.c0 * dy], axis=1)
+
+    def read(self) -> Frame:
+        state = self.host.latest_state()
+        x, y, yaw, v = (0.0, 0.0, 0.0, 0.0) if state is None else (state.x_m, state.y_m, state.yaw_rad, state.vx_mps)
+        people = self.to_odom(self.crowd.positions_at(self.replay_t_s))  # (n, 2), NaN absent
+        d = np.hypot(people[:, 0] - x, people[:, 1] - y)
+        seen = np.flatnonzero(~np.isnan(people[:, 0]) & (d <= self.range_m))
+        rgb = depth = None
+        if self.camera is not None:
+            cam = self.camera.render()
+            rgb, depth = cam.rgb.copy(), cam.depth_m.copy()
+        return Frame(
+            self.t_s, x, y, yaw, v, rgb, depth, people[seen], self.crowd.ped_ids[seen], self.crowd.labels[seen]
+        )
+
+
+def run_edge_sim(
+    scenario: Scenario,
+    make_pipeline: Callable[[CommandSink], Pipeline],
+    config: EdgeSimConfig | None = None,
+    can_log_path: Path | None = None,
+    stop: threading.Event | None = None,
+    on_frame: Callable[[FrameResult], None] | None = None,
+    speed_max_mps: float = 1.0,
+) -> EdgeSimResult:
+    """One episode; `speed_max_mps` (the planner's top speed) sets the straight-line time and the limit."""
+    cfg = config or EdgeSimConfig()
+    stop = stop or threading.Event()
+    replay = load_replay(scenario.scene)
+    straight_s = scenario.length_m / speed_max_mps
+    limit_s = scenario.time_limit_s or cfg.time_limit_factor * straight_s
+    run_s = cfg.duration_s if cfg.duration_s > 0 else limit_s
+    k0 = scenario.start_step
+    if k0 >= replay.n_steps - 1:
+        raise ConfigError(f"scenario {scenario.name}: start_step {k0} is past the end of {scenario.scene}")
+    t0_replay_s = k0 * replay.dt_s
+    last = k0 + int(math.ceil(max(run_s, limit_s) / replay.dt_s)) + 1
+    crowd = CrowdReplay.window(replay, max(k0 - cfg.obs_len, 0), last)
+    bodies = crowd.person_bodies()
+    world = Go2World(persons=bodies)
+    sx, sy = scenario.start_m
+    world.reset(sx, sy, scenario.start_yaw_rad)
+    goal = np.array(scenario.goal_m)
+
+    channel = cfg.bus_channel or f"sgnav-edge-sim-{os.getpid()}-{next(_CHANNELS)}"
+    robot_bus = can.Bus(interface="virtual", channel=channel)
+    host_bus = can.Bus(interface="virtual", channel=channel)
+    log = CanLog(can_log_path) if can_log_path is not None else None
+    robot = SimRobot(world, link_factory=lambda node: FirmwareCanLink(robot_bus, node), estimator=cfg.estimator)
+    host = CanHost(host_bus, CanHostConfig(stream=False, rate_hz=cfg.host_hz), clock=robot.clock, log=log)
+    camera = RgbdCamera(world) if cfg.render else None
+    source = SimSource(scenario, crowd, host, camera, cfg.sense_range_m)
+    goal_odom = source.to_odom(goal[None, :])[0]
+    pipeline = make_pipeline(host)
+    pipeline.goal_m = goal_odom.copy()
+
+    contact = CrowdContact(world)
+    metrics = EpisodeMetrics(scenario.name, scenario.scene, straight_s=straight_s)
+    recorder = MetricsRecorder(metrics, crowd.ped_ids, crowd.labels, crowd.seen_from_s)
+    trace = Trace()
+    path_odom: list[tuple[float, float]] = []
+
+    host_ns = s_to_ns(1.0 / cfg.host_hz)
+    frame_ns = s_to_ns(1.0 / cfg.fps)
+    warm_ns = s_to_ns(cfg.warmup_s)
+    end_ns = warm_ns + s_to_ns(min(run_s, crowd.t_end_s - t0_replay_s))
+    next_host = next_frame = 0
+    prev_robot = np.array([sx, sy])
+    prev_people = crowd.positions_at(t0_replay_s)
+    stopped = False
+    trips_before_stop = 0
+    drop_pending = 0
+    wall0 = time.perf_counter()
+    try:
+        while robot.t_ns < end_ns:
+            if stop.is_set():
+                stopped = True
+                break
+            t_ns = robot.t_ns
+            ep_t_s = (t_ns - warm_ns) * 1e-9
+            replay_t_s = t0_replay_s + max(ep_t_s, 0.0)
+            people = crowd.positions_at(replay_t_s)  # (n, 2)
+            world.set_person_xy(parked(people))
+            if t_ns >= next_host:
+                host.send_now()
+                next_host += host_ns
+            robot.tick()
+            if world.fallen():
+                metrics.fell = True
+                metrics.events.append(f"t={ep_t_s:5.1f} s FALL")
+                break
+            base_xy = np.array(world.base_pos_m()[0:2])
+            if ep_t_s >= 0.0:
+                vel_xy = np.array(world.base_vel_world_mps()[0:2])
+                before = metrics.at_fault_collisions + metrics.other_collisions
+                recorder.on_tick(replay_t_s, ep_t_s, base_xy, vel_xy, people, contact.touching(people))
+                if metrics.at_fault_collisions + metrics.other_collisions > before:
+                    trace.collisions_xy.append(base_xy.copy())
+            if t_ns < next_frame:
+                continue
+            next_frame += frame_ns
+            _sync_host(host, robot.link)
+            if ep_t_s < 0.0:
+                host.set_setpoint(0.0, 0.0)  # stand up in place; the node arms on these
+                prev_robot, prev_people = base_xy, people
+                continue
+            if drop_pending > 0:  # the last frame's compute ran past this frame's capture: never queued
+                drop_pending -= 1
+                pipeline.scheduler.dropped_frames += 1
+                continue
+            source.t_s, source.replay_t_s = ep_t_s, replay_t_s
+            result = pipeline.run_frame(source.read)
+            drop_pending = int(result.report.e2e_ns // frame_ns)
+            if on_frame is not None:
+                on_frame(result)
+            speed = result.frame.speed_mps if result.frame is not None else 0.0
+            recorder.on_control(ep_t_s, 1.0 / cfg.fps, prev_robot, base_xy, speed, prev_people, people)
+            trace.robot_xy.append(base_xy.copy())
+            trace.people_xy.append(people.copy())
+            if result.frame is not None:
+                path_odom.append((result.frame.x_m, result.frame.y_m))
+            prev_robot, prev_people = base_xy, people
+            if math.hypot(base_xy[0] - goal[0], base_xy[1] - goal[1]) <= cfg.goal_radius_m:
+                metrics.reached = True
+                metrics.time_s = ep_t_s
+                break
+        trips_before_stop = robot.node.counters.trips
+        # Tell the firmware to stop (EStop, latched), and let it take the frame.
+        host.estop(EStopReason.OPERATOR)
+        for _ in range(STOP_TICKS):
+            if robot.t_ns >= next_host:
+                host.send_now()
+                next_host += host_ns
+            robot.tick()
+    finally:
+        wall_s = time.perf_counter() - wall0
+        stats = host.stats()
+        host.close()
+        host_bus.shutdown()
+        robot_bus.shutdown()
+        if log is not None:
+            log.stop()
+        if camera is not None:
+            camera.close()
+    metrics.sim_s = robot.t_ns * 1e-9
+    metrics.wall_s = wall_s
+    metrics.realtime_factor = metrics.sim_s / max(wall_s, 1e-9)
+    if not metrics.reached:
+        metrics.time_s = max((robot.t_ns - warm_ns) * 1e-9, 0.0)
+    in_time = metrics.time_s <= limit_s + 1e-9
+    if metrics.reached and not in_time:
+        metrics.events.append(f"goal reached after the time limit ({metrics.time_s:.1f} s > {limit_s:.1f} s)")
+    metrics.success = metrics.reached and in_time and metrics.at_fault_collisions == 0 and not metrics.fell
+    rgb = np.array([b.rgba[:3] for b in bodies]).reshape(-1, 3)
+    return EdgeSimResult(
+        metrics,
+        trace,
+        rgb,
+        stats,
+        trips_before_stop,
+        robot.node.counters.accepted,
+        path_odom,
+        stopped,
+        (float(goal_odom[0]), float(goal_odom[1])),
+    )
+
+
+def _sync_host(host: CanHost, link: FirmwareCanLink, timeout_s: float = 2.0) -> None:
+    """Wait until the host's receive thread has taken every frame the firmware has sent."""
+    sent = 2 * link.counters.states_sent + link.counters.heartbeats_sent
+    deadline = time.monotonic() + timeout_s
+    while host.stats().frames_received < sent:
+        if time.monotonic() > deadline:
+            raise TransportError(f"host received {host.stats().frames_received} of {sent} firmware frames")
+        time.sleep(0.0001)

@@ -1,0 +1,82 @@
+"""`sgnav sim --record DIR --scenario NAME`: a recorded RGB-D sequence (edge/replay.py) from a sim run.
+
+The robot drives the scenario under the edge pipeline (ground-truth perception, the chosen
+predictor, GVO, the firmware over CAN, lockstep in sim time, as `edge-run --sim`), and every
+perception frame is written as it was captured: the head camera's RGB (PNG) and ray depth
+(16-bit PNG in millimetres, or float32 NPY), the firmware's odometry at capture, and the
+ground-truth people in the odometry frame (people.csv), so `edge-run --replay DIR` can run
+either the detector or ground-truth perception on it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from edge.gvo import Controller
+from edge.gvo_config import GVOConfig
+from edge.gvo_predict import ConstantVelocityPredictor, EdgeModelPredictor
+from edge.pipeline import Pipeline, TruthPerception
+from edge.replay import ReplayWriter
+from edge.scheduler import Scheduler, SchedulerConfig
+from sim.edge_sim import EdgeSimConfig, run_edge_sim
+from sim.scenario import Scenario
+
+MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
+
+
+@dataclass(frozen=True)
+class RecordResult:
+    frames: int
+    sim_s: float
+    out_dir: Path
+
+
+def record_scenario(
+    scenario: Scenario,
+    out_dir: Path,
+    fps: float = 30.0,
+    duration_s: float = 0.0,
+    depth: str = "png16",
+    predictor: str = "cv",
+    model_path: Path | None = None,
+) -> RecordResult:
+    """Drive `scenario` and write every frame to `out_dir`; duration_s 0: the scenario's time limit."""
+    model = ConstantVelocityPredictor(obs_len=8, pred_len=12, dt_s=0.4)
+    if predictor == "sg-lstm":
+        model = EdgeModelPredictor(str(model_path or MODELS_DIR / "standard" / "sg-lstm_univ.sgm"))
+    cfg = EdgeSimConfig(fps=fps, duration_s=duration_s, render=True)
+    writer_box: dict = {}
+
+    def make(sink):
+        perception = TruthPerception(model.obs_len, model.dt_s, fps)
+        return Pipeline(perception, model, Controller(GVOConfig()), sink, Scheduler(SchedulerConfig(fps=fps)), (0, 0))
+
+    def on_frame(result) -> None:
+        frame = result.frame
+        if frame is None or frame.rgb is None:
+            return
+        if "w" not in writer_box:
+            h, w = frame.rgb.shape[:2]
+            writer_box["w"] = ReplayWriter(out_dir, w, h, fps, depth=depth, goal_m=None, source=f"sim:{scenario.name}")
+        writer_box["w"].write(frame)
+
+    try:
+        result = run_edge_sim(scenario, make, cfg, on_frame=on_frame)
+    finally:
+        if "w" in writer_box:
+            writer_box["w"].close()
+    n = writer_box["w"].n if "w" in writer_box else 0
+    if n:
+        _set_goal(out_dir, result.goal_odom_m)
+    return RecordResult(n, result.metrics.sim_s, out_dir)
+
+
+def _set_goal(out_dir: Path, goal_m: tuple[float, float]) -> None:
+    """The goal is known in the odometry frame only once the run has set it up: add it to the index."""
+    import json
+
+    index = out_dir / "index.json"
+    meta = json.loads(index.read_text())
+    meta["goal_m"] = [float(goal_m[0]), float(goal_m[1])]
+    index.write_text(json.dumps(meta, indent=2) + "\n")

@@ -1,0 +1,257 @@
+"""The per-frame pipeline: ground-truth perception through tracker, grouping, predictor, GVO and command."""
+
+from __future__ import annotations
+
+import io
+import json
+import sys
+
+import numpy as np
+import pytest
+
+from edge.gvo import Controller
+from edge.gvo_config import GVOConfig
+from edge.gvo_predict import ConstantVelocityPredictor
+from edge.pipeline import (
+    GROUP_ENTITY_BASE,
+    DryRunSink,
+    Frame,
+    FrameHistory,
+    Observations,
+    Pipeline,
+    PipelineError,
+    Tracks,
+    TruthPerception,
+    predictor_input,
+    reuse_partition,
+)
+from edge.run_folder import write_run_folder
+from edge.scheduler import NOT_RUN, STAGE_INDEX, Scheduler, SchedulerConfig
+from edge.status_line import StatusLine, format_status
+
+FPS = 30.0
+
+
+def scene_frame(k: int, fps: float = FPS) -> Frame:
+    """Two walkers side by side (one group, label 7), one person alone walking the other way."""
+    t = k / fps
+    xy = np.array([[6.0 - 1.0 * t, 1.0], [6.0 - 1.0 * t, 1.6], [3.0 + 0.5 * t, -2.0]])
+    return Frame(
+        t, 0.0, 0.0, 0.0, 0.0, truth_xy_m=xy, truth_ids=np.array([10, 11, 12]), truth_labels=np.array([7, 7, -1])
+    )
+
+
+class CountingPredictor(ConstantVelocityPredictor):
+    name = "counting"
+
+    def __init__(self, clock=None, cost_ns: int = 0) -> None:
+        super().__init__(obs_len=8, pred_len=12, dt_s=0.4)
+        self.calls = 0
+        self.clock, self.cost_ns = clock, cost_ns
+
+    def predict(self, obs_m):
+        self.calls += 1
+        if self.clock is not None:
+            self.clock.t += self.cost_ns  # a slow model, on the test's clock
+        return super().predict(obs_m)
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.t = 0
+
+    def __call__(self) -> int:
+        self.t += 1000  # every reading costs 1 us
+        return self.t
+
+
+def make_pipeline(predictor, clock=None) -> tuple[Pipeline, DryRunSink]:
+    sink = DryRunSink()
+    sched = Scheduler(SchedulerConfig(fps=FPS), clock_ns=clock) if clock else Scheduler(SchedulerConfig(fps=FPS))
+    perception = TruthPerception(predictor.obs_len, predictor.dt_s, FPS)
+    return Pipeline(perception, predictor, Controller(GVOConfig()), sink, sched, (10.0, 0.0)), sink
+
+
+def test_frame_history_resamples_at_the_predictor_step():
+    hist = FrameHistory(obs_len=8, dt_s=0.4, fps=FPS)
+    for k in range(100):
+        t = k / FPS
+        ids = np.array([1, 2]) if k >= 60 else np.array([1])
+        xy = np.array([[2.0 * t, 0.0], [0.0, -t]])[: ids.size]
+        rows = hist.update(t, ids, xy)
+    t_end = 99 / FPS
+    assert rows[0].shape == (8, 2)
+    np.testing.assert_allclose(rows[0][:, 0], 2.0 * (t_end - 0.4 * np.arange(7, -1, -1)), atol=1e-9)
+    # id 2 was seen for 39 frames (1.3 s): rows now, -0.4, -0.8, -1.2 s
+    assert rows[1].shape == (4, 2)
+    np.testing.assert_allclose(rows[1][:, 1], -(t_end - 0.4 * np.arange(3, -1, -1)), atol=1e-9)
+    with pytest.raises(PipelineError, match="does not move forward"):
+        hist.update(t_end, np.array([1]), np.zeros((1, 2)))
+
+
+def test_frame_history_cuts_a_track_at_its_gap():
+    hist = FrameHistory(obs_len=8, dt_s=0.4, fps=FPS)
+    for k in range(90):
+        present = not 40 <= k < 50  # absent for 1/3 s
+        rows = hist.update(
+            k / FPS,
+            np.array([5]) if present else np.zeros(0, np.int64),
+            np.array([[k / FPS, 0.0]]) if present else np.zeros((0, 2)),
+        )
+    # back from frame 89 at 12 frames per row: 89, 77, 65, 53 are after the gap; 41 is inside it
+    assert rows[0].shape == (4, 2)
+
+
+def test_truth_pipeline_forms_groups_and_sends_a_command_every_frame():
+    predictor = CountingPredictor()
+    pipeline, sink = make_pipeline(predictor)
+    results = [pipeline.run_frame(lambda k=k: scene_frame(k)) for k in range(45)]
+    assert sink.count == 45 == pipeline.commands_sent
+    last = results[-1]
+    kinds = sorted((e.kind, e.member_count) for e in last.entities)
+    assert kinds == [("group", 2), ("person", 1)]
+    group = next(e for e in last.entities if e.kind == "group")
+    assert group.entity_id == GROUP_ENTITY_BASE + 10
+    np.testing.assert_allclose(group.position_m, [6.0 - 44 / FPS, 1.3], atol=1e-9)
+    assert group.history_m.shape[0] == 4  # 1.5 s of frames: rows at 0, 0.4, 0.8, 1.2 s back
+    # GVO planned with exactly what the predictor stage computed (one model call per frame)
+    assert pipeline.planned.mismatches == 0
+    assert predictor.calls == sum(1 for r in results if any(not e.is_new for e in r.entities))
+    for stage in ("capture", "detector", "projection", "tracker", "grouping", "predictor", "gvo", "command"):
+        assert int(last.report.stage_ns[STAGE_INDEX[stage]]) != NOT_RUN
+    assert last.mode in ("feasible", "tight", "fallback", "group_hold")
+    assert sink.last == (last.command.speed_mps, last.command.steer_rad)
+
+
+def test_slow_predictor_is_replaced_by_constant_velocity_and_commands_continue():
+    clock = FakeClock()
+    predictor = CountingPredictor(clock, cost_ns=40_000_000)  # 40 ms per call: over the 33 ms frame
+    pipeline, sink = make_pipeline(predictor, clock)
+    reports = [pipeline.run_frame(lambda k=k: scene_frame(k)).report for k in range(30)]
+    sched = pipeline.scheduler
+    assert sink.count == 30  # a command every frame, skipped stage or not
+    assert sched.skips["predictor"] > 0 and sched.skips["detector"] > 0  # the detector goes first
+    ran = [int(r.stage_ns[STAGE_INDEX["predictor"]]) != NOT_RUN for r in reports]
+    # from frame 12 (0.4 s) every entity has a velocity and the model is called whenever the stage runs
+    assert all(ran[:12]) and predictor.calls == sum(ran[12:]) < 18
+    assert sched.log.misses() == sum(r.missed for r in reports) == predictor.calls  # each slow call missed
+    assert pipeline.planned.mismatches == 0  # GVO used the CV predictions the fallback made
+
+
+def test_detector_skip_coasts_the_tracks_at_their_velocity():
+    perc = TruthPerception(8, 0.4, FPS)
+    f0, f1 = scene_frame(0), scene_frame(1)
+    perc.track(f0, perc.detect(f0))
+    perc.track(f1, perc.detect(f1))
+    f2 = scene_frame(2)
+    coasted = perc.track(f2, None)
+    np.testing.assert_allclose(coasted.xy_m, f2.truth_xy_m, atol=1e-9)  # constant velocity: exact
+    with pytest.raises(PipelineError, match="no ground-truth"):
+        perc.detect(Frame(1.0, 0, 0, 0, 0))
+
+
+def test_grouping_fallback_keeps_the_previous_partition_by_id():
+    tracks = Tracks(0.0, 0.4, np.array([3, 4, 9]), np.zeros((3, 2)), [np.zeros((1, 2))] * 3)
+    part = reuse_partition(tracks, np.array([4, 3, 5]), np.array([0, 0, 1]))
+    assert part[0] == part[1] and part[2] != part[0]  # 3 and 4 stay together; 9 is new and alone
+
+
+def test_predictor_input_pads_short_histories_backward():
+    tracks = Tracks(1.0, 0.4, np.array([1]), np.array([[1.0, 0.0]]), [np.array([[0.6, 0.0], [0.8, 0.0], [1.0, 0.0]])])
+    from edge.pipeline import form_entities
+
+    obs = predictor_input(form_entities(tracks, np.array([0])), 5)
+    np.testing.assert_allclose(obs[0, :, 0], [0.2, 0.4, 0.6, 0.8, 1.0])
+    assert Observations(np.zeros((0, 2))).ids is None
+
+
+def test_a_stage_that_raises_aborts_only_its_frame():
+    pipeline, sink = make_pipeline(CountingPredictor())
+    pipeline.run_frame(lambda: scene_frame(0))
+    with pytest.raises(PipelineError, match="no ground-truth"):
+        pipeline.run_frame(lambda: Frame(0.5, 0, 0, 0, 0))  # a frame the truth detector cannot use
+    result = pipeline.run_frame(lambda: scene_frame(2))  # the next frame runs normally
+    assert result.command is not None and sink.count == 2
+    assert pipeline.scheduler.aborted_frames == 1 and pipeline.scheduler.frames == 2
+
+
+# ---- what edge-run shows and leaves: the status line and the run folder ------------------------------
+class FakeTty(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_status_line_only_on_a_terminal():
+    pipeline, _ = make_pipeline(CountingPredictor())
+    r = pipeline.run_frame(lambda: scene_frame(0))
+    text = format_status(30.0, r.report, 0, len(r.entities), r.command.speed_mps, r.command.steer_rad)
+    assert "30.0 fps" in text and "e2e" in text and "ent 2" in text and "miss 0" in text
+    plain = io.StringIO()
+    assert not StatusLine(plain).update(text) and plain.getvalue() == ""
+    tty = FakeTty()
+    line = StatusLine(tty, every_s=0.0)
+    assert line.update(text) and tty.getvalue().startswith("\r" + text)
+    line.finish()
+    assert tty.getvalue().endswith("\n")
+
+
+def test_run_folder_without_matplotlib_writes_the_summary_and_says_so(tmp_path, monkeypatch):
+    pipeline, _ = make_pipeline(CountingPredictor())
+    for k in range(5):
+        pipeline.run_frame(lambda k=k: scene_frame(k))
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # as on a bare robot install
+    summary = write_run_folder(
+        tmp_path,
+        {"timing": pipeline.scheduler.summary(), "x": float("nan")},
+        pipeline.scheduler.log,
+        33.3,
+        [(0.0, 0.0), (1.0, 0.0)],
+        (10.0, 0.0),
+    )
+    on_disk = json.loads((tmp_path / "summary.json").read_text())
+    assert "matplotlib is not installed" in on_disk["plots_skipped"] and on_disk["plots"] == []
+    assert on_disk["x"] is None and on_disk["timing"]["frames"] == 5 == summary["timing"]["frames"]
+    assert not (tmp_path / "latency.png").exists()
+
+
+class StubDetector:
+    """Two people side by side inside one group box, every frame (what a detector would report)."""
+
+    class config:  # noqa: N801 - the attribute the perception reads
+        in_channels = 4
+
+    def detect(self, rgb, depth_m):
+        from edge.detector_config import Detections
+
+        boxes = np.array([[100, 80, 120, 160], [130, 80, 150, 160], [95, 75, 155, 165]], np.float32)
+        return Detections(boxes, np.array([0.9, 0.9, 0.8], np.float32), np.array([0, 0, 1], np.int64))
+
+
+def test_detector_path_hands_group_ownership_to_the_tracker():
+    from edge.pipeline import DetectorPerception
+    from edge.projection import BoxProjector, PinholeCamera
+    from edge.tracker import Tracker, TrackerConfig
+
+    depth = np.zeros((240, 320), np.float32)
+    depth[80:160, 100:120] = 4.0
+    depth[80:160, 130:150] = 4.2
+    rgb = np.zeros((240, 320, 3), np.uint8)
+    camera = PinholeCamera.from_fov(320, 240, 58.0, (0.34, 0.0, 0.03))
+    perception = DetectorPerception(StubDetector(), BoxProjector(camera), Tracker(TrackerConfig()))
+    pipeline = Pipeline(
+        perception,
+        CountingPredictor(),
+        Controller(GVOConfig()),
+        DryRunSink(),
+        Scheduler(SchedulerConfig(fps=FPS)),
+        (10.0, 0.0),
+    )
+    for k in range(20):
+        result = pipeline.run_frame(lambda k=k: Frame(k / FPS, 0.0, 0.0, 0.0, 0.0, rgb, depth))
+    groups = [e for e in result.entities if e.kind == "group"]
+    assert len(groups) == 1 and groups[0].member_count == 2 and len(result.entities) == 1
+    assert 4.0 < groups[0].position_m[0] < 5.0  # ahead of the robot, at the depth of the two
+    assert perception.frames_without_depth == 0
+    # no depth: nothing can be projected, and the frame is counted
+    pipeline.run_frame(lambda: Frame(1.0, 0.0, 0.0, 0.0, 0.0, rgb, None))
+    assert perception.frames_without_depth == 1

@@ -1,0 +1,131 @@
+"""Recorded RGB-D sequences: writer -> reader round trip, and one clear ReplayError per defect."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from edge.pipeline import Frame
+from edge.replay import ReplayError, ReplayReader, ReplayWriter
+
+H, W = 24, 32
+
+
+def make_frame(k: int, rng: np.random.Generator, with_images: bool = True) -> Frame:
+    rgb = rng.integers(0, 256, (H, W, 3), dtype=np.uint8) if with_images else None
+    depth = rng.uniform(0.0, 12.0, (H, W)).astype(np.float32) if with_images else None
+    if depth is not None:
+        depth[0, :4] = 0.0  # no return
+    xy = np.array([[1.0 + 0.1 * k, 2.0], [3.0, -1.0 - 0.05 * k]])
+    return Frame(0.5 + k / 15.0, 0.1 * k, 0.0, 0.01 * k, 0.3, rgb, depth, xy, np.array([4, 9]), np.array([2, -1]))
+
+
+def write(root, n=5, depth="png16", images=True, seed=0):
+    rng = np.random.default_rng(seed)
+    frames = [make_frame(k, rng, images) for k in range(n)]
+    with ReplayWriter(root, W, H, fps=15.0, depth=depth, goal_m=(8.0, 1.0), source="test") as w:
+        for f in frames:
+            w.write(f)
+    return frames
+
+
+@pytest.mark.parametrize("depth", ["png16", "npy"])
+def test_round_trip(tmp_path, depth):
+    frames = write(tmp_path, depth=depth)
+    r = ReplayReader(tmp_path)
+    assert len(r) == 5 and r.has_people and r.goal_m == (8.0, 1.0)
+    assert r.duration_s == pytest.approx(4 / 15.0)
+    for k, f in enumerate(frames):
+        g = r.frame(k)
+        assert (g.t_s, g.x_m, g.y_m, g.yaw_rad, g.speed_mps) == (f.t_s, f.x_m, f.y_m, f.yaw_rad, f.speed_mps)
+        np.testing.assert_array_equal(g.rgb, f.rgb)
+        tol = 0.0005 if depth == "png16" else 0.0
+        np.testing.assert_allclose(g.depth_m, f.depth_m, atol=tol + 1e-7)
+        assert g.depth_m[0, 0] == 0.0
+        np.testing.assert_array_equal(g.truth_ids, [4, 9])
+        np.testing.assert_array_equal(g.truth_labels, [2, -1])
+        np.testing.assert_allclose(g.truth_xy_m, f.truth_xy_m)
+    assert r.frame(2, load_images=False).rgb is None
+
+
+def test_index_at_is_the_newest_frame_already_captured(tmp_path):
+    write(tmp_path, images=False)
+    r = ReplayReader(tmp_path)
+    assert r.index_at(-0.01) == -1
+    assert r.index_at(0.0) == 0
+    assert r.index_at(1.5 / 15.0) == 1
+    assert r.index_at(2 / 15.0) == 2
+    assert r.index_at(100.0) == 4
+
+
+def _edit_csv(path, line_no, new_line):
+    lines = path.read_text().splitlines()
+    lines[line_no] = new_line
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_errors_name_the_file_and_the_problem(tmp_path):
+    with pytest.raises(ReplayError, match="not a directory"):
+        ReplayReader(tmp_path / "nope")
+    write(tmp_path)
+    index = tmp_path / "index.json"
+    meta = json.loads(index.read_text())
+
+    index.write_text(json.dumps({**meta, "version": 2}))
+    with pytest.raises(ReplayError, match=r"index\.json: version 2 is not supported"):
+        ReplayReader(tmp_path)
+    index.write_text(json.dumps({**meta, "colour": "yes"}))
+    with pytest.raises(ReplayError, match="unknown key"):
+        ReplayReader(tmp_path)
+    index.write_text("{not json")
+    with pytest.raises(ReplayError, match="not readable JSON"):
+        ReplayReader(tmp_path)
+    index.write_text(json.dumps(meta))
+
+    frames_csv = tmp_path / "frames.csv"
+    good = frames_csv.read_text()
+    row2 = good.splitlines()[3].split(",")
+    row2[1] = "0.0"  # time goes backwards
+    _edit_csv(frames_csv, 3, ",".join(row2))
+    with pytest.raises(ReplayError, match=r"frames\.csv line 4: t_s 0\.0 does not increase"):
+        ReplayReader(tmp_path)
+    frames_csv.write_text(good)
+
+    (tmp_path / "rgb" / "000003.png").unlink()
+    with pytest.raises(ReplayError, match=r"rgb file .*000003\.png is missing"):
+        ReplayReader(tmp_path)
+    frames_csv.write_text(good.replace("rgb/000003.png", ""))
+
+    (tmp_path / "depth" / "000001.png").write_bytes(b"not a png")
+    r = ReplayReader(tmp_path)
+    with pytest.raises(ReplayError, match=r"000001\.png: not a readable image"):
+        r.frame(1)
+    with pytest.raises(ReplayError, match="out of range"):
+        r.frame(99)
+
+    people = tmp_path / "people.csv"
+    people.write_text("frame,id,label,x_m,y_m\n0,1,-1,nan,0\n")
+    with pytest.raises(ReplayError, match=r"people\.csv line 2: positions must be finite"):
+        ReplayReader(tmp_path)
+    people.write_text("frame,id,label,x_m,y_m\n0,1,-1,0,0\n0,1,-1,1,1\n")
+    with pytest.raises(ReplayError, match="lists a person id twice"):
+        ReplayReader(tmp_path)
+    frames_csv.write_text("index,t,x\n")
+    with pytest.raises(ReplayError, match="header must be"):
+        ReplayReader(tmp_path)
+
+
+def test_writer_refuses_bad_frames(tmp_path):
+    w = ReplayWriter(tmp_path, W, H, fps=10.0)
+    rng = np.random.default_rng(1)
+    w.write(make_frame(3, rng))
+    with pytest.raises(ReplayError, match="does not increase"):
+        w.write(make_frame(3, rng))
+    bad = Frame(9.0, 0, 0, 0, 0, np.zeros((H, W), np.uint8))
+    with pytest.raises(ReplayError, match="rgb must be uint8"):
+        w.write(bad)
+    w.close()
+    with pytest.raises(ReplayError, match="depth must be one of"):
+        ReplayWriter(tmp_path / "x", W, H, fps=10.0, depth="jpeg")
