@@ -1,17 +1,22 @@
 """Optimal one-to-one assignment under a gate: who (row) takes which (column) at least total cost.
 
     rows, cols = assign(cost, allowed)    # cost (n, m) float, allowed (n, m) bool
+    rows, cols = assign(cost, allowed, warm_start=True)   # faster on many rows; see below
 
 Returns the matched pairs (each row and each column at most once) that maximise the number of allowed
 pairs matched and, among those, minimise the summed cost; pairs that are not allowed are never
 returned. Rows are sorted ascending.
 
 Method: the shortest-augmenting-path Hungarian algorithm with row and column potentials (Kuhn-Munkres
-in the Jonker-Volgenant form, O(n^2 m)), the inner scan over columns vectorised. Not-allowed pairs cost
-a penalty larger than any sum of allowed costs, so a solution with fewer allowed matches always costs
-more. Before that, the easy part is taken directly: a row whose only allowed column allows only that
-row is matched without search (in tracking with a sensible gate that is most of them), and only the
-rows and columns left in conflict go through the Hungarian solve. NumPy only.
+in the Jonker-Volgenant form, O(n^2 m)), the inner scan over columns vectorised. With
+`warm_start=True` it starts from each row's cheapest column where no other row wants it, and only the
+remaining rows are augmented (in tracking, the few in real conflict): the same optimum, but where
+several assignments tie exactly it may return another of them than the cold start (which adds the
+rows in order); callers whose costs are built to tie (edge.tracker's member matching) keep the default.
+Not-allowed pairs cost a penalty larger than any sum of allowed costs, so a solution with fewer allowed
+matches always costs more. Before that, the easy part is taken directly: a row whose only allowed
+column allows only that row is matched without search (in tracking with a sensible gate that is most
+of them), and only the rows and columns left in conflict go through the Hungarian solve. NumPy only.
 """
 
 from __future__ import annotations
@@ -23,7 +28,9 @@ class AssignmentError(ValueError):
     """Bad cost or gate matrix; the message names what is wrong."""
 
 
-def assign(cost: np.ndarray, allowed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def assign(
+    cost: np.ndarray, allowed: np.ndarray | None = None, *, warm_start: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
     """(rows, cols) int64 arrays of the optimal matched pairs; see the module docstring."""
     cost = np.asarray(cost, dtype=np.float64)
     if cost.ndim != 2:
@@ -52,14 +59,14 @@ def assign(cost: np.ndarray, allowed: np.ndarray | None = None) -> tuple[np.ndar
     hard_cols = np.flatnonzero(~taken & (col_deg > 0))
     sub_allowed = allowed[np.ix_(hard_rows, hard_cols)]
     sub_cost = cost[np.ix_(hard_rows, hard_cols)]
-    r, c = _hungarian_gated(sub_cost, sub_allowed)
+    r, c = _hungarian_gated(sub_cost, sub_allowed, warm_start)
     rows = np.concatenate([easy_rows, hard_rows[r]])
     cols = np.concatenate([easy_cols, hard_cols[c]])
     order = np.argsort(rows, kind="stable")
     return rows[order].astype(np.int64), cols[order].astype(np.int64)
 
 
-def _hungarian_gated(cost: np.ndarray, allowed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _hungarian_gated(cost: np.ndarray, allowed: np.ndarray, warm_start: bool) -> tuple[np.ndarray, np.ndarray]:
     """Dense solve with a penalty on not-allowed pairs, which are then removed."""
     finite = cost[allowed]
     span = float(finite.max() - finite.min()) if finite.size else 0.0
@@ -71,17 +78,18 @@ def _hungarian_gated(cost: np.ndarray, allowed: np.ndarray) -> tuple[np.ndarray,
     transpose = dense.shape[0] > dense.shape[1]
     if transpose:
         dense = dense.T
-    r, c = hungarian(dense)
+    r, c = hungarian(dense, warm_start=warm_start)
     if transpose:
         r, c = c, r
     ok = allowed[r, c]
     return r[ok], c[ok]
 
 
-def hungarian(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def hungarian(cost: np.ndarray, *, warm_start: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Minimum-cost assignment of every row of a dense (n, m) cost matrix, n <= m, all entries finite.
 
-    Returns (rows, cols): rows 0..n-1 ascending and the column given to each.
+    Returns (rows, cols): rows 0..n-1 ascending and the column given to each. `warm_start`: see the
+    module docstring.
     """
     a = np.asarray(cost, dtype=np.float64)
     n, m = a.shape
@@ -95,7 +103,17 @@ def hungarian(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     way = np.zeros(m + 1, dtype=np.int64)  # previous column on the shortest path
     padded = np.zeros((n + 1, m + 1))
     padded[1:, 1:] = a
-    for i in range(1, n + 1):
+    todo = np.arange(1, n + 1)
+    if warm_start:
+        # u = each row's minimum and v = 0 keep every reduced cost >= 0, and a column that is the
+        # cheapest of exactly one row goes to that row (a tight pair): a valid state of the
+        # shortest-augmenting-path loop below, which then only adds the other rows.
+        u[1:] = a.min(axis=1)
+        cheapest = np.argmin(a, axis=1)  # (n,)
+        lone = np.bincount(cheapest, minlength=m)[cheapest] == 1  # (n,)
+        owner[cheapest[lone] + 1] = np.flatnonzero(lone) + 1
+        todo = np.flatnonzero(~lone) + 1
+    for i in todo.tolist():
         owner[0] = i
         j0 = 0
         min_to = np.full(m + 1, np.inf)  # (m + 1,) shortest reduced distance to each column

@@ -48,8 +48,10 @@ its members' boxes, so the outermost blobs (left and right) are members; an inne
 lies more than `group_depth_margin_m` outside their depth span (someone else seen between members). The
 group's position is the mean of its blob points: an estimate of its visible members' centroid.
 
-NumPy only; per box a few vectorised operations on the box's pixels (about 0.1 ms a box, mostly fixed
-NumPy call overhead).
+NumPy only. All boxes of a frame are batched (see BoxProjector): about 1 ms for a dense frame of 50
+person and 10 group boxes on the shared 2-core dev box (the per-box version it replaced: 4-7 ms, mostly
+fixed NumPy call overhead per box), with the same results to the last bit. A projector keeps scratch
+buffers: one instance is not for two threads at once.
 """
 
 from __future__ import annotations
@@ -167,8 +169,27 @@ class Projection:
     n_no_depth: int  # boxes dropped: no valid depth inside
 
 
+# Sort keys of the person statistic. A positive float64's bit pattern, read as an int64, orders like the
+# float. Forward distances in [2^-16, 2^16) m span 32 binades (5 exponent bits) over 52 mantissa bits, 57
+# bits in all; the 6 bits above them hold the box's rank, so ONE integer sort orders up to 64 boxes' returns
+# box by box and nearest first, and each value comes back exactly from its low 57 bits. A box with a return
+# outside that range (below 15 um or beyond 65 km, or <= 0 under a steep pitch) is sorted on its own.
+_KEY_BASE = (1023 - 16) << 52  # bit pattern of 2.0 ** -16
+_KEY_VALUE_BITS = 57
+_KEY_VALUE_MASK = (1 << _KEY_VALUE_BITS) - 1
+_KEY_BOXES = 1 << (63 - _KEY_VALUE_BITS)  # boxes per sort: the rank must keep the int64 positive
+
+
 class BoxProjector:
-    """Projects pixel boxes with one camera; the per-pixel ray factors are computed once."""
+    """Projects pixel boxes with one camera; the per-pixel ray factors are computed once.
+
+    All boxes of a frame are done together: the depth image becomes one (H, W) image of forward distances
+    (+inf where there is no return), every person box's window is copied into one array whose valid
+    returns one integer sort orders box by box, every group box's columns are copied as rows of one
+    buffer and sorted along them; the layer and blob rules then run once on those arrays. Python loops
+    only over boxes, one copy (and for groups one sort) each. The results are the per-box rules of the
+    module docstring, bit for bit.
+    """
 
     def __init__(self, camera: PinholeCamera, config: ProjectionConfig | None = None) -> None:
         if not isinstance(camera, PinholeCamera):
@@ -186,6 +207,12 @@ class BoxProjector:
         self._mount_xy = np.array(c.mount_m[:2], dtype=np.float64)  # (2,)
         # first row whose ray points below the horizontal (v > -tan p): the floor can show from there down
         self._horizon_row = int(math.ceil(c.cy_px - c.f_px * math.tan(c.pitch_down_rad) - 0.5))
+        hw = c.height_px * c.width_px
+        self._fwd_img = np.full((c.height_px, c.width_px), np.inf)  # (H, W) forward metres, +inf = no return
+        self._valid = np.empty((c.height_px, c.width_px), dtype=bool)  # (H, W) scratch
+        self._valid2 = np.empty((c.height_px, c.width_px), dtype=bool)
+        self._columns = np.empty(hw)  # group box columns (sorted), grown when a frame needs more pixels
+        self._window = np.empty(hw)  # person box windows, likewise
 
     def project_detections(self, detections: Detections, depth_m: np.ndarray) -> Projection:
         return self.project(detections.boxes_px, detections.classes, depth_m)
@@ -197,95 +224,186 @@ class BoxProjector:
         rng = np.empty(n)
         bearing = np.empty(n)
         keep = np.zeros(n, dtype=bool)
-        for i in range(n):
-            x0, y0, x1, y1 = boxes[i]
-            if x1 <= x0 or y1 <= y0:
-                continue  # nothing of it inside the image: no depth
-            if classes[i] == PERSON:
-                point = self._person(depth, x0, y0, x1, y1)
-            else:
-                point = self._group(depth, x0, y0, x1, y1)
-            if point is None:
-                continue
-            keep[i] = True
-            rng[i], bearing[i] = point
+        inside = (boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])  # else nothing in the image: no depth
+        persons = np.flatnonzero(inside & (classes == PERSON))
+        groups = np.flatnonzero(inside & (classes != PERSON))
+        used = np.flatnonzero(inside)
+        if used.size:
+            r0, r1 = self._rows(boxes[used, 1], boxes[used, 3])  # (u,) rows each box uses
+            self._forward_image(depth, int(r0.min()), int(r1.max()))
+            row_span = np.zeros((n, 2), dtype=np.int64)
+            row_span[used, 0], row_span[used, 1] = r0, r1
+            for rows, stage in ((persons, self._persons), (groups, self._groups)):
+                if rows.size:
+                    got, r, b = stage(boxes[rows], row_span[rows, 0], row_span[rows, 1])
+                    keep[rows[got]] = True
+                    rng[rows[got]], bearing[rows[got]] = r, b
         idx = np.flatnonzero(keep)
         r, b = rng[idx], bearing[idx]
         xy = np.stack([r * np.cos(b), r * np.sin(b)], axis=1) + self._mount_xy  # (k, 2)
         return Projection(xy, r, b, idx.astype(np.int64), classes[idx], int(n - idx.size))
 
-    # ---- one box -------------------------------------------------------------------------------------
-    def _rows(self, y0: int, y1: int) -> tuple[int, int]:
-        trim = int(self.config.trim_rows_frac * (y1 - y0))
-        r0, r1 = y0 + trim, max(y1 - trim, y0 + trim + 1)
-        if self.config.above_horizon_only and self._horizon_row - r0 >= 2:
-            r1 = min(r1, self._horizon_row)  # no floor above the horizon: only bodies, background, sky
+    # ---- all boxes of a frame at once -------------------------------------------------------------------
+    def _forward_image(self, depth: np.ndarray, row0: int, row1: int) -> None:
+        """Fill rows row0..row1 of self._fwd_img: horizontal forward distance, +inf where there is no return."""
+        fwd, valid, finite = self._fwd_img[row0:row1], self._valid[row0:row1], self._valid2[row0:row1]
+        depth = depth[row0:row1]
+        np.multiply(depth, self._forward[row0:row1], out=fwd)
+        np.greater(depth, 0.0, out=valid)  # 0 = no return; NaN compares false
+        np.less(depth, np.inf, out=finite)
+        np.logical_and(valid, finite, out=valid)
+        np.logical_not(valid, out=finite)
+        np.copyto(fwd, np.inf, where=finite)
+
+    def _rows(self, y0: np.ndarray, y1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(k,) first and end rows used of boxes spanning rows y0..y1 (y1 > y0)."""
+        trim = (self.config.trim_rows_frac * (y1 - y0)).astype(np.int64)
+        r0 = y0 + trim
+        r1 = np.maximum(y1 - trim, r0 + 1)
+        if self.config.above_horizon_only:  # no floor above the horizon: only bodies, background, sky
+            r1 = np.where(self._horizon_row - r0 >= 2, np.minimum(r1, self._horizon_row), r1)
         return r0, r1
 
-    def _person(self, depth: np.ndarray, x0: int, y0: int, x1: int, y1: int) -> tuple[float, float] | None:
+    def _persons(self, boxes: np.ndarray, r0: np.ndarray, r1: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Person boxes (m, 4) using rows r0..r1 (m,) -> (rows of boxes with depth, range_m, bearing_rad)."""
         cfg = self.config
-        r0, r1 = self._rows(y0, y1)
-        margin = int(0.5 * (1.0 - cfg.central_width_frac) * (x1 - x0))
-        c0, c1 = x0 + margin, max(x1 - margin, x0 + margin + 1)
-        d = depth[r0:r1, c0:c1]  # (rows, cols)
-        valid = (d > 0.0) & np.isfinite(d)  # 0 = no return; NaN and inf ignored likewise
-        if np.count_nonzero(valid) < cfg.min_valid_pixels:
-            return None
-        fwd = (d * self._forward[r0:r1, c0:c1])[valid]  # (k,) horizontal forward distance of each return
-        order = np.argsort(fwd)
-        ranked = fwd[order]
-        cuts = np.flatnonzero(np.diff(ranked) > cfg.cluster_gap_m) + 1  # depth layers: body, occluder, background
-        bounds = np.concatenate(([0], cuts, [ranked.size]))
-        share = np.diff(bounds) / ranked.size  # (n_layers,) nearest first
-        big = np.flatnonzero(share >= cfg.min_layer_share)
-        layer = int(big[0]) if big.size else int(np.argmax(share))
-        a, b = int(bounds[layer]), int(bounds[layer + 1])
-        forward_m = 0.5 * float(ranked[a + (b - a - 1) // 2] + ranked[a + (b - a) // 2])  # median of the layer
-        rows = np.nonzero(valid)[0][order[a:b]]  # rows of the layer's returns
-        v_m = float(self._v[r0 + int(rows.mean() + 0.5)]) if self._sin_p else 0.0  # the row matters when pitched
-        u_b = (0.5 * (x0 + x1) - self.camera.cx_px) / self.camera.f_px
-        return self._point(forward_m, u_b, v_m)
+        x0, x1 = boxes[:, 0], boxes[:, 2]
+        margin = (0.5 * (1.0 - cfg.central_width_frac) * (x1 - x0)).astype(np.int64)
+        c0 = x0 + margin
+        c1 = np.maximum(x1 - margin, c0 + 1)
+        h, w = r1 - r0, c1 - c0  # (m,) window of the central columns
+        area = h * w
+        start = np.cumsum(area) - area  # (m,) first pixel of each box in vals
+        n_px = int(start[-1] + area[-1])
+        if self._window.size < n_px:
+            self._window = np.empty(n_px)
+        vals = self._window[:n_px]  # (N,) box by box, each window row-major
+        spans = zip(start.tolist(), r0.tolist(), r1.tolist(), c0.tolist(), c1.tolist(), strict=True)
+        for o, lo, hi, a, e in spans:
+            vals[o : o + (hi - lo) * (e - a)].reshape(hi - lo, e - a)[...] = self._fwd_img[lo:hi, a:e]
+        valid = vals != np.inf
+        rel = vals.view(np.int64) - _KEY_BASE  # (N,) wraps for negative values: out of range like them
+        in_key = rel.view(np.uint64) < np.uint64(1 << _KEY_VALUE_BITS)
+        n_valid = np.add.reduceat(valid, start, dtype=np.int64)  # (m,)
+        has_depth = n_valid >= cfg.min_valid_pixels
+        fast = has_depth & (np.add.reduceat(in_key, start, dtype=np.int64) == n_valid)
+        slow = np.flatnonzero(has_depth & ~fast)
+        boxes_f = np.flatnonzero(fast)
+        seg_box = np.concatenate((boxes_f, slow))  # (s,) box of each sorted segment
+        if seg_box.size == 0:
+            empty = np.zeros(0, dtype=np.int64)
+            return empty, np.zeros(0), np.zeros(0)
+        keys = rel[in_key if boxes_f.size == area.size else in_key & np.repeat(fast, area)]  # (n_fast,) box-major
+        keys |= np.repeat((np.arange(boxes_f.size) % _KEY_BOXES) << _KEY_VALUE_BITS, n_valid[boxes_f])  # rank
+        ends = np.cumsum(n_valid[boxes_f])
+        for k in range(0, boxes_f.size, _KEY_BOXES):  # one sort for up to 64 boxes
+            lo = int(ends[k - 1]) if k else 0
+            keys[lo : int(ends[min(k + _KEY_BOXES, boxes_f.size) - 1])].sort()
+        parts = [((keys & _KEY_VALUE_MASK) + _KEY_BASE).view(np.float64)]
+        for i in slow.tolist():
+            own = vals[start[i] : start[i] + area[i]]
+            parts.append(np.sort(own[own != np.inf]))
+        ranked = np.concatenate(parts) if len(parts) > 1 else parts[0]  # (sum n_valid,) each box nearest first
+        seg_n = n_valid[seg_box]  # (s,)
+        seg_start = np.cumsum(seg_n) - seg_n
 
-    def _group(self, depth: np.ndarray, x0: int, y0: int, x1: int, y1: int) -> tuple[float, float] | None:
-        cfg = self.config
-        r0, r1 = self._rows(y0, y1)
-        d = depth[r0:r1, x0:x1]  # (rows, cols)
-        valid = (d > 0.0) & np.isfinite(d)
-        if np.count_nonzero(valid) < cfg.min_valid_pixels:
-            return None
-        fwd = np.where(valid, d * self._forward[r0:r1, x0:x1], np.inf)  # (rows, cols), no return sorts last
-        count = valid.sum(axis=0)  # (cols,)
-        cols = np.flatnonzero(count >= 2)  # a column needs two returns to count
-        if cols.size == 0:
-            return None
-        ranked = np.sort(fwd[:, cols], axis=0)  # (rows, k) valid returns first, nearest first
-        pick = np.floor(0.01 * cfg.group_column_percentile * (count[cols] - 1)).astype(np.int64)  # (k,)
-        col_m = ranked[pick, np.arange(cols.size)]  # (k,) the column's low percentile (lower rank)
-        breaks = np.flatnonzero((np.abs(np.diff(col_m)) > cfg.blob_jump_m) | (np.diff(cols) > 1)) + 1
-        starts = np.concatenate(([0], breaks))  # (n_blobs,) runs of similar neighbouring columns
-        width = np.diff(np.concatenate((starts, [cols.size])))
+        # depth layers: a new one at each box start and at each gap over cluster_gap_m
+        first = np.zeros(ranked.size, dtype=bool)
+        first[1:] = np.diff(ranked) > cfg.cluster_gap_m
+        first[seg_start] = True
+        layer_start = np.flatnonzero(first)  # (L,)
+        layer_n = np.diff(np.append(layer_start, ranked.size))
+        seg_layer0 = np.searchsorted(layer_start, seg_start)  # (s,) first layer of each segment
+        new_seg = np.zeros(layer_start.size, dtype=np.int64)
+        new_seg[seg_layer0] = 1
+        layer_seg = np.cumsum(new_seg) - 1  # (L,) segment of each layer
+        share = layer_n / seg_n[layer_seg]  # (L,) nearest first within each box
+        index = np.arange(layer_start.size)
+        big = np.minimum.reduceat(np.where(share >= cfg.min_layer_share, index, layer_start.size), seg_layer0)
+        top = np.maximum.reduceat(share, seg_layer0)  # (s,) the largest share
+        largest = np.minimum.reduceat(np.where(share == top[layer_seg], index, layer_start.size), seg_layer0)
+        layer = np.where(big < layer_start.size, big, largest)  # (s,)
+        a = layer_start[layer]
+        b = a + layer_n[layer]
+        forward_m = 0.5 * (ranked[a + (b - a - 1) // 2] + ranked[a + (b - a) // 2])  # (s,) median of the layer
+        if self._sin_p:  # the row matters when pitched: the mean row of the layer's returns
+            lo_box = np.full(boxes.shape[0], np.inf)
+            hi_box = np.full(boxes.shape[0], -np.inf)
+            lo_box[seg_box], hi_box[seg_box] = ranked[a], ranked[b - 1]  # a layer is a range of values
+            in_layer = (vals >= np.repeat(lo_box, area)) & (vals <= np.repeat(hi_box, area))  # (N,)
+            row_local = np.arange(int(h.sum())) - np.repeat(np.cumsum(h) - h, h)  # (R,) row within its box
+            row_of_px = np.repeat(row_local, np.repeat(w, h))  # (N,)
+            row_sum = np.add.reduceat(np.where(in_layer, row_of_px, 0), start)  # (m,)
+            mean_row = row_sum[seg_box] / (b - a)
+            v_m = self._v[r0[seg_box] + (mean_row + 0.5).astype(np.int64)]
+        else:
+            v_m = np.zeros(seg_box.size)
+        u_b = (0.5 * (x0 + x1)[seg_box] - self.camera.cx_px) / self.camera.f_px
+        ahead = self._cos_p - v_m * self._sin_p
+        surface = cfg.surface_to_centre_m
+        out_r, out_b = [], []
+        for f, u, ah in zip(forward_m.tolist(), u_b.tolist(), ahead.tolist(), strict=True):
+            bearing = math.atan2(-u, ah)  # math, not np.arctan2: the pinhole bearing to the last bit
+            out_r.append(f / math.cos(bearing) + surface)
+            out_b.append(bearing)
+        return seg_box, np.array(out_r), np.array(out_b)
+
+    def _groups(self, boxes: np.ndarray, r0: np.ndarray, r1: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Group boxes (m, 4) using rows r0..r1 (m,) -> (rows of boxes with a position, range_m, bearing_rad)."""
+        cfg, cam = self.config, self.camera
+        x0, x1 = boxes[:, 0], boxes[:, 2]
+        w, h = x1 - x0, r1 - r0
+        area = w * h
+        at = np.cumsum(area) - area  # (m,) where each box's (w, h) block starts in the column buffer
+        if self._columns.size < int(area.sum()):
+            self._columns = np.empty(int(area.sum()))
+        buf = self._columns
+        spans = zip(at.tolist(), x0.tolist(), x1.tolist(), r0.tolist(), r1.tolist(), strict=True)
+        for o, a, e, lo, hi in spans:  # one box: its columns as rows, each sorted nearest first, +inf last
+            block = buf[o : o + (e - a) * (hi - lo)].reshape(e - a, hi - lo)
+            block[...] = self._fwd_img[lo:hi, a:e].T
+            block.sort(axis=1)
+        col_start = np.cumsum(w) - w  # (m,) first column of each box
+        col_box = np.repeat(np.arange(w.size), w)  # (C,)
+        col_at = at[col_box] + (np.arange(col_box.size) - col_start[col_box]) * h[col_box]  # (C,) in buf
+        count = np.add.reduceat(buf[: int(area.sum())] != np.inf, col_at, dtype=np.int64)  # (C,) valid returns
+        box_ok = np.add.reduceat(count, col_start) >= cfg.min_valid_pixels  # (m,)
+        kc = np.flatnonzero((count >= 2) & box_ok[col_box])  # (K,) columns that count: two returns or more
+        empty = np.zeros(0, dtype=np.int64)
+        if kc.size == 0:
+            return empty, np.zeros(0), np.zeros(0)
+        pick = np.floor(0.01 * cfg.group_column_percentile * (count[kc] - 1)).astype(np.int64)  # (K,)
+        col_m = buf[col_at[kc] + pick]  # (K,) each column's low percentile (lower rank)
+        box = col_box[kc]
+        local = kc - col_start[box]  # (K,) column within its box
+        breaks = (np.abs(np.diff(col_m)) > cfg.blob_jump_m) | (np.diff(kc) > 1) | (np.diff(box) != 0)
+        starts = np.concatenate(([0], np.flatnonzero(breaks) + 1))  # (n_blobs,) runs of similar columns
+        width = np.diff(np.append(starts, kc.size))
+        blob_m = np.add.reduceat(col_m, starts) / width  # (n_blobs,) mean range of each blob
         keep = width >= cfg.min_blob_columns
         if not np.any(keep):
-            return None
-        forward_m = (np.add.reduceat(col_m, starts) / width)[keep]  # (b,) mean range of each blob
-        centre_col = 0.5 * (cols[starts] + cols[starts + width - 1] + 1)[keep] + x0  # (b,)
-        u_b = (centre_col - self.camera.cx_px) / self.camera.f_px
-        v_m = float(self._v[(r0 + r1) // 2])
+            return empty, np.zeros(0), np.zeros(0)
+        starts, width, forward_m = starts[keep], width[keep], blob_m[keep]  # (b,)
+        bb = box[starts]  # (b,) box of each blob, ascending
+        centre_col = 0.5 * (local[starts] + local[starts + width - 1] + 1) + x0[bb]  # (b,)
+        u_b = (centre_col - cam.cx_px) / cam.f_px
+        v_m = self._v[(r0 + r1) // 2][bb]
         bearing = np.arctan2(-u_b, self._cos_p - v_m * self._sin_p)  # (b,)
-        pts = np.stack([forward_m / np.cos(bearing) + cfg.surface_to_centre_m, bearing], axis=1)  # column order
+        rng = forward_m / np.cos(bearing) + cfg.surface_to_centre_m
         # The box is the union of its members' boxes, so the outermost blobs are members; an inner blob
         # is a member too unless it lies outside their depth span by more than group_depth_margin_m.
-        lo = min(pts[0, 0], pts[-1, 0]) - cfg.group_depth_margin_m
-        hi = max(pts[0, 0], pts[-1, 0]) + cfg.group_depth_margin_m
-        pts = pts[(pts[:, 0] >= lo) & (pts[:, 0] <= hi)]
-        xy = np.stack([pts[:, 0] * np.cos(pts[:, 1]), pts[:, 0] * np.sin(pts[:, 1])], axis=1).mean(axis=0)
-        return float(np.hypot(xy[0], xy[1])), float(math.atan2(xy[1], xy[0]))
-
-    def _point(self, forward_m: float, u_b: float, v_m: float) -> tuple[float, float]:
-        """(range, bearing) of a body whose front surface is `forward_m` ahead on pixel ray (u_b, v_m)."""
-        ahead = self._cos_p - v_m * self._sin_p
-        bearing = math.atan2(-u_b, ahead)
-        return forward_m / math.cos(bearing) + self.config.surface_to_centre_m, bearing
+        new_box = np.concatenate(([True], np.diff(bb) != 0))
+        first = np.flatnonzero(new_box)  # (g,) first blob of each box that has one
+        last = np.append(first[1:] - 1, bb.size - 1)
+        which = np.cumsum(new_box) - 1  # (b,) index into first
+        lo = np.minimum(rng[first], rng[last]) - cfg.group_depth_margin_m
+        hi = np.maximum(rng[first], rng[last]) + cfg.group_depth_margin_m
+        member = (rng >= lo[which]) & (rng <= hi[which])
+        n_member = np.bincount(which[member], minlength=first.size)  # (g,) >= 1: the outer blobs
+        x = np.bincount(which[member], weights=(rng * np.cos(bearing))[member], minlength=first.size) / n_member
+        y = np.bincount(which[member], weights=(rng * np.sin(bearing))[member], minlength=first.size) / n_member
+        out_b = np.array([math.atan2(yy, xx) for xx, yy in zip(x.tolist(), y.tolist(), strict=True)])
+        return bb[first], np.hypot(x, y), out_b
 
     # ---- validation ----------------------------------------------------------------------------------
     def _check(self, boxes_px, classes, depth_m) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

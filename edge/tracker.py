@@ -46,7 +46,8 @@ History: every frame each live track's filtered position is written to a ring of
 `max_frame_hz`; faster frames shorten the history), and entities get rows resampled from it by linear
 interpolation at t_s - k dt_s, as far back as the track exists. Bad input raises TrackerError naming
 it; non-finite detection rows are dropped and counted. NumPy only. Cost measured on the shared 2-core
-dev box: 50 persons + 10 groups at 15 Hz, p50 ~1.4 ms per update, entity construction included.
+dev box: 50 persons + 10 groups at 15 Hz, p50 ~1.2 ms per update (CPU), of which ~0.45 ms is building
+and validating the edge.entities.Entity objects (every entity's rows move with t_s each frame).
 """
 
 from __future__ import annotations
@@ -127,6 +128,16 @@ class TrackerStats:
     capacity_dropped: int = 0  # detections not tracked because the table was full
 
 
+class _Members(list):
+    """Per group detection the person slots it owns (a list of arrays), plus the same flat."""
+
+    def __init__(self, lists: list[np.ndarray], slots: np.ndarray, dets: np.ndarray, bounds: np.ndarray) -> None:
+        super().__init__(lists)
+        self.slots = slots  # (j,) person slots, grouped by detection
+        self.dets = dets  # (j,) the detection of each
+        self.bounds = bounds  # (g + 1,) detection d owns slots[bounds[d]:bounds[d + 1]]
+
+
 class _Table:
     """One class of tracks in preallocated arrays, indexed by slot."""
 
@@ -194,13 +205,12 @@ class Tracker:
         self.stats.frames += 1
         for table in (self._persons, self._groups):
             live = np.flatnonzero(table.alive)
-            if live.size and dt > 0.0:
-                xs, ps = table.x[live], table.p[live]
-                kalman.predict(xs, ps, dt, cfg.accel_std_mps2)
-                table.x[live], table.p[live] = xs, ps
+            if live.size and dt > 0.0:  # in place on the slots up to the last live one (births fill the
+                end = int(live[-1]) + 1  # lowest free slots): a free slot's state is reset at its birth
+                kalman.predict(table.x[:end], table.p[:end], dt, cfg.accel_std_mps2)
 
         person_slot = self._associate(self._persons, person_w, t_s, None, None)  # (n,) slot per detection
-        members = [person_slot[(owner_det == g) & (person_slot >= 0)] for g in range(group_w.shape[0])]
+        members = self._split_members(person_slot, owner_det, group_w.shape[0])
         pre_rows, pre_cols = self._match_by_members(members)
         group_slot = self._associate(self._groups, group_w, t_s, pre_rows, pre_cols, members)
         self._update_membership(group_slot, members)
@@ -227,7 +237,7 @@ class Tracker:
         t_s: float,
         pre_rows: np.ndarray | None,
         pre_cols: np.ndarray | None,
-        members: list[np.ndarray] | None = None,
+        members: _Members | None = None,
     ) -> np.ndarray:
         """Match detections z (n, 2) to the table's tracks, update, birth, delete; (n,) slot per detection."""
         cfg = self.config
@@ -245,7 +255,8 @@ class Tracker:
         free_dets = np.flatnonzero(det_slot < 0)
         if free_tracks.size and free_dets.size:
             d2, dist = kalman.mahalanobis2(table.x[free_tracks], table.p[free_tracks], z[free_dets], table.meas_std_m)
-            rows, cols = assign(d2, (d2 <= cfg.gate_chi2) & (dist <= cfg.gate_max_m))
+            gate = (d2 <= cfg.gate_chi2) & (dist <= cfg.gate_max_m)
+            rows, cols = assign(d2, gate, warm_start=True)  # continuous costs: the optimum is unique
             det_slot[free_dets[cols]] = free_tracks[rows]
             matched[free_tracks[rows]] = True
         hit = np.flatnonzero(det_slot >= 0)
@@ -270,7 +281,7 @@ class Tracker:
         new: np.ndarray,
         det_slot: np.ndarray,
         t_s: float,
-        members: list[np.ndarray] | None,
+        members: _Members | None,
     ) -> None:
         if new.size == 0:
             return
@@ -313,7 +324,17 @@ class Tracker:
             self._owner[np.isin(self._owner, slots)] = -1
             self.stats.group_deletions += int(slots.size)
 
-    def _match_by_members(self, members: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    @staticmethod
+    def _split_members(person_slot: np.ndarray, owner_det: np.ndarray, n_groups: int) -> _Members:
+        """The person track slots each group detection owns, in detection order."""
+        take = np.flatnonzero((owner_det >= 0) & (person_slot >= 0))
+        take = take[np.argsort(owner_det[take], kind="stable")]  # grouped by detection, detection order kept
+        det, slot = owner_det[take], person_slot[take]
+        bounds = np.searchsorted(det, np.arange(n_groups + 1))  # (g + 1,)
+        lists = [slot[a:b] for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist(), strict=True)]
+        return _Members(lists, slot, det, bounds)
+
+    def _match_by_members(self, members: _Members) -> tuple[np.ndarray, np.ndarray]:
         """Group track slots and group detections paired by shared member person tracks."""
         groups = self._groups
         live = np.flatnonzero(groups.alive)
@@ -323,16 +344,17 @@ class Tracker:
         row_of = np.full(groups.capacity, -1, dtype=np.int64)
         row_of[live] = np.arange(live.size)
         overlap = np.zeros((live.size, len(members)))  # (k, g) members shared
-        for g, mem in enumerate(members):
-            own = self._owner[mem]
-            own = own[own >= 0]
-            if own.size:
-                np.add.at(overlap[:, g], row_of[own], 1.0)
+        own = self._owner[members.slots]  # (j,) group slot of each detection member
+        ok = own >= 0
+        np.add.at(overlap, (row_of[own[ok]], members.dets[ok]), 1.0)
         if not np.any(overlap):
             return empty, empty
         # Ties: the detection holding the oldest person (smallest id), then the oldest group (smallest id).
-        pid = self._persons.ids
-        oldest = np.array([pid[m].min() if m.size else np.iinfo(np.int64).max for m in members], dtype=np.float64)
+        oldest = np.full(len(members), float(np.iinfo(np.int64).max))  # (g,)
+        lo, hi = members.bounds[:-1], members.bounds[1:]
+        some = hi > lo
+        if np.any(some):
+            oldest[some] = np.minimum.reduceat(self._persons.ids[members.slots], lo[some])
         det_rank = np.argsort(np.argsort(oldest, kind="stable"), kind="stable") / len(members)  # (g,) in [0, 1)
         track_rank = np.argsort(np.argsort(groups.ids[live], kind="stable"), kind="stable") / live.size  # (k,)
         scale = 1.0 / (2.0 * (min(overlap.shape) + 1))  # all tie terms together stay below one member
@@ -340,33 +362,38 @@ class Tracker:
         rows, cols = assign(cost, overlap > 0)
         return live[rows], cols
 
-    def _end_merged(self, live: np.ndarray, matched: np.ndarray, det_slot: np.ndarray, members) -> None:
+    def _end_merged(self, live: np.ndarray, matched: np.ndarray, det_slot: np.ndarray, members: _Members) -> None:
         """Unmatched group tracks whose every member now sits in another matched group's detection."""
         claimed = np.zeros(self.config.person_capacity, dtype=bool)
-        for det in np.flatnonzero(det_slot >= 0).tolist():
-            claimed[members[det]] = True
-        ended = []
-        for slot in live[~matched[live]].tolist():
-            own = np.flatnonzero(self._owner == slot)
-            if own.size and np.all(claimed[own]):
-                ended.append(slot)
-        if ended:
-            self.stats.groups_merged += len(ended)
-            self._delete(self._groups, np.array(ended, dtype=np.int64))
+        claimed[members.slots[det_slot[members.dets] >= 0]] = True
+        owned = self._owner >= 0  # (person capacity,)
+        n_groups = self._groups.capacity
+        members_of = np.bincount(self._owner[owned], minlength=n_groups)  # (group capacity,)
+        unclaimed = np.bincount(self._owner[owned & ~claimed], minlength=n_groups)
+        unmatched = live[~matched[live]]
+        ended = unmatched[(members_of[unmatched] > 0) & (unclaimed[unmatched] == 0)]
+        if ended.size:
+            self.stats.groups_merged += int(ended.size)
+            self._delete(self._groups, ended.astype(np.int64))
 
-    def _update_membership(self, group_slot: np.ndarray, members: list[np.ndarray]) -> None:
+    def _update_membership(self, group_slot: np.ndarray, members: _Members) -> None:
         owner = self._owner
-        with_members = [(int(s), m) for s, m in zip(group_slot.tolist(), members, strict=True) if s >= 0 and m.size]
-        if with_members:
-            refreshed = np.array([s for s, _ in with_members], dtype=np.int64)
-            owner[np.isin(owner, refreshed)] = -1  # members that left their group's detection
-            for slot, mem in with_members:
-                owner[mem] = slot
+        refresh = (group_slot >= 0) & (members.bounds[1:] > members.bounds[:-1])  # (g,) matched, owns someone
+        if np.any(refresh):
+            refreshed = np.zeros(self._groups.capacity, dtype=bool)
+            refreshed[group_slot[refresh]] = True
+            owner[(owner >= 0) & refreshed[np.maximum(owner, 0)]] = -1  # members that left their group's detection
+            mine = refresh[members.dets]  # (j,) a person is in one detection at most: no order to keep
+            owner[members.slots[mine]] = group_slot[members.dets[mine]]
         owner[~self._persons.alive] = -1
 
     # ---- output ---------------------------------------------------------------------------------------
-    def _histories(self, table: _Table, slots: np.ndarray, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """Resampled histories (k, obs_len, 2) and how many trailing rows of each are valid (k,)."""
+    def _resampling(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Ring columns and weights of the history rows at t_s - k dt_s, the same for every track.
+
+        Returns the columns before (L,) and after (L,) each row, the weight of the one after (L,), and
+        which rows fall before the first frame (L,) bool.
+        """
         cfg = self.config
         size = self._times.size
         n_frames = min(self._frames, size)
@@ -378,52 +405,52 @@ class Tracker:
         i1 = np.minimum(i0 + 1, n_frames - 1)
         span = times[i1] - times[i0]
         w = np.where(span > 0, np.clip((target - times[i0]) / np.where(span > 0, span, 1.0), 0.0, 1.0), 0.0)
-        a = table.ring[slots[:, None], order[i0][None, :]]  # (k, L, 2)
-        b = table.ring[slots[:, None], order[i1][None, :]]
+        return order[i0], order[i1], w, pos < 0
+
+    def _histories(self, table: _Table, slots: np.ndarray, resampling: tuple) -> tuple[np.ndarray, np.ndarray]:
+        """Resampled histories (k, obs_len, 2) and how many trailing rows of each are valid (k,)."""
+        col0, col1, w, before = resampling
+        a = table.ring[slots[:, None], col0[None, :]]  # (k, L, 2)
+        b = table.ring[slots[:, None], col1[None, :]]
         hist = np.where((w > 0)[None, :, None], a + w[None, :, None] * (b - a), a)
-        hist[:, pos < 0] = np.nan
+        hist[:, before] = np.nan
         ok = np.isfinite(hist[..., 0])  # (k, L)
         rows = np.cumprod(ok[:, ::-1], axis=1).sum(axis=1)  # (k,)
         return hist, rows
 
     def _entities(self, t_s: float) -> list[Entity]:
         cfg = self.config
+        dt_s, obs_len = cfg.dt_s, cfg.obs_len
         persons, groups = self._persons, self._groups
         p_slots = np.flatnonzero(persons.confirmed)
         g_slots = np.flatnonzero(groups.confirmed)
-        p_hist, p_rows = self._histories(persons, p_slots, t_s)
-        out: list[Entity] = []
+        resampling = self._resampling(t_s)
+        p_hist, p_rows = self._histories(persons, p_slots, resampling)
         owner = self._owner[p_slots]  # (k,)
         reported_group = np.zeros(groups.capacity, dtype=bool)
         reported_group[g_slots] = True
         in_group = (owner >= 0) & reported_group[np.maximum(owner, 0)]
-        for i in np.flatnonzero(~in_group).tolist():
-            n = int(p_rows[i])
-            out.append(
-                Entity(
-                    int(persons.ids[p_slots[i]]),
-                    "person",
-                    1,
-                    p_hist[i, cfg.obs_len - n :],
-                    PERSON_RADIUS_M,
-                    t_s,
-                    cfg.dt_s,
-                )
-            )
+        p_ids, p_n = persons.ids[p_slots].tolist(), p_rows.tolist()
+        out = [
+            Entity(p_ids[i], "person", 1, p_hist[i, obs_len - p_n[i] :], PERSON_RADIUS_M, t_s, dt_s)
+            for i in np.flatnonzero(~in_group).tolist()
+        ]
         if g_slots.size == 0:
             return out
-        g_hist, g_rows = self._histories(groups, g_slots, t_s)
-        for j, slot in enumerate(g_slots.tolist()):
-            gid = int(groups.ids[slot])
-            mine = np.flatnonzero(in_group & (owner == slot))
-            if mine.size >= 2:
+        g_hist, g_rows = self._histories(groups, g_slots, resampling)
+        # members of each reported group: reported persons sorted by owner slot, ascending within it
+        grouped = np.flatnonzero(in_group)
+        grouped = grouped[np.argsort(owner[grouped], kind="stable")]  # (j,)
+        bounds = np.searchsorted(owner[grouped], np.stack([g_slots, g_slots + 1]))  # (2, g)
+        g_ids, g_n = groups.ids[g_slots].tolist(), g_rows.tolist()
+        for j, (lo, hi) in enumerate(zip(bounds[0].tolist(), bounds[1].tolist(), strict=True)):
+            if hi - lo >= 2:
+                mine = grouped[lo:hi]
                 n = int(p_rows[mine].min())
-                out.append(group_entity(gid, p_hist[mine, cfg.obs_len - n :], t_s, cfg.dt_s, PERSON_RADIUS_M))
+                out.append(group_entity(g_ids[j], p_hist[mine, obs_len - n :], t_s, dt_s, PERSON_RADIUS_M))
             else:
-                n = int(g_rows[j])
-                out.append(
-                    Entity(gid, "group", 2, g_hist[j, cfg.obs_len - n :], cfg.unresolved_group_radius_m, t_s, cfg.dt_s)
-                )
+                hist = g_hist[j, obs_len - g_n[j] :]
+                out.append(Entity(g_ids[j], "group", 2, hist, cfg.unresolved_group_radius_m, t_s, dt_s))
         return out
 
     # ---- validation -----------------------------------------------------------------------------------

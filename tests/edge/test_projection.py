@@ -208,3 +208,133 @@ def test_box_owner_gives_each_person_the_smallest_group_box_holding_its_centre()
     assert box_owner(persons, groups).tolist() == [0, 1, -1]
     assert box_owner(persons, np.zeros((0, 4))).tolist() == [-1, -1, -1]
     assert box_owner(np.zeros((0, 4)), groups).tolist() == []
+
+
+# ---- the batched path against a plain per-box reference ---------------------------------------------------
+def reference_project(cam: PinholeCamera, cfg: ProjectionConfig, boxes, classes, depth):
+    """The module docstring's rules written box by box: {box row: (range_m, bearing_rad)}."""
+    cp, sp = math.cos(cam.pitch_down_rad), math.sin(cam.pitch_down_rad)
+    horizon = math.ceil(cam.cy_px - cam.f_px * math.tan(cam.pitch_down_rad) - 0.5)
+
+    def ray(col: float, row: int) -> tuple[float, float]:  # (u, v) of a column edge position and a row
+        return (col - cam.cx_px) / cam.f_px, (row + 0.5 - cam.cy_px) / cam.f_px
+
+    def forward(row: int, col: int) -> float:  # horizontal forward metres per metre of ray depth
+        u, v = ray(col + 0.5, row)
+        return (cp - v * sp) / math.sqrt(1.0 + u * u + v * v)
+
+    out = {}
+    for i, (box, cls) in enumerate(zip(np.rint(boxes).astype(int).tolist(), classes.tolist(), strict=True)):
+        x0, x1 = (min(max(b, 0), cam.width_px) for b in box[0::2])
+        y0, y1 = (min(max(b, 0), cam.height_px) for b in box[1::2])
+        if x1 <= x0 or y1 <= y0:
+            continue
+        trim = int(cfg.trim_rows_frac * (y1 - y0))
+        r0, r1 = y0 + trim, max(y1 - trim, y0 + trim + 1)
+        if cfg.above_horizon_only and horizon - r0 >= 2:
+            r1 = min(r1, horizon)
+        if cls == PERSON:
+            margin = int(0.5 * (1.0 - cfg.central_width_frac) * (x1 - x0))
+            c0, c1 = x0 + margin, max(x1 - margin, x0 + margin + 1)
+        else:
+            c0, c1 = x0, x1
+        returns = [  # (forward metres, row, col) of every valid return in the window
+            (float(depth[r, c]) * forward(r, c), r, c)
+            for r in range(r0, r1)
+            for c in range(c0, c1)
+            if depth[r, c] > 0 and math.isfinite(depth[r, c])
+        ]
+        if len(returns) < cfg.min_valid_pixels:
+            continue
+        if cls == PERSON:
+            returns.sort()
+            layers = [[returns[0]]]
+            for prev, cur in zip(returns, returns[1:], strict=False):
+                if cur[0] - prev[0] > cfg.cluster_gap_m:
+                    layers.append([])
+                layers[-1].append(cur)
+            shares = [len(layer) / len(returns) for layer in layers]
+            big = [k for k, share in enumerate(shares) if share >= cfg.min_layer_share]
+            layer = layers[big[0] if big else shares.index(max(shares))]
+            n = len(layer)
+            fwd = 0.5 * (layer[(n - 1) // 2][0] + layer[n // 2][0])
+            mean_row = sum(r - r0 for _, r, _ in layer) / n
+            v = ray(0.0, r0 + int(mean_row + 0.5))[1] if sp else 0.0
+            bearing = math.atan2(-ray(0.5 * (x0 + x1), 0)[0], cp - v * sp)
+            out[i] = (fwd / math.cos(bearing) + cfg.surface_to_centre_m, bearing)
+            continue
+        cols = []  # (col, its low percentile) of columns with two returns or more
+        for c in range(c0, c1):
+            mine = sorted(f for f, _, cc in returns if cc == c)
+            if len(mine) >= 2:
+                cols.append((c, mine[int(math.floor(0.01 * cfg.group_column_percentile * (len(mine) - 1)))]))
+        blobs = []
+        for c, f in cols:
+            if blobs and c - blobs[-1][-1][0] == 1 and abs(f - blobs[-1][-1][1]) <= cfg.blob_jump_m:
+                blobs[-1].append((c, f))
+            else:
+                blobs.append([(c, f)])
+        v = ray(0.0, (r0 + r1) // 2)[1]
+        pts = []
+        for blob in blobs:
+            if len(blob) >= cfg.min_blob_columns:
+                bearing = math.atan2(-ray(0.5 * (blob[0][0] + blob[-1][0] + 1), 0)[0], cp - v * sp)
+                fwd = sum(f for _, f in blob) / len(blob)
+                pts.append((fwd / math.cos(bearing) + cfg.surface_to_centre_m, bearing))
+        if not pts:
+            continue
+        lo = min(pts[0][0], pts[-1][0]) - cfg.group_depth_margin_m
+        hi = max(pts[0][0], pts[-1][0]) + cfg.group_depth_margin_m
+        pts = [(r, b) for r, b in pts if lo <= r <= hi]
+        x = sum(r * math.cos(b) for r, b in pts) / len(pts)
+        y = sum(r * math.sin(b) for r, b in pts) / len(pts)
+        out[i] = (math.hypot(x, y), math.atan2(y, x))
+    return out
+
+
+def random_scene(rng, cam: PinholeCamera, n_boxes: int):
+    """Blocky depth layers with noise, holes, NaN, inf and negative values; boxes of both classes."""
+    h, w = cam.height_px, cam.width_px
+    depth = rng.choice([1.0, 2.2, 3.5, 6.0, 9.0], size=(h, w)) + rng.normal(0.0, 0.1, (h, w))
+    for _ in range(20):
+        x, y = rng.integers(0, w), rng.integers(0, h)
+        depth[y : y + rng.integers(2, 80), x : x + rng.integers(2, 60)] = rng.uniform(0.5, 10.0)
+    depth[rng.random((h, w)) < 0.3] = 0.0
+    depth[rng.random((h, w)) < 0.02] = np.nan
+    depth[rng.random((h, w)) < 0.01] = np.inf
+    depth[rng.random((h, w)) < 0.01] = -1.0
+    x0, y0 = rng.uniform(-20, w, n_boxes), rng.uniform(-20, h, n_boxes)
+    boxes = np.stack([x0, y0, x0 + rng.uniform(0, 90, n_boxes), y0 + rng.uniform(0, 120, n_boxes)], axis=1)
+    return depth.astype(np.float32), boxes, rng.integers(0, 2, n_boxes)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_batched_projection_matches_a_per_box_reference_on_random_scenes(seed):
+    rng = np.random.default_rng(seed)
+    cam = camera([0.0, 10.0, -6.0][seed % 3])
+    cfg = ProjectionConfig() if seed < 3 else ProjectionConfig(min_layer_share=0.3, min_blob_columns=3)
+    depth, boxes, classes = random_scene(rng, cam, 40)
+    if seed == 5:  # returns beyond 65 km: those boxes take the per-box sort, the others the batched one
+        depth[::7, ::5] = 1e6
+    out = BoxProjector(cam, cfg).project(boxes, classes, depth)
+    want = reference_project(cam, cfg, boxes, classes, depth)
+    assert out.box_index.tolist() == sorted(want)
+    assert out.n_no_depth == len(boxes) - len(want)
+    got_r, got_b = out.range_m, out.bearing_rad
+    want_r, want_b = (np.array([want[i][k] for i in sorted(want)]) for k in (0, 1))
+    np.testing.assert_allclose(got_r, want_r, rtol=0.0, atol=1e-9)
+    np.testing.assert_allclose(got_b, want_b, rtol=0.0, atol=1e-12)
+    assert out.classes.tolist() == classes[out.box_index].tolist()
+
+
+def test_more_person_boxes_than_one_sort_holds_and_one_projector_over_many_frames():
+    rng = np.random.default_rng(7)
+    cam = camera()
+    proj = BoxProjector(cam)
+    for n_boxes in (150, 3, 0, 90):  # 64 boxes per integer sort; buffers grow and are reused
+        depth, boxes, _ = random_scene(rng, cam, n_boxes)
+        classes = np.full(n_boxes, PERSON)
+        out = proj.project(boxes, classes, depth)
+        want = reference_project(cam, ProjectionConfig(), boxes, classes, depth)
+        assert out.box_index.tolist() == sorted(want)
+        np.testing.assert_allclose(out.range_m, [want[i][0] for i in sorted(want)], rtol=0.0, atol=1e-9)

@@ -273,3 +273,33 @@ def test_hungarian_dense_square_and_bad_input():
         assign(np.zeros((2, 2)), np.ones((2, 3), dtype=bool))
     r, c = assign(np.array([[np.inf, 1.0]]), np.array([[False, True]]))  # not-allowed entries may be inf
     assert r.tolist() == [0] and c.tolist() == [1]
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_warm_started_assignment_is_optimal_and_the_same_as_the_cold_start(seed):
+    rng = np.random.default_rng(1000 + seed)
+    n, m = rng.integers(1, 6, size=2)
+    cost = rng.normal(size=(n, m))  # continuous: the optimum is unique
+    allowed = rng.random((n, m)) < rng.uniform(0.3, 1.0)
+    rows, cols = assign(cost, allowed, warm_start=True)
+    want = brute_force(cost, allowed)
+    assert -rows.size == want[0] and cost[rows, cols].sum() == pytest.approx(want[1])
+    cold = assign(cost, allowed)
+    assert rows.tolist() == cold[0].tolist() and cols.tolist() == cold[1].tolist()
+
+
+def test_warm_start_on_a_crowd_with_many_conflicts_matches_the_cold_start():
+    rng = np.random.default_rng(5)
+    tracks = rng.uniform(0.0, 4.0, (40, 2))  # 40 people in 4 x 4 m: most gates overlap
+    dets = np.concatenate([tracks[rng.permutation(40)[:35]] + rng.normal(0.0, 0.2, (35, 2)), rng.uniform(0, 4, (3, 2))])
+    cost = np.hypot(*(tracks[:, None, :] - dets[None, :, :]).transpose(2, 0, 1))  # (40, 38)
+    allowed = cost < 0.8
+    warm, cold = assign(cost, allowed, warm_start=True), assign(cost, allowed)
+    assert warm[0].tolist() == cold[0].tolist() and warm[1].tolist() == cold[1].tolist()
+    assert rows_sum(cost, warm) == pytest.approx(rows_sum(cost, cold))
+    dense_warm, dense_cold = hungarian(cost.T, warm_start=True), hungarian(cost.T)
+    assert dense_warm[1].tolist() == dense_cold[1].tolist()
+
+
+def rows_sum(cost, pairs):
+    return float(cost[pairs[0], pairs[1]].sum())
