@@ -233,7 +233,13 @@ def run_budget(args, cpus: list[int], threads: str, models_dir: Path, detector_p
         )
     prep_s = time.perf_counter() - t_prep
 
-    ns = argparse.Namespace(predictor="sg-lstm", perception=args.perception, fps=args.fps, detector_model=detector_path)
+    ns = argparse.Namespace(
+        predictor="sg-lstm",
+        perception=args.perception,
+        fps=args.fps,
+        detector_model=detector_path,
+        group_source="tracks",
+    )
     predictor, model_path = load_predictor(ns, Path(args.model or models_dir / "standard" / "sg-lstm_univ.sgm"))
     perception, _ = make_perception(ns, predictor.obs_len, predictor.dt_s, None)
 

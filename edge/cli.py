@@ -49,6 +49,12 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         help="truth: ground-truth people (sim, annotated replay); detector: camera detector stages",
     )
+    p.add_argument(
+        "--group-source",
+        choices=("tracks", "boxes"),
+        default="tracks",
+        help="detector perception: groups from the tracks' motion (default) or from the detector's group boxes",
+    )
     p.add_argument("--predictor", choices=("sg-lstm", "cv"), default="sg-lstm")
     p.add_argument("--model", type=Path, default=None, help="SG-LSTM model file (default: models/standard/...)")
     p.add_argument("--detector-model", type=Path, default=DEFAULT_DETECTOR)
@@ -211,7 +217,7 @@ def make_perception(args: argparse.Namespace, obs_len: int, dt_s: float, camera_
         float(spec.get("pitch_down_deg", 0.0)),
     )
     tracker = Tracker(TrackerConfig(dt_s=dt_s, obs_len=obs_len, max_frame_hz=max(60.0, args.fps)))
-    return DetectorPerception(detector, BoxProjector(camera), tracker), str(path)
+    return DetectorPerception(detector, BoxProjector(camera), tracker, args.group_source), str(path)
 
 
 def _make_pipeline(args, perception, predictor, sink, goal_m):

@@ -93,6 +93,7 @@ class Tracks:
 
 class Perception(Protocol):
     name: str
+    groups_from_tracks: bool  # True: the grouping stage finds groups from the tracks' motion (TrackGrouper)
 
     def detect(self, frame: Frame) -> Any: ...
 
@@ -197,6 +198,7 @@ class TruthPerception:
     """
 
     name = "truth"
+    groups_from_tracks = False  # ground truth carries group labels
 
     def __init__(self, obs_len: int, dt_s: float, fps: float) -> None:
         self.history = FrameHistory(obs_len, dt_s, fps)
@@ -241,12 +243,64 @@ class TruthPerception:
         return Tracks(t_s, self.dt_s, observations.ids, observations.xy_m, hist, observations.labels)
 
 
-def partition_tracks(tracks: Tracks, link_m: float) -> np.ndarray:
-    """(n,) entity index per track: members of one label linked within link_m now."""
+class TrackGrouper:
+    """Groups from the tracks' own motion, for perception that labels nobody (the camera path).
+
+    `edge.grouping.OnlineGrouper` (the trajectory group detector scored in `sgnav groups`) over every
+    track's observed window, obs_len rows dt_s apart (a shorter history is extended backward at its
+    first velocity, a single row stands still). The grouper's evidence is per predictor step, so it
+    is updated once per dt_s of frame time, not every frame; between updates each track keeps the
+    label it got (a track born since is alone until the next update).
+    """
+
+    def __init__(self, obs_len: int, dt_s: float) -> None:
+        from edge.grouping import OnlineGrouper
+
+        self.obs_len, self.dt_s = int(obs_len), float(dt_s)
+        self.grouper = OnlineGrouper()
+        self._t_s = -math.inf
+        self._label_of: dict[int, int] = {}
+        self.updates = 0
+
+    def window(self, tracks: Tracks) -> np.ndarray:
+        """(n, obs_len, 2) every track's observed window, oldest first."""
+        out = np.empty((tracks.ids.shape[0], self.obs_len, 2))
+        for row, h in enumerate(tracks.histories_m):
+            h = h[-self.obs_len :]
+            n = h.shape[0]
+            step = h[1] - h[0] if n > 1 else np.zeros(2)
+            back = np.arange(self.obs_len - n, 0, -1, dtype=np.float64)[:, None]  # (obs_len - n, 1)
+            out[row, : self.obs_len - n] = h[0] - back * step
+            out[row, self.obs_len - n :] = h
+        return out
+
+    def labels(self, tracks: Tracks) -> np.ndarray:
+        """(n,) int64 group labels of the tracks, -1 = alone."""
+        ids = tracks.ids
+        if tracks.t_s - self._t_s >= self.dt_s - 1e-9:
+            labels = self.grouper.update(ids, self.window(tracks) if ids.size else np.zeros((0, 2, 2)))
+            self._label_of = dict(zip(ids.tolist(), labels.tolist(), strict=True))
+            self._t_s = tracks.t_s
+            self.updates += 1
+            return np.asarray(labels, dtype=np.int64)
+        return np.array([self._label_of.get(i, -1) for i in ids.tolist()], dtype=np.int64)
+
+
+def partition_tracks(tracks: Tracks, link_m: float, grouper: TrackGrouper | None = None) -> np.ndarray:
+    """(n,) entity index per track: members of one label linked within link_m now.
+
+    Labels come from the tracks (ground truth) or, when they carry none, from `grouper`."""
     n = tracks.ids.shape[0]
-    if n == 0 or tracks.entities is not None:  # nothing to link, or the tracker formed the groups
+    if tracks.entities is not None:  # the tracker formed the groups
         return np.arange(n, dtype=np.int64)
-    labels = tracks.labels if tracks.labels is not None else np.full(n, -1, np.int64)
+    if tracks.labels is not None:
+        labels = tracks.labels
+    elif grouper is not None:
+        labels = grouper.labels(tracks)
+    else:
+        labels = np.full(n, -1, np.int64)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
     return link_groups(tracks.xy_m, labels, link_m)
 
 
@@ -357,6 +411,12 @@ class Pipeline:
         self.entities_max = self.groups_max = self.people_max = 0  # most seen in one frame
         self._prev_ids = np.zeros(0, np.int64)
         self._prev_part = np.zeros(0, np.int64)
+        # perception that labels nobody (the camera path, groups from tracks) gets the trajectory grouper
+        self.grouper = (
+            TrackGrouper(predictor.obs_len, predictor.dt_s)
+            if getattr(perception, "groups_from_tracks", False)
+            else None
+        )
 
     def run_frame(self, read: Callable[[], Frame | None], capture_ns: int | None = None) -> FrameResult:
         """One frame through every stage; `read` returns None at the end of the input (no command then).
@@ -384,7 +444,7 @@ class Pipeline:
             observations = None  # keep the previous detections: the tracker extrapolates
         tracks = s.run("tracker", p.track, frame, observations)
         if s.should_run("grouping"):
-            part = s.run("grouping", partition_tracks, tracks, self.link_m)
+            part = s.run("grouping", partition_tracks, tracks, self.link_m, self.grouper)
         else:
             part = reuse_partition(tracks, self._prev_ids, self._prev_part)
         self._prev_ids, self._prev_part = tracks.ids, part
@@ -421,12 +481,24 @@ class DetectorPerception:
     depth -> positions in the base frame (a frame without depth projects nothing and is counted
     in `frames_without_depth`: with no depth there is no range); track: base frame -> odometry
     frame with the frame's pose, tracks and group entities (coasting when the detector is skipped).
+
+    Groups (`group_source`): "tracks" (default) hands the tracker person detections only and lets
+    the grouping stage find groups from the tracks' motion (`TrackGrouper`); "boxes" uses the
+    detector's group boxes (the tracker's group tracks). The default is "tracks" because a single
+    frame of people hardly shows who walks with whom: on the held-out test renders even perfect
+    person boxes clustered by true distance reach a group AP@0.5 of only about 0.55 (README).
     """
 
     name = "detector"
 
-    def __init__(self, detector: Any, projector: Any, tracker: Any) -> None:
+    GROUP_SOURCES = ("tracks", "boxes")
+
+    def __init__(self, detector: Any, projector: Any, tracker: Any, group_source: str = "tracks") -> None:
+        if group_source not in self.GROUP_SOURCES:
+            raise PipelineError(f"group_source must be one of {', '.join(self.GROUP_SOURCES)}, got {group_source!r}")
         self.detector, self.projector, self.tracker = detector, projector, tracker
+        self.group_source = group_source
+        self.groups_from_tracks = group_source == "tracks"
         self.dt_s = float(tracker.config.dt_s)
         self.frames_without_depth = 0
 
@@ -457,7 +529,11 @@ class DetectorPerception:
             cls = observations.labels if observations.labels is not None else np.zeros(len(observations.xy_m))
             people, groups = observations.xy_m[cls == 0], observations.xy_m[cls == 1]
             owner = observations.person_group
+        if self.groups_from_tracks:  # person tracks only; the grouping stage groups them by their motion
+            groups, owner = np.zeros((0, 2)), None
         entities = self.tracker.update(frame.t_s, pose, people, groups, owner)
         ids = np.array([e.entity_id for e in entities], dtype=np.int64)
         xy = np.array([e.position_m for e in entities], dtype=np.float64).reshape(-1, 2)
+        if self.groups_from_tracks:
+            return Tracks(frame.t_s, self.dt_s, ids, xy, [e.history_m for e in entities])
         return Tracks(frame.t_s, self.dt_s, ids, xy, [e.history_m for e in entities], None, entities)

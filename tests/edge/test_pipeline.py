@@ -21,7 +21,9 @@ from edge.pipeline import (
     Pipeline,
     PipelineError,
     Tracks,
+    TrackGrouper,
     TruthPerception,
+    partition_tracks,
     predictor_input,
     reuse_partition,
 )
@@ -237,7 +239,7 @@ def test_detector_path_hands_group_ownership_to_the_tracker():
     depth[80:160, 130:150] = 4.2
     rgb = np.zeros((240, 320, 3), np.uint8)
     camera = PinholeCamera.from_fov(320, 240, 58.0, (0.34, 0.0, 0.03))
-    perception = DetectorPerception(StubDetector(), BoxProjector(camera), Tracker(TrackerConfig()))
+    perception = DetectorPerception(StubDetector(), BoxProjector(camera), Tracker(TrackerConfig()), "boxes")
     pipeline = Pipeline(
         perception,
         CountingPredictor(),
@@ -255,3 +257,41 @@ def test_detector_path_hands_group_ownership_to_the_tracker():
     # no depth: nothing can be projected, and the frame is counted
     pipeline.run_frame(lambda: Frame(1.0, 0.0, 0.0, 0.0, 0.0, rgb, None))
     assert perception.frames_without_depth == 1
+
+
+def walkers(k: int) -> Tracks:
+    """Frame k at 30 fps: tracks 1 and 2 walk side by side (0.7 m apart), track 3 crosses the other way."""
+    dt = 0.4
+    t = k / FPS
+    lags = np.arange(7, -1, -1) * dt  # (8,) oldest first
+    rows = [t - lag for lag in lags if t - lag >= 0.0]
+    tt = np.array(rows)[:, None]  # (rows, 1)
+    h1 = np.hstack([1.2 * tt, np.full_like(tt, 1.0)])
+    h2 = np.hstack([1.2 * tt, np.full_like(tt, 1.7)])
+    h3 = np.hstack([8.0 - 1.2 * tt, np.full_like(tt, 2.6)])
+    hist = [h1, h2, h3]
+    return Tracks(t, dt, np.array([1, 2, 3]), np.array([h[-1] for h in hist]), hist)
+
+
+def test_track_grouper_groups_walkers_by_motion_once_per_predictor_step():
+    grouper = TrackGrouper(obs_len=8, dt_s=0.4)
+    for k in range(int(4.0 * FPS)):  # 4 s of frames at 30 fps
+        tracks = walkers(k)
+        part = partition_tracks(tracks, 2.5, grouper)
+    assert part[0] == part[1] != part[2]  # the pair is one entity, the crosser another
+    assert grouper.updates == 10  # once per 0.4 s of frame time, not once per frame (120)
+    window = grouper.window(walkers(3))  # 0.1 s in: one row only, standing still
+    assert window.shape == (3, 8, 2) and np.allclose(window[:, 0], window[:, -1])
+    # tracks that carry labels (ground truth) never consult the grouper
+    labelled = Tracks(
+        0.0, 0.4, np.array([1, 2]), np.array([[0.0, 0.0], [0.5, 0.0]]), [np.zeros((1, 2))] * 2, np.array([-1, -1])
+    )
+    assert partition_tracks(labelled, 2.5, grouper).tolist() == [0, 1]
+
+
+def test_detector_perception_refuses_an_unknown_group_source():
+    from edge.pipeline import DetectorPerception
+    from edge.tracker import Tracker, TrackerConfig
+
+    with pytest.raises(PipelineError, match="group_source"):
+        DetectorPerception(StubDetector(), None, Tracker(TrackerConfig()), "colour")
