@@ -51,6 +51,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
     p.add_argument("--record", metavar="DIR", type=Path, help="with --scenario: write the run as an RGB-D sequence")
     p.add_argument("--duration", type=float, default=0.0, help="--record: simulated seconds (0: the time limit)")
+    p.add_argument(
+        "--perception",
+        default="",
+        help="suite through edge-run's pipeline (30 fps) with these perceptions side by side, e.g. truth,detector",
+    )
     return p
 
 
@@ -61,10 +66,15 @@ def main(argv: list[str] | None = None) -> int:
 
         print("\n".join(scenario_names()))
         return 0
+    if args.faults and not (args.suite or args.scenario):
+        print("sgnav sim: --faults goes with --suite or --scenario", file=sys.stderr)
+        return 2
     if args.bench:
         return _bench(args)
     if args.record is not None:
         return _record(args)
+    if args.perception:
+        return _edge_suite(args)
     if args.soak is not None or args.faults:
         return _faults(args)
     return _closed_loop(args)
@@ -209,4 +219,39 @@ def _record(args: argparse.Namespace) -> int:
         print(f"sgnav sim: {exc}", file=sys.stderr)
         return 2
     print(f"recorded {result.frames} frames ({result.sim_s:.1f} s simulated) to {result.out_dir}")
+    return 0
+
+
+def _edge_suite(args: argparse.Namespace) -> int:
+    from edge.cli import StartupError
+    from sim.edge_suite import PERCEPTIONS, run_edge_suite
+    from training.replay_crowd import SCENES
+
+    perceptions = tuple(p for p in args.perception.split(",") if p)
+    scenes = tuple(s for s in args.scenes.split(",") if s) or SCENES
+    problems = []
+    if not args.suite:
+        problems.append("--perception runs the suite: add --suite")
+    if args.faults:
+        problems.append("--perception and --faults do not combine")
+    if any(p not in PERCEPTIONS for p in perceptions):
+        problems.append(f"--perception takes a comma list of {','.join(PERCEPTIONS)}")
+    if any(s not in SCENES for s in scenes) or args.episodes_per_scene < 1:
+        problems.append(f"scenes must be among {','.join(SCENES)} and --episodes-per-scene >= 1")
+    if problems:
+        print(f"sgnav sim: {'; '.join(problems)}", file=sys.stderr)
+        return 2
+    print(
+        f"sim suite through the edge pipeline: {len(scenes)} scenes x {args.episodes_per_scene} episodes, "
+        f"perception {', '.join(perceptions)}"
+    )
+    try:
+        figures = run_edge_suite(scenes, args.episodes_per_scene, args.seed, perceptions, 30.0, args.out / "edge_suite")
+    except StartupError as exc:
+        print(f"sgnav sim: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        path = Path(args.json)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(figures, indent=2) + "\n")
     return 0

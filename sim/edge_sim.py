@@ -21,6 +21,7 @@ collisions, robot-caused group splits, group space, minimum distance.
 
 from __future__ import annotations
 
+import colorsys
 import itertools
 import math
 import os
@@ -69,6 +70,7 @@ class EdgeSimConfig(FrozenConfig):
     render: bool = False  # head camera RGB-D into every frame (the detector needs it)
     estimator: str = "truth"
     bus_channel: str = ""  # python-can virtual channel; "": a private one
+    appearance_seed: int = -1  # >= 0: random colour and size per person from this seed (not by group)
 
     def __post_init__(self) -> None:
         require_positive(
@@ -156,7 +158,7 @@ def run_edge_sim(
     t0_replay_s = k0 * replay.dt_s
     last = k0 + int(math.ceil(max(run_s, limit_s) / replay.dt_s)) + 1
     crowd = CrowdReplay.window(replay, max(k0 - cfg.obs_len, 0), last)
-    bodies = crowd.person_bodies()
+    bodies = crowd.person_bodies(*random_appearance(crowd.n_people, cfg.appearance_seed))
     world = Go2World(persons=bodies)
     sx, sy = scenario.start_m
     world.reset(sx, sy, scenario.start_yaw_rad)
@@ -283,6 +285,20 @@ def run_edge_sim(
         stopped,
         (float(goal_odom[0]), float(goal_odom[1])),
     )
+
+
+def random_appearance(n: int, seed: int) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
+    """Per-person (rgba (n, 4), radius_m (n,), height_m (n,)) independent of group, or Nones for seed < 0.
+
+    Hue uniform, saturation 0-0.9, value 0.15-0.95, radius 0.17-0.27 m, height 1.5-1.95 m: the ranges
+    the detector's training renders draw from, so a camera run never shows a group by its colour."""
+    if seed < 0:
+        return None, None, None
+    rng = np.random.default_rng(seed)
+    hsv = np.stack([rng.uniform(0, 1, n), rng.uniform(0.0, 0.9, n), rng.uniform(0.15, 0.95, n)], axis=1)
+    rgba = np.ones((n, 4))
+    rgba[:, :3] = [colorsys.hsv_to_rgb(*row) for row in hsv.tolist()] if n else np.zeros((0, 3))
+    return rgba, rng.uniform(0.17, 0.27, n), rng.uniform(1.50, 1.95, n)
 
 
 def _sync_host(host: CanHost, link: FirmwareCanLink, timeout_s: float = 2.0) -> None:
