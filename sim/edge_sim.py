@@ -115,11 +115,18 @@ class SimSource:
         self.c0, self.s0 = math.cos(yaw0), math.sin(yaw0)
         self.t_s = 0.0
         self.replay_t_s = 0.0
+        self._cam = None  # the frame grab() rendered, taken by the next read()
 
     def to_odom(self, xy_m: np.ndarray) -> np.ndarray:
         """(n, 2) scene (world) frame -> odometry frame (the robot's start pose)."""
         dx, dy = xy_m[:, 0] - self.x0, xy_m[:, 1] - self.y0
         return np.stack([self.c0 * dx + self.s0 * dy, -self.s0 * dx + self.c0 * dy], axis=1)
+
+    def grab(self) -> None:
+        """Render the head camera for the next frame: the sensor's work, outside the edge's timing (on a
+        robot the camera renders nothing on the board; the capture stage times taking the frame)."""
+        if self.camera is not None:
+            self._cam = self.camera.render()
 
     def read(self) -> Frame:
         state = self.host.latest_state()
@@ -129,7 +136,8 @@ class SimSource:
         seen = np.flatnonzero(~np.isnan(people[:, 0]) & (d <= self.range_m))
         rgb = depth = None
         if self.camera is not None:
-            cam = self.camera.render()
+            cam = self._cam if self._cam is not None else self.camera.render()
+            self._cam = None
             rgb, depth = cam.rgb.copy(), cam.depth_m.copy()
         return Frame(
             self.t_s, x, y, yaw, v, rgb, depth, people[seen], self.crowd.ped_ids[seen], self.crowd.labels[seen]
@@ -231,6 +239,7 @@ def run_edge_sim(
                 pipeline.scheduler.dropped_frames += 1
                 continue
             source.t_s, source.replay_t_s = ep_t_s, replay_t_s
+            source.grab()
             result = pipeline.run_frame(source.read)
             drop_pending = int(result.report.e2e_ns // frame_ns)
             if on_frame is not None:
