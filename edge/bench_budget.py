@@ -159,6 +159,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--replay", type=Path, default=None, help="a recorded sequence instead of simulated frames")
     p.add_argument("--perception", choices=("truth", "detector"), default="truth")
     p.add_argument("--model", type=Path, default=None, help="SG-LSTM model file")
+    p.add_argument("--detector-model", type=Path, default=None, help="detector file (default models/detector.sgm)")
     p.add_argument("--json", metavar="PATH")
     return p
 
@@ -187,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     threads = _limit_threads(args.cores)
     try:
-        result = run_budget(args, cpus, threads, MODELS_DIR, DEFAULT_DETECTOR)
+        result = run_budget(args, cpus, threads, MODELS_DIR, args.detector_model or DEFAULT_DETECTOR)
     except StartupError as exc:
         print(f"sgnav bench budget: {exc}", file=sys.stderr)
         return 2
