@@ -222,7 +222,8 @@ class FirmwareNode:
         """Run the watchdogs and the rate limiter; call once per control period."""
         t = self._now(t_ns)
         if self._mode == Mode.DRIVE:
-            if self._last_cmd_t_ns is None or t - self._last_cmd_t_ns >= self._cmd_timeout_ns:
+            # a clock that went backwards (t before the last command) leaves no age to trust: time out
+            if self._last_cmd_t_ns is None or not 0 <= t - self._last_cmd_t_ns < self._cmd_timeout_ns:
                 self._trip(t, Fault.COMMAND_TIMEOUT)
             elif not self._host_alive(t):
                 self._trip(t, Fault.HEARTBEAT_LOST)
@@ -251,7 +252,7 @@ class FirmwareNode:
         return (
             self._host_compatible
             and self._last_hb_t_ns is not None
-            and t - self._last_hb_t_ns < self._hb_timeout_ns
+            and 0 <= t - self._last_hb_t_ns < self._hb_timeout_ns
         )
 
     def _hold_over(self, t: int) -> bool:
@@ -263,7 +264,7 @@ class FirmwareNode:
     def _try_rearm(self, t: int) -> None:
         if self._mode == Mode.DRIVE or self._fresh < self.config.rearm_commands:
             return
-        if self._last_cmd_t_ns is None or t - self._last_cmd_t_ns >= self._cmd_timeout_ns:
+        if self._last_cmd_t_ns is None or not 0 <= t - self._last_cmd_t_ns < self._cmd_timeout_ns:
             self._fresh = 0
             return
         if not (self._host_alive(t) and self._hold_over(t)):

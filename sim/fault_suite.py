@@ -1,0 +1,163 @@
+"""`sgnav sim --suite --faults SPEC`: the closed-loop suite once per fault class, one table row each.
+
+SPEC `all` runs every class of `sim.faults.FAULT_CLASSES` (a fault-free `none`
+row first, the baseline); any other spec runs `none` and that spec. Every row
+runs the same scenarios (the suite's draw); each episode gets its own seeded
+fault plan. Per row:
+
+    episodes, at_fault_collisions, falls, failsafe_stops (DRIVE -> stop with a fault),
+    fault_to_stop_periods_max (command periods from the last command the firmware accepted to its
+    zero-velocity output, worst stop), max_drive_gap_periods (longest time driving without a fresh
+    valid command), frames_sent (by and through the host) and frames_logged (read back from can.blf)
+
+and the row's verdict against the safety contract: no fall, no more at-fault
+collisions than the `none` row, every stop within the command timeout
+(3 periods, plus the one 2 ms firmware tick that detects it), no NaN command,
+and frames_logged == frames_sent. `--json` writes `{"rows": [...]}`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+from edge.gvo_config import GVOConfig
+from sim.closed_loop import ClosedLoopConfig, run_episode
+from sim.faults import FaultPlan, fault_classes
+from sim.scenario import suite_scenarios
+from training.replay_crowd import load_replay
+
+TICK_S = 0.002  # the firmware's control period (500 Hz): a timeout is seen at the first tick after it
+
+
+def stop_limit_periods(command_period_s: float = 0.02, timeout_periods: int = 3) -> float:
+    return timeout_periods + TICK_S / command_period_s + 1e-6
+
+
+def row_summary(name: str, spec_text: str, episodes: list[tuple]) -> dict:
+    """episodes: [(EpisodeMetrics, report dict)] of one fault class."""
+    reports = [r for _, r in episodes]
+    metrics = [m for m, _ in episodes]
+    stops = [r["fault_to_stop_periods_max"] for r in reports if r["fault_to_stop_periods_max"] is not None]
+    logged = [r["frames_logged"] for r in reports]
+    mavlink = any(r["serial"] is not None for r in reports)  # MAVLink has no CAN log
+    reasons: dict[str, int] = {}
+    for r in reports:
+        for k, v in r["stop_reasons"].items():
+            reasons[k] = reasons.get(k, 0) + v
+    return {
+        "fault": name,
+        "spec": spec_text,
+        "episodes": len(episodes),
+        "success_rate": round(sum(m.success for m in metrics) / len(metrics), 4) if metrics else 0.0,
+        "at_fault_collisions": sum(m.at_fault_collisions for m in metrics),
+        "other_collisions": sum(m.other_collisions for m in metrics),
+        "falls": sum(int(m.fell) for m in metrics),
+        "failsafe_stops": sum(r["failsafe_stops"] for r in reports),
+        "stop_reasons": reasons,
+        "fault_to_stop_periods_max": round(max(stops), 3) if stops else None,
+        "max_drive_gap_periods": round(max(r["max_drive_gap_periods"] for r in reports), 3) if reports else None,
+        "nonfinite_commands": sum(r["nonfinite_outputs"] for r in reports),
+        "frames_sent": None if mavlink else sum(r["frames_sent"] for r in reports),
+        "frames_logged": None if mavlink or None in logged else sum(logged),
+        "frames_refused": sum(r["frames_refused"] for r in reports),
+        "perception_stops": sum(r["perception_stops"] for r in reports),
+        "host_send_errors": sum(r["counters"].get("host_send_errors", 0) for r in reports),
+        "wall_s": round(sum(m.wall_s for m in metrics), 1),
+        "sim_s": round(sum(m.sim_s for m in metrics), 1),
+    }
+
+
+def verdict(row: dict, baseline: dict | None, limit_periods: float) -> list[str]:
+    """The contract lines this row breaks (empty: it holds)."""
+    broken = []
+    if row["falls"]:
+        broken.append(f"{row['falls']} fall(s)")
+    if baseline is not None and row["at_fault_collisions"] > baseline["at_fault_collisions"]:
+        broken.append(
+            f"at-fault collisions {row['at_fault_collisions']} > fault-free {baseline['at_fault_collisions']}"
+        )
+    worst = row["fault_to_stop_periods_max"]
+    if worst is not None and worst > limit_periods:
+        broken.append(f"a stop took {worst:.2f} command periods (limit {limit_periods:.2f})")
+    gap = row["max_drive_gap_periods"]
+    if gap is not None and math.isfinite(gap) and gap > limit_periods:
+        broken.append(f"drove {gap:.2f} periods without a valid command")
+    if row["nonfinite_commands"]:
+        broken.append(f"{row['nonfinite_commands']} non-finite firmware outputs")
+    if row["frames_sent"] is not None and row["frames_logged"] != row["frames_sent"]:
+        broken.append(f"frames logged {row['frames_logged']} != sent {row['frames_sent']}")
+    return broken
+
+
+def _fmt(v, spec: str) -> str:
+    return "-" if v is None else format(v, spec)
+
+
+def print_table(rows: list[dict], log=print) -> None:
+    log(
+        f"\n{'fault':<16} {'episodes':>8} {'success':>8} {'at_fault':>8} {'falls':>5} {'stops':>6} "
+        f"{'to_stop':>7} {'gap':>6} {'sent':>8} {'logged':>8} {'refused':>7} {'wall_s':>7}  verdict"
+    )
+    for r in rows:
+        log(
+            f"{r['fault']:<16} {r['episodes']:>8d} {100 * r['success_rate']:>7.1f}% {r['at_fault_collisions']:>8d} "
+            f"{r['falls']:>5d} {r['failsafe_stops']:>6d} {_fmt(r['fault_to_stop_periods_max'], '>7.2f')} "
+            f"{_fmt(r['max_drive_gap_periods'], '>6.2f')} {_fmt(r['frames_sent'], '>8d')} "
+            f"{_fmt(r['frames_logged'], '>8d')} "
+            f"{r['frames_refused']:>7d} {r['wall_s']:>7.1f}  {'; '.join(r['broken']) or 'ok'}"
+        )
+    log(
+        "to_stop: worst command periods from the last accepted command to the firmware's zero-velocity output; "
+        "gap: longest time driving without a fresh valid command (periods); refused: camera frames the edge refused; "
+        "serial rows run over MAVLink (no CAN log: sent/logged '-')"
+    )
+
+
+def run_fault_suite(
+    spec_text: str,
+    scenes: tuple[str, ...],
+    per_scene: int,
+    seed: int,
+    config: ClosedLoopConfig,
+    gvo: GVOConfig,
+    out_root: Path,
+    log=print,
+) -> dict:
+    classes = fault_classes(spec_text)
+    scenarios = suite_scenarios(scenes, per_scene, seed, gvo.car.speed_max_mps, config.time_limit_factor)
+    replays = {s: load_replay(s) for s in scenes}
+    limit = stop_limit_periods()
+    rows: list[dict] = []
+    baseline: dict | None = None
+    t0 = time.perf_counter()
+    for name, spec in classes:
+        log(f"fault {name} ({spec.text}): {len(scenarios)} episodes")
+        episodes = []
+        for i, sc in enumerate(scenarios):
+            plan = FaultPlan(spec, seed=seed * 100_003 + i)
+            m = run_episode(sc, config, gvo, out_root / name / sc.name, replays[sc.scene], faults=plan)
+            r = plan.report
+            episodes.append((m, r))
+            state = "ok" if m.success else ("FALL" if m.fell else "FAIL")
+            log(
+                f"  {sc.name:<14} {state:<4} t={m.time_s:5.1f} s at_fault={m.at_fault_collisions} "
+                f"stops={r['failsafe_stops']} {r['stop_reasons'] or ''} to_stop={r['fault_to_stop_periods_max']} "
+                f"sent={r['frames_sent']} logged={r['frames_logged']} refused={r['frames_refused']} "
+                f"wall={m.wall_s:.1f} s"
+            )
+        row = row_summary(name, spec.text, episodes)
+        if name == "none":
+            baseline = row
+        row["broken"] = verdict(row, baseline, limit)
+        rows.append(row)
+    print_table(rows, log)
+    n_ep = sum(r["episodes"] for r in rows)
+    wall = time.perf_counter() - t0
+    log(f"{n_ep} episodes in {wall:.0f} s ({wall / max(n_ep, 1):.1f} s per episode, camera {config.camera_hz:g} Hz)")
+    figures = {"rows": rows, "stop_limit_periods": round(limit, 3), "wall_s": round(wall, 1)}
+    out_root.mkdir(parents=True, exist_ok=True)
+    (out_root / "faults.json").write_text(json.dumps(figures, indent=2) + "\n")
+    return figures

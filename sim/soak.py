@@ -1,0 +1,152 @@
+"""`sgnav sim --soak MINUTES`: crowd crossings back to back, each with a random fault class, until
+MINUTES of simulated time have passed.
+
+Per episode: a crossing of the suite's draw (scenes in turn), a fault class drawn from
+`sim.faults.FAULT_CLASSES` (seeded), its run folder (can.blf read back: frames_logged must equal
+frames_sent), and the process's resident memory after it (`/proc/self/statm`, after a GC).
+Checks: no crash (an exception in an episode is recorded and the soak goes on), no fall, every log
+readable and complete, and resident memory at most `max_rss_growth` above its value at the end of
+the first simulated minute.
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import os
+import time
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from edge.gvo_config import GVOConfig
+from firmware_bridge.config import FrozenConfig, require_positive
+from firmware_bridge.errors import ConfigError
+from sim.closed_loop import ClosedLoopConfig, run_episode
+from sim.faults import FAULT_CLASSES, FaultPlan, parse_fault_spec
+from sim.scenario import suite_scenarios
+from training.replay_crowd import SCENES, load_replay
+
+
+@dataclass(frozen=True)
+class SoakConfig(FrozenConfig):
+    minutes: float = 60.0  # simulated
+    seed: int = 0
+    crossings_per_scene: int = 10  # the pool of crossings drawn per scene (used in turn)
+    max_rss_growth: float = 0.10  # after the first simulated minute
+    first_minute_s: float = 60.0
+
+    def __post_init__(self) -> None:
+        require_positive("SoakConfig", minutes=self.minutes, crossings_per_scene=self.crossings_per_scene)
+        if not 0 < self.max_rss_growth < 10:
+            raise ConfigError(f"SoakConfig.max_rss_growth must be in (0, 10), got {self.max_rss_growth}")
+
+
+def rss_mb() -> float:
+    """Resident set size of this process now, in MiB."""
+    with open("/proc/self/statm") as f:
+        resident_pages = int(f.read().split()[1])
+    return resident_pages * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def rss_growth(samples: list[tuple[float, float]], after_s: float) -> float | None:
+    """samples: (cumulative sim s, RSS MiB) per episode. Growth of the peak after the first sample at or
+    past `after_s` over that sample; None while the soak has not got that far."""
+    base = next((i for i, (t, _) in enumerate(samples) if t >= after_s), None)
+    if base is None or base == len(samples) - 1:
+        return None
+    ref = samples[base][1]
+    return max(r for _, r in samples[base + 1 :]) / ref - 1.0
+
+
+def run_soak(soak: SoakConfig, config: ClosedLoopConfig, gvo: GVOConfig, out_root: Path, log=print) -> dict:
+    rng = np.random.default_rng(soak.seed)
+    pool = suite_scenarios(SCENES, soak.crossings_per_scene, soak.seed, gvo.car.speed_max_mps, config.time_limit_factor)
+    order = rng.permutation(len(pool))
+    replays = {s: load_replay(s) for s in SCENES}
+    classes = list(FAULT_CLASSES.items())
+    target_s = soak.minutes * 60.0
+    out: dict = {
+        "minutes": soak.minutes,
+        "episodes": 0,
+        "sim_s": 0.0,
+        "crashes": 0,
+        "crash_examples": [],
+        "falls": 0,
+        "at_fault_collisions": 0,
+        "failsafe_stops": 0,
+        "logs_incomplete": 0,
+        "frames_sent": 0,
+        "frames_logged": 0,
+        "faults": {},
+        "rss_mb": [],
+    }
+    samples: list[tuple[float, float]] = []
+    wall0 = time.perf_counter()
+    log(f"soak: {soak.minutes:g} simulated minutes of crossings with random faults, seed {soak.seed}")
+    k = 0
+    while out["sim_s"] < target_s:
+        sc = pool[int(order[k % len(order)])]
+        name, spec = classes[int(rng.integers(len(classes)))]
+        plan = FaultPlan(parse_fault_spec(spec), seed=soak.seed * 1_000_003 + k)
+        run_dir = out_root / f"{k:04d}_{sc.name}_{name}"
+        out["faults"][name] = out["faults"].get(name, 0) + 1
+        try:
+            m = run_episode(sc, config, gvo, run_dir, replays[sc.scene], faults=plan)
+        except Exception as exc:  # the soak's point is to find these: record, go on
+            out["crashes"] += 1
+            if len(out["crash_examples"]) < 5:
+                out["crash_examples"].append(f"{run_dir.name}: {type(exc).__name__}: {exc}\n{traceback.format_exc()}")
+            log(f"  {run_dir.name}: CRASH {type(exc).__name__}: {exc}")
+            k += 1
+            continue
+        r = plan.report
+        out["episodes"] += 1
+        out["sim_s"] += m.sim_s
+        out["falls"] += int(m.fell)
+        out["at_fault_collisions"] += m.at_fault_collisions
+        out["failsafe_stops"] += r["failsafe_stops"]
+        if r["frames_sent"] is not None:  # MAVLink episodes have no CAN log
+            out["frames_sent"] += r["frames_sent"]
+            out["frames_logged"] += r["frames_logged"] or 0
+            out["logs_incomplete"] += int(r["frames_logged"] != r["frames_sent"])
+        gc.collect()
+        rss = rss_mb()
+        samples.append((out["sim_s"], rss))
+        out["rss_mb"].append(round(rss, 1))
+        log(
+            f"  {run_dir.name:<40} sim {m.sim_s:5.1f} s (total {out['sim_s'] / 60:5.1f} min) "
+            f"{'FALL' if m.fell else ('ok' if m.success else 'FAIL')} at_fault={m.at_fault_collisions} "
+            f"stops={r['failsafe_stops']} logged={r['frames_logged']}/{r['frames_sent']} rss={rss:.0f} MiB "
+            f"wall={m.wall_s:.1f} s"
+        )
+        k += 1
+    growth = rss_growth(samples, soak.first_minute_s)
+    out["sim_s"] = round(out["sim_s"], 1)
+    out["wall_s"] = round(time.perf_counter() - wall0, 1)
+    out["rss_growth_after_first_minute"] = None if growth is None else round(growth, 4)
+    broken = []
+    if out["crashes"]:
+        broken.append(f"{out['crashes']} crash(es)")
+    if out["falls"]:
+        broken.append(f"{out['falls']} fall(s)")
+    if out["logs_incomplete"]:
+        broken.append(f"{out['logs_incomplete']} incomplete log(s)")
+    if growth is not None and growth > soak.max_rss_growth:
+        broken.append(
+            f"memory grew {100 * growth:.1f} % after the first minute (limit {100 * soak.max_rss_growth:g} %)"
+        )
+    out["broken"] = broken
+    log(
+        f"soak: {out['episodes']} episodes, {out['sim_s'] / 60:.1f} simulated min in {out['wall_s']:.0f} s wall; "
+        f"crashes {out['crashes']}, falls {out['falls']}, at-fault {out['at_fault_collisions']}, "
+        f"failsafe stops {out['failsafe_stops']}, frames logged {out['frames_logged']}/{out['frames_sent']}, "
+        f"RSS {out['rss_mb'][0] if out['rss_mb'] else '-'} -> {out['rss_mb'][-1] if out['rss_mb'] else '-'} MiB "
+        f"(growth after the first minute: {'-' if growth is None else f'{100 * growth:.1f} %'}): "
+        f"{'; '.join(broken) or 'ok'}"
+    )
+    out_root.mkdir(parents=True, exist_ok=True)
+    (out_root / "soak.json").write_text(json.dumps(out, indent=2) + "\n")
+    return out

@@ -1,0 +1,367 @@
+"""Fault specs, the fault-injecting bus and port, perception faults, and one closed-loop episode with faults."""
+
+import itertools
+import math
+import os
+from dataclasses import dataclass
+
+import can
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from edge.entities import PERSON_RADIUS_M, Entity
+from firmware_bridge.byte_port import BytePort
+from firmware_bridge.clock import SimClock, s_to_ns
+from firmware_bridge.errors import TransportError
+from firmware_bridge.messages import Fault, Mode, VelocityCommand
+from sim.faults import (
+    CAN_LINE_RATE_FPS,
+    FAULT_CLASSES,
+    FLOOD_IDS,
+    GHOST_PEOPLE,
+    KEYS,
+    FaultPlan,
+    FaultSpecError,
+    FaultyBus,
+    FaultyPort,
+    JumpClock,
+    PerceptionFaults,
+    StopMonitor,
+    fault_classes,
+    frame_problem,
+    parse_fault_spec,
+)
+
+_CH = itertools.count()
+
+
+# ---- specs ----------------------------------------------------------------------------------------------
+
+
+def test_the_issue_example_parses_with_its_values_and_windows():
+    spec = parse_fault_spec("loss=0.1,delay_ms=50,jitter_ms=20,dup=0.02,reorder=0.02,bitflip=0.001,flood,busoff@5s")
+    got = {i.key: (i.value, i.start_s, i.end_s) for i in spec.items}
+    assert got["loss"] == (0.1, 0.0, math.inf) and got["delay_ms"] == (50.0, 0.0, math.inf)
+    assert got["flood"][0] == 1.0 and got["busoff"][1:] == (5.0, 5.5)
+    windowed = parse_fault_spec("loss=0.3@2s+3s,clock_jump=-0.5@250ms").items
+    assert (windowed[0].start_s, windowed[0].end_s) == (2.0, 5.0)
+    assert (windowed[1].value, windowed[1].start_s, windowed[1].end_s) == (-0.5, 0.25, 0.25)
+    assert parse_fault_spec("none").empty
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("los=0.1", "unknown fault 'los'"),
+        ("loss=1.5", "outside [0, 1]"),
+        ("loss=1", "must be < 1"),
+        ("loss=abc", "not a number"),
+        ("busoff=2", "takes no value"),
+        ("clock_jump=1@2s+1s", "instantaneous"),
+        ("loss=0.1,loss=0.2", "given twice"),
+        ("loss=0.1,,dup=0.1", "empty item"),
+        ("all,loss=0.1", "cannot be combined"),
+        ("garbage=0.1,loss=0.1", "MAVLink"),
+        ("stall@-1s", ">= 0"),
+        ("stall@soon", "not a time"),
+        ("", "a fault spec is"),
+    ],
+)
+def test_bad_specs_are_refused_with_a_message_naming_the_problem(text, needle):
+    with pytest.raises(FaultSpecError) as info:
+        parse_fault_spec(text)
+    assert needle in str(info.value)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.text(alphabet="lossdelay_msjitterbusoff=@+,.0123456789-all none", max_size=30))
+def test_any_string_parses_or_is_refused_cleanly(text):
+    try:
+        spec = parse_fault_spec(text)
+    except FaultSpecError:
+        return
+    assert all(i.key in KEYS and i.start_s <= i.end_s for i in spec.items)
+
+
+def test_all_covers_every_fault_and_the_suite_classes_cover_every_key():
+    composed = {i.key for i in parse_fault_spec("all").items}
+    assert composed == {k for k, ks in KEYS.items() if ks.group != "serial"}
+    rows = fault_classes("all")
+    assert rows[0][0] == "none" and len(rows) == len(FAULT_CLASSES)
+    assert {i.key for _, s in rows for i in s.items} == set(KEYS)
+    assert [name for name, _ in fault_classes("loss=0.2")] == ["none", "loss=0.2"]
+
+
+# ---- the bus ---------------------------------------------------------------------------------------------
+
+
+def _pair(spec: str, seed: int = 0, role: str = "robot"):
+    clock = SimClock()
+    ch = f"test-faults-{os.getpid()}-{next(_CH)}"
+    tx = can.Bus(interface="virtual", channel=ch)
+    plan = FaultPlan(parse_fault_spec(spec), seed)
+    rx = FaultyBus(can.Bus(interface="virtual", channel=ch), plan.wire, clock, rng=plan.rng("w"), role=role)
+    return clock, tx, rx
+
+
+def _frame(k: int) -> can.Message:
+    return can.Message(arbitration_id=0x100, data=k.to_bytes(8, "little"), is_extended_id=False)
+
+
+def _stream(spec: str, n: int, seed: int = 0, step_ns: int = 2_000_000, drain_ns: int = 0):
+    """Send n numbered frames one per step; return the numbers received (in order) and the bus."""
+    clock, tx, rx = _pair(spec, seed)
+    got = []
+    try:
+        for k in range(n + drain_ns // step_ns + 1):
+            if k < n:
+                tx.send(_frame(k))
+            while (m := rx.recv(0.0)) is not None:
+                got.append(int.from_bytes(m.data, "little") if m.arbitration_id == 0x100 else -1)
+            clock.advance(step_ns)
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+    return got, rx
+
+
+def test_loss_is_seeded_and_near_its_rate():
+    got, rx = _stream("loss=0.25", 4000, seed=3)
+    again, _ = _stream("loss=0.25", 4000, seed=3)
+    other, _ = _stream("loss=0.25", 4000, seed=4)
+    assert got == again and got != other
+    assert 0.22 < rx.counters.lost / 4000 < 0.28
+    assert len(got) == 4000 - rx.counters.lost and got == sorted(got)
+
+
+def test_delay_holds_every_frame_until_due():
+    clock, tx, rx = _pair("delay_ms=50")
+    try:
+        tx.send(_frame(7))
+        assert rx.recv(0.0) is None  # the firmware polls every tick: the frame is now held
+        clock.advance(s_to_ns(0.049))
+        assert rx.recv(0.0) is None
+        clock.advance(s_to_ns(0.001))
+        assert int.from_bytes(rx.recv(0.0).data, "little") == 7
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+
+
+def test_jitter_reorders_but_loses_nothing():
+    got, _ = _stream("jitter_ms=20", 500, drain_ns=s_to_ns(0.1))
+    assert sorted(got) == list(range(500)) and got != list(range(500))
+
+
+def test_reorder_swaps_neighbours_and_dup_repeats():
+    got, _ = _stream("reorder=1", 6)
+    assert got == [1, 0, 3, 2, 5, 4]
+    got, rx = _stream("dup=0.5", 200, seed=1)
+    assert len(got) == 200 + rx.counters.duplicated and 60 < rx.counters.duplicated < 140
+    assert sorted(set(got)) == list(range(200))
+
+
+def test_bit_flips_change_bits_and_keep_standard_ids():
+    clock, tx, rx = _pair("bitflip=0.05", seed=2)
+    changed = 0
+    try:
+        for k in range(300):
+            tx.send(_frame(k))
+            m = rx.recv(0.0)
+            assert m is not None and 0 <= m.arbitration_id < 2**11 and not m.is_extended_id
+            changed += (m.arbitration_id, bytes(m.data)) != (0x100, k.to_bytes(8, "little"))
+            clock.advance(2_000_000)
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+    expected = 1 - 0.95**75  # a frame has 75 bits that can flip
+    assert changed == rx.counters.corrupted and abs(changed / 300 - expected) < 0.05
+
+
+def test_flood_runs_at_its_fraction_of_line_rate_on_foreign_ids():
+    got, rx = _stream("flood=0.5", 500)  # 1 s
+    assert abs(rx.counters.flood - 0.5 * CAN_LINE_RATE_FPS) < 0.01 * CAN_LINE_RATE_FPS
+    assert got.count(-1) == rx.counters.flood and [g for g in got if g >= 0] == list(range(500))
+    assert FLOOD_IDS[0] > 0x701  # above every id of ours
+
+
+def test_bus_off_refuses_host_sends_and_silences_the_robot_side():
+    clock, tx, host = _pair("busoff@0.1s+0.2s", role="host")
+    try:
+        host.send(_frame(1))
+        clock.advance(s_to_ns(0.15))
+        with pytest.raises(can.CanOperationError, match="bus-off"):
+            host.send(_frame(2))
+        clock.advance(s_to_ns(0.2))
+        host.send(_frame(3))  # reconnected
+        assert host.counters.send_refused == 1 and host.counters.sent == 2
+    finally:
+        tx.shutdown()
+        host.shutdown()
+    got, rx = _stream("busoff@0.1s+0.2s", 200)  # 2 ms per frame: frames 50..149 fall in the window
+    assert got == list(range(50)) + list(range(150, 200)) and rx.counters.busoff_dropped == 100
+
+
+# ---- the serial port -------------------------------------------------------------------------------------
+
+
+class MemoryPort(BytePort):
+    def __init__(self) -> None:
+        self.sent: list[bytes] = []
+        self.incoming = b""
+
+    def write(self, data: bytes) -> None:
+        self.sent.append(bytes(data))
+
+    def read(self, timeout_s: float) -> bytes:
+        data, self.incoming = self.incoming, b""
+        return data
+
+    def close(self) -> None:
+        pass
+
+
+def test_serial_faults_corrupt_writes_and_unplug_raises():
+    clock = SimClock()
+    plan = FaultPlan(parse_fault_spec("garbage=0.3,truncate=0.3"), 1)
+    inner = MemoryPort()
+    port = FaultyPort(inner, plan.serial, clock, rng=plan.rng("s"))
+    packet = bytes(range(40))
+    for _ in range(300):
+        port.write(packet)
+    c = port.counters
+    assert 60 < c.garbage < 120 and 60 < c.truncated < 120
+    assert sum(p == packet for p in inner.sent) > 100
+    assert sum(len(p) < len(packet) and packet.startswith(p) for p in inner.sent) > 0  # cut short
+    unplug = FaultyPort(inner, parse_fault_spec("unplug@1s+0.5s").group("serial"), clock, rng=plan.rng("u"))
+    clock.advance(s_to_ns(1.2))
+    inner.incoming = b"lost"
+    with pytest.raises(TransportError, match="unplugged"):
+        unplug.write(packet)
+    assert unplug.read(0.0) == b"" and unplug.counters.discarded_bytes == 4
+    clock.advance(s_to_ns(0.4))
+    unplug.write(packet)  # plugged back in
+    assert inner.sent[-1] == packet
+
+
+# ---- perception ------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Frame:
+    rgb: np.ndarray
+    depth_m: np.ndarray
+
+
+def _good_frame() -> Frame:
+    rng = np.random.default_rng(0)
+    return Frame(rng.integers(20, 200, (24, 32, 3), dtype=np.uint8), rng.uniform(0.5, 8, (24, 32)).astype(np.float32))
+
+
+def test_frame_problem_refuses_what_the_edge_must_not_trust():
+    good = _good_frame()
+    assert frame_problem(good) == ""
+    assert frame_problem(None) == "no frame"
+    nan = good.depth_m.copy()
+    nan[3, 4] = np.nan
+    assert frame_problem(Frame(good.rgb, nan)) == "non-finite depth"
+    assert frame_problem(Frame(good.rgb, np.full_like(good.depth_m, np.inf))) == "non-finite depth"
+    assert frame_problem(Frame(good.rgb, np.zeros_like(good.depth_m))) == "no depth returns"
+    assert frame_problem(Frame(np.zeros_like(good.rgb), good.depth_m)) == "black image"
+
+
+@pytest.mark.parametrize(
+    ("key", "expect"),
+    [("depth_nan", "non-finite depth"), ("depth_inf", "non-finite depth"), ("black", "black image")],
+)
+def test_frame_faults_produce_frames_the_check_refuses(key, expect):
+    pf = PerceptionFaults(parse_fault_spec(f"{key}=1").items, np.random.default_rng(1))
+    got = pf.frame(_good_frame(), 1.0)
+    assert frame_problem(got) == expect and getattr(pf.counters, key) == 1
+
+
+def test_dropped_and_frozen_frames():
+    pf = PerceptionFaults(parse_fault_spec("freeze=1").items, np.random.default_rng(1))
+    first, second = _good_frame(), Frame(np.ones((24, 32, 3), np.uint8) * 50, np.ones((24, 32), np.float32))
+    assert pf.frame(first, 0.0) is first  # nothing to repeat yet
+    assert pf.frame(second, 0.1) is first and pf.counters.frozen == 1
+    pd = PerceptionFaults(parse_fault_spec("drop_frames=1").items, np.random.default_rng(1))
+    assert pd.frame(first, 0.0) is None and pd.counters.dropped == 1
+
+
+def _people(n: int) -> list[Entity]:
+    return [Entity(k, "person", 1, np.array([[k, 0.0], [k + 0.4, 0.0]]), PERSON_RADIUS_M, 1.0, 0.4) for k in range(n)]
+
+
+def _ghost(k, xy):
+    return Entity(10_000 + k, "person", 1, xy[None, :], PERSON_RADIUS_M, 1.0, 0.4)
+
+
+def test_entity_faults_nothing_hundreds_and_teleports():
+    robot = np.array([1.0, 2.0])
+    none = PerceptionFaults(parse_fault_spec("no_detections=1").items, np.random.default_rng(0))
+    assert none.entities(_people(5), 1.0, robot, _ghost) == []
+    many = PerceptionFaults(parse_fault_spec("many_boxes=1").items, np.random.default_rng(0))
+    got = many.entities(_people(5), 1.0, robot, _ghost)
+    assert len(got) == 5 + GHOST_PEOPLE
+    ghosts = np.array([e.position_m for e in got[5:]])
+    assert np.all(np.abs(ghosts - robot) <= 15.0 + 1e-9)
+    tp = PerceptionFaults(parse_fault_spec("teleport=1").items, np.random.default_rng(0))
+    before = _people(5)
+    after = tp.entities(before, 1.0, robot, _ghost)
+    jumps = [float(np.hypot(*(a.position_m - b.position_m))) for a, b in zip(after, before, strict=True)]
+    assert sum(j > 0 for j in jumps) == 1 and 5.0 <= max(jumps) <= 50.0
+    assert all(np.array_equal(a.history_m[:-1], b.history_m[:-1]) for a, b in zip(after, before, strict=True))
+
+
+# ---- clock and monitor -----------------------------------------------------------------------------------
+
+
+def test_jump_clock_and_stop_monitor():
+    base = SimClock()
+    jc = JumpClock(base, s_to_ns(1.0), -0.5)
+    base.advance(s_to_ns(0.9))
+    assert jc.now_ns() == s_to_ns(0.9)
+    base.advance(s_to_ns(0.2))
+    assert jc.now_ns() == s_to_ns(0.6)
+
+    class Node:
+        last_command = None
+
+    @dataclass
+    class Cmd:
+        count: int
+
+    node, mon = Node(), StopMonitor(0.02)
+    for tick in range(100):  # commands every 10 ticks until tick 50, then a stop at tick 80
+        t = tick * 2_000_000
+        if tick % 10 == 0 and tick <= 50:
+            node.last_command = Cmd(tick)
+        mode, faults = (Mode.DRIVE, Fault.NONE) if tick < 80 else (Mode.STOP, Fault.COMMAND_TIMEOUT)
+        mon.on_tick(t, node, VelocityCommand(t, 0.5 if tick < 80 else 0.0, 0.0, mode, faults))
+    assert mon.failsafe_stops == 1 and mon.stop_reasons == {"command_timeout": 1}
+    assert mon.fault_to_stop_periods == [pytest.approx(3.0)]
+    assert mon.max_drive_gap_periods == pytest.approx(2.9)
+
+
+# ---- one closed-loop episode -----------------------------------------------------------------------------
+
+
+def test_closed_loop_episode_with_faults_keeps_the_contract(tmp_path):
+    pytest.importorskip("mujoco")
+    from sim.closed_loop import ClosedLoopConfig, run_episode
+    from sim.scenario import Scenario, load_scenario
+
+    base = load_scenario("zara01_00")
+    sc = Scenario(base.name, base.scene, base.start_step, base.start_m, base.goal_m, time_limit_s=5.0)
+    plan = FaultPlan(parse_fault_spec("loss=0.1,dup=0.05,host_restart@1.5s+0.5s,drop_frames=0.3"), seed=2)
+    m = run_episode(sc, ClosedLoopConfig(camera_hz=10.0), out_dir=tmp_path / "ep", faults=plan)
+    r = plan.report
+    assert not m.fell and r["host_restarts"] == 1 and r["nonfinite_outputs"] == 0
+    assert r["frames_sent"] > 500 and r["frames_logged"] == r["frames_sent"]
+    assert r["failsafe_stops"] >= 1 and r["fault_to_stop_periods_max"] <= 3.1 + 1e-6
+    assert r["max_drive_gap_periods"] <= 3.1 + 1e-6
+    assert r["perception"]["dropped"] > 0 and r["frames_refused"] >= r["perception"]["dropped"]
+    assert (tmp_path / "ep" / "can.blf").is_file()
