@@ -30,6 +30,8 @@ def _check_positive(obj: object, names: tuple[str, ...], allow_zero: tuple[str, 
 
 
 def _build(cls: type, values: dict[str, Any] | None, where: str) -> Any:
+    if values is not None and not isinstance(values, dict):
+        raise ConfigError(f"{where}: expected a mapping of keys to values, got {type(values).__name__} {values!r}")
     values = dict(values or {})
     known = {f.name for f in fields(cls)}
     unknown = sorted(set(values) - known)
@@ -121,6 +123,8 @@ class GVOConfig:
 
     @classmethod
     def from_dict(cls, values: dict[str, Any] | None) -> GVOConfig:
+        if values is not None and not isinstance(values, dict):
+            raise ConfigError(f"GVOConfig: expected a mapping of keys to values, got {type(values).__name__}")
         values = dict(values or {})
         car = _build(CarConfig, values.pop("car", None), "GVOConfig.car")
         cost = _build(CostWeights, values.pop("cost", None), "GVOConfig.cost")

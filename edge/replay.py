@@ -33,6 +33,7 @@ DEPTH_KINDS = ("png16", "npy", "none")
 FRAME_COLUMNS = ("index", "t_s", "x_m", "y_m", "yaw_rad", "speed_mps", "rgb", "depth")
 PEOPLE_COLUMNS = ("frame", "id", "label", "x_m", "y_m")
 INDEX_KEYS = {"format", "version", "width_px", "height_px", "depth", "depth_unit_m", "fps", "goal_m", "source"}
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 DEFAULT_DEPTH_UNIT_M = 0.001  # png16: millimetres, up to 65.535 m
 
 
@@ -208,7 +209,8 @@ class ReplayReader:
 
     def _read_rgb(self, path: Path) -> np.ndarray:
         cv2 = _cv2()
-        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        data = self._png_bytes(path, bit_depth=8, colour_types=(2, 6))
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
         if img is None:
             raise ReplayError(f"{path}: not a readable image")
         if img.shape != (self.height_px, self.width_px, 3):
@@ -220,20 +222,62 @@ class ReplayReader:
         if self.depth_kind == "npy":
             try:
                 depth = np.load(path, allow_pickle=False)
-            except (OSError, ValueError) as exc:
-                raise ReplayError(f"{path}: not a readable .npy ({exc})") from exc
+            except Exception as exc:  # noqa: BLE001 - a corrupt header can raise OSError, ValueError, SyntaxError,
+                # tokenize.TokenError, EOFError...: whatever it is, this frame's file is unreadable
+                raise ReplayError(f"{path}: not a readable .npy ({type(exc).__name__}: {exc})") from exc
             if depth.shape != shape or depth.dtype != np.float32:
                 raise ReplayError(f"{path}: depth must be float32 {shape}, got {depth.dtype} {depth.shape}")
             if not np.all(np.isfinite(depth)) or depth.min() < 0:
                 raise ReplayError(f"{path}: depth must be finite metres >= 0 (0 = no return)")
             return depth
         cv2 = _cv2()
-        raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        data = self._png_bytes(path, bit_depth=16, colour_types=(0,))
+        raw = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
         if raw is None:
             raise ReplayError(f"{path}: not a readable image")
         if raw.dtype != np.uint16 or raw.shape != shape:
             raise ReplayError(f"{path}: depth PNG must be 16-bit single-channel {shape}, got {raw.dtype} {raw.shape}")
         return raw.astype(np.float32) * np.float32(self.depth_unit_m)
+
+
+    def _png_bytes(self, path: Path, bit_depth: int, colour_types: tuple[int, ...]) -> bytes:
+        """The file's bytes after a structural check of the PNG (signature, chunk lengths, IHDR size and
+        format, IEND), so a corrupt file is refused at once instead of reaching the decoder (a bad chunk
+        length can keep a decoder busy for seconds)."""
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            raise ReplayError(f"{path}: cannot read ({exc})") from exc
+        if data[:8] != PNG_SIGNATURE:
+            raise ReplayError(f"{path}: not a PNG file (bad signature)")
+        pos, first, seen_end = 8, True, False
+        while pos + 8 <= len(data):
+            length = int.from_bytes(data[pos : pos + 4], "big")
+            kind = data[pos + 4 : pos + 8]
+            end = pos + 12 + length  # length, type, data, CRC
+            if length > 2**31 - 1 or end > len(data):
+                raise ReplayError(f"{path}: PNG chunk {kind!r} at byte {pos} runs past the end of the file")
+            if first:
+                if kind != b"IHDR" or length != 13:
+                    raise ReplayError(f"{path}: PNG does not start with an IHDR chunk")
+                w = int.from_bytes(data[pos + 8 : pos + 12], "big")
+                h = int.from_bytes(data[pos + 12 : pos + 16], "big")
+                depth, colour = data[pos + 16], data[pos + 17]
+                if (w, h) != (self.width_px, self.height_px):
+                    raise ReplayError(f"{path}: PNG is {w}x{h}, the index says {self.width_px}x{self.height_px}")
+                if depth != bit_depth or colour not in colour_types:
+                    raise ReplayError(
+                        f"{path}: PNG has bit depth {depth}, colour type {colour}; expected {bit_depth}-bit, "
+                        f"colour type {' or '.join(map(str, colour_types))}"
+                    )
+                first = False
+            if kind == b"IEND":
+                seen_end = True
+                break
+            pos = end
+        if first or not seen_end:
+            raise ReplayError(f"{path}: PNG is truncated (no IEND chunk)")
+        return data
 
 
 class ReplayWriter:

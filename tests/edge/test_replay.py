@@ -100,7 +100,16 @@ def test_errors_name_the_file_and_the_problem(tmp_path):
 
     (tmp_path / "depth" / "000001.png").write_bytes(b"not a png")
     r = ReplayReader(tmp_path)
-    with pytest.raises(ReplayError, match=r"000001\.png: not a readable image"):
+    with pytest.raises(ReplayError, match=r"000001\.png: not a PNG file"):
+        r.frame(1)
+    good_png = (tmp_path / "depth" / "000002.png").read_bytes()
+    bad = bytearray(good_png)
+    bad[33:37] = (0xCA000000).to_bytes(4, "big")  # the chunk after IHDR claims 3.4 GB
+    (tmp_path / "depth" / "000001.png").write_bytes(bytes(bad))
+    with pytest.raises(ReplayError, match=r"000001\.png: PNG chunk .* runs past the end"):
+        r.frame(1)
+    (tmp_path / "depth" / "000001.png").write_bytes(good_png[: len(good_png) // 2])
+    with pytest.raises(ReplayError, match=r"000001\.png: PNG (chunk|is truncated)"):
         r.frame(1)
     with pytest.raises(ReplayError, match="out of range"):
         r.frame(99)

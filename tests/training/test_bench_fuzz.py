@@ -34,20 +34,12 @@ def test_mavlink_fuzz_applies_only_setpoints_that_were_sent():
     assert r["accepted"] > 0 and r["accepted_corrupted"] == 0 and r["node_invalid_frames"] > 0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="edge.gvo_config: GVOConfig.from_dict({'car': 3}) raises TypeError, not ConfigError (reported)",
-)
 def test_config_fuzz_refuses_every_bad_config_cleanly():
     r = bench_fuzz.fuzz_config(600, seed=0)
     assert r["errors"] == 0, r["error_examples"]
 
 
 @pytest.mark.skipif(not bench_fuzz.replay_available(), reason="edge/replay.py is not in this build")
-@pytest.mark.xfail(
-    strict=True,
-    reason="edge.replay: np.load of a corrupted .npy header raises tokenize.TokenError, not ReplayError (reported)",
-)
 def test_replay_fuzz_refuses_every_corrupted_sequence_cleanly():
     r = bench_fuzz.fuzz_replay(300, seed=0)
     assert r["errors"] == 0, r["error_examples"]
