@@ -142,6 +142,9 @@ def hull_ring(points_m: np.ndarray, spacing_m: float) -> tuple[np.ndarray, float
     return np.array(ring), half_spacing
 
 
+FAR_ENTITY_M = 1.0e4  # beyond this from the robot an entity is not predicted (it cannot matter to a plan)
+
+
 def build_obstacles(
     entities: Sequence[Entity],
     predictor: Predictor,
@@ -162,6 +165,11 @@ def build_obstacles(
     is_group = np.array([ent.member_count > 1 for ent in entities], dtype=bool)
     radius = np.array([ent.radius_m for ent in entities], dtype=np.float64)
 
+    # A track far outside any planning range (a garbage detection, a teleported track) is not predicted:
+    # predictors refuse positions they cannot represent; it stays an obstacle as a new entity, where it is.
+    for i in np.flatnonzero(known).tolist():
+        if np.abs(entities[i].history_m - robot_xy_m).max() > FAR_ENTITY_M:
+            known[i] = False
     idx_known = np.flatnonzero(known)
     if idx_known.size:
         obs_len, dt_s = predictor.obs_len, predictor.dt_s

@@ -91,12 +91,14 @@ def _controllers():
     ]
 
 
-@pytest.mark.parametrize("case", ["far_1km", "one_row", "five_hundred", "mixed"])
+@pytest.mark.parametrize("case", ["far_1km", "far_200km", "one_row", "five_hundred", "mixed"])
 def test_controller_commands_stay_finite_on_out_of_range_entities(case):
     rng = np.random.default_rng(4)
     robot = RobotState(0.0, 0.0, 0.0, 0.5, 0.0, 10.0)
     if case == "far_1km":
         hist = _walkers(8, rng, 8, origin=(1000.0, 1000.0))
+    elif case == "far_200km":  # a garbage track beyond what the predictor can represent, beside real ones
+        hist = list(_walkers(8, rng, 8, spread_m=3.0)) + list(_walkers(1, rng, 8, origin=(2.0e5, 0.0)))
     elif case == "one_row":
         hist = _walkers(8, rng, 1, spread_m=3.0)
     elif case == "five_hundred":
