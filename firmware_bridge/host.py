@@ -24,7 +24,7 @@ from dataclasses import dataclass, replace
 
 from firmware_bridge.clock import Clock, MonotonicClock, s_to_ns
 from firmware_bridge.config import FrozenConfig, require_positive
-from firmware_bridge.errors import BridgeError, FingerprintError, RangeError, TransportError
+from firmware_bridge.errors import BridgeError, ConfigError, FingerprintError, RangeError, TransportError
 from firmware_bridge.messages import EStopReason, Fault, Mode, State
 from firmware_bridge.protocol_spec import SPEED_RANGE_MPS, STEER_RANGE_RAD
 
@@ -35,11 +35,16 @@ class HostConfig(FrozenConfig):
     heartbeat_hz: float = 10.0
     stream: bool = True  # False: nothing is sent except by send_now() (tests, benches)
     wheelbase_m: float = 0.4  # used where the wire carries a yaw rate (MAVLink)
+    # A setpoint older than this is streamed as zero speed (the planner stalled: the stream stays alive
+    # with a safe command instead of repeating a stale one). 0: off.
+    setpoint_timeout_s: float = 0.5
 
     def __post_init__(self) -> None:
         require_positive(
             "HostConfig", rate_hz=self.rate_hz, heartbeat_hz=self.heartbeat_hz, wheelbase_m=self.wheelbase_m
         )
+        if not (math.isfinite(self.setpoint_timeout_s) and self.setpoint_timeout_s >= 0):
+            raise ConfigError(f"HostConfig.setpoint_timeout_s must be >= 0 (0: off), got {self.setpoint_timeout_s!r}")
 
 
 @dataclass
@@ -51,6 +56,7 @@ class HostStats:
     bad_frames: int = 0  # frames on our ids that failed to decode
     foreign_frames: int = 0  # other traffic on the bus/link
     overruns: int = 0  # stream periods that started late by more than one period
+    stale_setpoints: int = 0  # commands streamed as zero speed because the setpoint was too old
     firmware_compatible: bool | None = None  # None until a firmware heartbeat arrives
     firmware_mode: Mode | None = None
     last_error: str = ""
@@ -110,6 +116,8 @@ class StreamingHost(HostTransport):
         self._send_lock = threading.Lock()  # one sender at a time (stream thread, send_now, estop)
         self._speed_mps = 0.0
         self._steer_rad = 0.0
+        self._setpoint_ns: int | None = None  # when the planner last set it (host clock)
+        self._setpoint_timeout_ns = s_to_ns(config.setpoint_timeout_s)
         self._estop: EStopReason | None = None
         self._stats = HostStats()
         self._pose: tuple[int, float, float, float] | None = None  # (t_ns, x_m, y_m, yaw_rad)
@@ -131,6 +139,7 @@ class StreamingHost(HostTransport):
                 raise RangeError(f"{name} = {value!r} is outside [{lo}, {hi}]")
         with self._lock:
             self._speed_mps, self._steer_rad = speed_mps, steer_rad
+            self._setpoint_ns = self.clock.now_ns()
 
     def estop(self, reason: EStopReason = EStopReason.OPERATOR) -> None:
         with self._lock:
@@ -166,6 +175,15 @@ class StreamingHost(HostTransport):
             with self._lock:
                 estop, speed, steer = self._estop, self._speed_mps, self._steer_rad
                 enable = self._stats.firmware_compatible is not False
+                stale = (
+                    self._setpoint_timeout_ns > 0
+                    and self._setpoint_ns is not None
+                    and t - self._setpoint_ns > self._setpoint_timeout_ns
+                )
+                if stale and estop is None and speed != 0.0:
+                    self._stats.stale_setpoints += 1
+            if stale:
+                speed = 0.0  # the planner went quiet: stop, keep the stream (and the steering) alive
             if estop is not None:
                 self._send_estop(estop)
                 with self._lock:
