@@ -265,3 +265,15 @@ def test_config_unknown_keys_and_bad_values_are_errors():
         FirmwareConfig.from_dict({"fault_streak": 2.5})
     with pytest.raises(ConfigError):
         FirmwareConfig(accel_mps2=-1.0)
+
+
+def test_sequence_tracker_is_not_moved_back_by_a_late_frame():
+    from firmware_bridge.sequence import SequenceTracker
+
+    tracker = SequenceTracker(256)
+    # one swapped pair (3 before 2) costs two errors, not three: 4 is in order again
+    assert [tracker.update(s) for s in (0, 1, 3, 2, 4)] == [1, 1, 2, -1, 1]
+    assert [tracker.update(s) for s in (4, 5, 255, 6)] == [0, 1, -6, 1]  # a repeat and a stale counter
+    assert [tracker.update(s) for s in (100, 101, 102)] == [94, 1, 1]  # a gap moves it on
+    assert [tracker.update(s) for s in range(103, 256)] == [1] * 153
+    assert tracker.update(0) == 1  # wraps
