@@ -29,7 +29,9 @@ sim's ground-truth boxes).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any, Self
 
 import numpy as np
 
@@ -78,6 +80,13 @@ class DetectorConfig(FrozenConfig):
                 f"DetectorConfig: input {self.width_px}x{self.height_px} must be a multiple of the stride {s}"
             )
 
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Self:
+        """As FrozenConfig.from_dict, also taking JSON lists for the tuple fields (widths, spp_pools)."""
+        if isinstance(data, Mapping):
+            data = {k: tuple(v) if k in ("widths", "spp_pools") and isinstance(v, list) else v for k, v in data.items()}
+        return super().from_dict(data)
+
     @property
     def stride(self) -> int:
         return 2 ** len(self.widths)
@@ -89,6 +98,35 @@ class DetectorConfig(FrozenConfig):
     @property
     def spp_channels(self) -> int:
         return (1 + len(self.spp_pools)) * self.widths[-1]
+
+
+@dataclass(frozen=True)
+class ConvSpec:
+    """One convolution of the detector (every one has a bias; all but `out` are followed by ReLU)."""
+
+    name: str  # "stem", "stage1", ..., "extra0", ..., "neck", "head", "out"
+    in_channels: int
+    out_channels: int
+    kernel: int
+    stride: int
+    relu: bool
+
+    @property
+    def k_in(self) -> int:
+        """Length of one im2col row: kernel * kernel * in_channels."""
+        return self.kernel * self.kernel * self.in_channels
+
+
+def conv_layout(config: DetectorConfig) -> list[ConvSpec]:
+    """Every conv in forward order; the parameter-free SPP sits between the last backbone conv and "neck"."""
+    w = config.widths
+    specs = [ConvSpec("stem", config.in_channels, w[0], 3, 2, True)]
+    specs += [ConvSpec(f"stage{i}", w[i - 1], w[i], 3, 2, True) for i in range(1, len(w))]
+    specs += [ConvSpec(f"extra{i}", w[-1], w[-1], 3, 1, True) for i in range(config.extra_convs)]
+    specs.append(ConvSpec("neck", config.spp_channels, config.neck_width, 1, 1, True))
+    specs.append(ConvSpec("head", config.neck_width, config.head_width, 3, 1, True))
+    specs.append(ConvSpec("out", config.head_width, OUT_CHANNELS, 1, 1, False))
+    return specs
 
 
 @dataclass(frozen=True)

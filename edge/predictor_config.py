@@ -167,6 +167,8 @@ META_TYPES: dict[str, type] = {
 def check_meta_types(meta: dict, where: str) -> None:
     """The meta keys and types of META_TYPES, checked before the tensor layout is derived from them
     (the same rules as `Schema.meta`: `float` accepts an int, `int` never a bool)."""
+    if isinstance(meta.get("layout"), str) and meta["layout"] != LAYOUT:  # e.g. a detector file
+        raise ModelFileError(f"{where}: meta layout is {meta['layout']!r}, this loader reads {LAYOUT!r} files")
     for key, kind in META_TYPES.items():
         value: object = meta
         for part in key.split("."):

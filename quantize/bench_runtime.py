@@ -16,6 +16,11 @@ formulation's nominal FLOPs against the measured sgemm peak, the SG-LSTM /
 S-LSTM time ratio, the matmul-path study (float32 BLAS on int8-valued data vs
 integer np.matmul) and the int8-activation variant of the edge runtime.
 Benchmarks print; tests never assert times.
+
+`--detector` adds the detector (`quantize.detector_bench`: one 320x240 frame -> Detections, edge int8 /
+int8-activation / fp32 NumPy, PyTorch eager fp32, ONNX Runtime fp32 and int8 QDQ on the same weights) as
+rows with "model": "detector" in the same row list; alone it times only the detector (pass --models too
+for both).
 """
 
 from __future__ import annotations
@@ -247,7 +252,7 @@ def _add_ratios(rows: list[dict]) -> None:
 
 
 def format_report(doc: dict) -> str:
-    rows = doc["rows"]
+    rows = [r for r in doc["rows"] if r["model"] != "detector"]  # the detector has its own table
     runtimes = [r for r in RUNTIMES if any(x["runtime"] == r for x in rows)]
     lines = [f"protocol {doc['protocol']}, weights of split {doc['split']}; sgemm peak "
              + ", ".join(f"{v:.0f} GFLOP/s on {t} thread(s)" for t, v in doc["sgemm_peak_gflops_by_threads"].items()),
@@ -303,7 +308,8 @@ def main(argv: list[str] | None = None) -> int:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--protocol", default="standard", choices=["standard", "paper"])
     p.add_argument("--split", default="eth", help="whose checkpoint to time (weights do not change timing)")
-    p.add_argument("--models", default="sg-lstm,s-lstm", help="comma-separated: lstm, o-lstm, s-lstm, sg-lstm")
+    p.add_argument("--models", default=None,
+                   help="comma-separated: lstm, o-lstm, s-lstm, sg-lstm (default sg-lstm,s-lstm; none with --detector)")
     p.add_argument("--runtimes", default=",".join(RUNTIMES), help="comma-separated subset of " + ", ".join(RUNTIMES))
     p.add_argument("--threads", default="1,2", help="comma-separated thread counts")
     p.add_argument("--reps", type=int, default=40, help="timed predictions per synthetic scene and runtime")
@@ -314,18 +320,38 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--checkpoints", type=Path, help="checkpoint root (default: checkpoints/)")
     p.add_argument("--models-dir", type=Path, help="edge model files (default: models/)")
     p.add_argument("--json", type=Path)
+    p.add_argument("--detector", action="store_true",
+                   help="time the detector (quantize.detector_bench) on <checkpoints>/detector/detector.pt")
+    p.add_argument("--detector-reps", type=int, default=100, help="timed frames per detector runtime")
+    p.add_argument("--dataset", type=Path, help="detector dataset for frames/calibration (default runs/detector_data)")
     args = p.parse_args(argv)
     runtimes = tuple(r.strip() for r in args.runtimes.split(",") if r.strip())
     unknown = [r for r in runtimes if r not in RUNTIMES]
     if unknown or not runtimes:
         print(f"sgnav bench runtime: unknown runtime(s) {unknown}; choose from {', '.join(RUNTIMES)}", file=sys.stderr)
         return 2
-    models = [m.strip() for m in args.models.split(",") if m.strip()]
-    doc = run_bench(models, args.protocol, args.split, [int(t) for t in args.threads.split(",")], args.reps,
-                    [int(n) for n in args.sizes.split(",") if n.strip()], args.dense_windows, runtimes,
-                    args.checkpoints, args.models_dir, activation_study=not args.no_activation_study,
-                    progress=lambda msg: print(msg, file=sys.stderr, flush=True), calib_windows=args.calib_windows)
-    print(format_report(doc))
+    models_arg = args.models if args.models is not None else ("" if args.detector else "sg-lstm,s-lstm")
+    models = [m.strip() for m in models_arg.split(",") if m.strip()]
+    threads_list = [int(t) for t in args.threads.split(",")]
+    if not models:
+        doc = {"rows": [], "sgemm_peak_gflops_by_threads": {str(t): sgemm_peak_gflops(t) for t in threads_list},
+               "env": {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "OPENBLAS_CORETYPE")}}
+    else:
+        doc = run_bench(models, args.protocol, args.split, threads_list, args.reps,
+                        [int(n) for n in args.sizes.split(",") if n.strip()], args.dense_windows, runtimes,
+                        args.checkpoints, args.models_dir, activation_study=not args.no_activation_study,
+                        progress=lambda msg: print(msg, file=sys.stderr, flush=True), calib_windows=args.calib_windows)
+        print(format_report(doc))
+    if args.detector:
+        from quantize.detector_bench import format_detector_report, run_detector_bench
+
+        checkpoint = args.checkpoints / "detector" / "detector.pt" if args.checkpoints else None
+        peaks = {int(t): v for t, v in doc["sgemm_peak_gflops_by_threads"].items()}
+        det = run_detector_bench(threads_list, args.detector_reps, checkpoint, args.models_dir, args.dataset,
+                                 peaks=peaks, progress=lambda msg: print(msg, file=sys.stderr, flush=True))
+        doc["rows"] += det["rows"]
+        doc["detector"] = det["detector"]
+        print(format_detector_report(doc["rows"], doc["detector"]))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(doc, indent=2) + "\n")

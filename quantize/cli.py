@@ -4,6 +4,8 @@
     sgnav quantize --models sg-lstm --splits eth --protocols standard
     sgnav quantize --onnx                   also <onnx-dir>/<protocol>/<model>_<split>.{fp32,int8}.onnx
     sgnav quantize parity                   edge int8 vs fake-quant reference vs float, every test split
+    sgnav quantize --detector               checkpoints/detector/detector.pt -> models/detector.sgm (<= 1 MB)
+    sgnav quantize --detector --onnx        also <onnx-dir>/detector.{fp32,int8}.onnx
 
 The same checkpoints give bit-identical files (see quantize.convert).
 """
@@ -49,7 +51,37 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--onnx-dir", type=Path, default=ONNX_DIR)
     p.add_argument("--skip-missing", action="store_true", help="skip checkpoints that do not exist")
     p.add_argument("--json", type=Path, help="write the summary as JSON")
+    p.add_argument("--detector", action="store_true",
+                   help="quantise the detector instead: <checkpoints>/detector/detector.pt -> <out>/detector.sgm")
+    p.add_argument("--calib-frames", type=int, default=200, help="with --detector: dataset frames calibrating int8")
+    p.add_argument("--dataset", type=Path, help="with --detector: detector dataset (default: runs/detector_data)")
     return p
+
+
+def main_detector(args) -> int:
+    """`sgnav quantize --detector`: see quantize.detector_convert."""
+    from quantize.detector_convert import DEFAULT_DATASET, DetectorQuantizeOptions, quantize_detector
+
+    ck_root = args.checkpoints or Path(__file__).resolve().parent.parent / "checkpoints"
+    checkpoint = ck_root / "detector" / "detector.pt"
+    out = args.out / "detector.sgm"
+    try:
+        options = DetectorQuantizeOptions(activations=args.activations, calib_frames=args.calib_frames,
+                                          dataset=args.dataset or DEFAULT_DATASET)
+        row = quantize_detector(checkpoint, out, options)
+        if args.onnx:
+            from quantize.detector_onnx import export_detector_onnx
+
+            row["onnx"] = export_detector_onnx(checkpoint, out, args.onnx_dir, options)
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"sgnav quantize --detector: {exc}", file=sys.stderr)
+        return 2 if isinstance(exc, FileNotFoundError) else 1
+    print(f"detector {row['bytes']:7d} B  sha256 {row['sha256'][:16]}  activations {row['activations']}  -> "
+          f"{row['path']}" + ("  (+ onnx fp32, int8)" if args.onnx else ""))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"files": [row]}, indent=2) + "\n")
+    return 0
 
 
 def export_onnx(model: str, split: str, protocol: str, checkpoint_root: Path, model_file: Path, onnx_dir: Path,
@@ -85,6 +117,8 @@ def main(argv: list[str] | None = None) -> int:
 
         return parity_main(argv[1:])
     args = build_parser().parse_args(argv)
+    if args.detector:
+        return main_detector(args)
     try:
         models = parse_list(args.models, LEARNED, "model")
         splits = parse_list(args.splits, SPLITS, "split")

@@ -113,20 +113,38 @@ class CrowdReplay:
         """(n,) group id per person: the label, or a group of one."""
         return np.where(self.labels >= 0, self.labels, SOLO_GROUP_BASE + self.ped_ids)
 
-    def person_bodies(self) -> list[PersonBody]:
-        """One mocap capsule per person, parked until they appear; group members share a colour."""
+    def person_bodies(
+        self,
+        rgba: np.ndarray | None = None,
+        radius_m: np.ndarray | None = None,
+        height_m: np.ndarray | None = None,
+    ) -> list[PersonBody]:
+        """One mocap capsule per person, parked until they appear; group members share a colour.
+
+        Optional per-person appearance, independent of group (detector training data must not let colour
+        identify a group): rgba (n, 4), radius_m (n,), height_m (n,) replace the group colour and the
+        default size.
+        """
+        n = self.n_people
+        for name, value, shape in (("rgba", rgba, (n, 4)), ("radius_m", radius_m, (n,)), ("height_m", height_m, (n,))):
+            if value is not None and np.shape(value) != shape:
+                raise ValueError(f"person_bodies: {name} must be {shape} (one per person), got {np.shape(value)}")
         bodies = []
-        for pid, label, gid in zip(self.ped_ids.tolist(), self.labels.tolist(), self.group_ids().tolist(), strict=True):
-            rgba = _SOLO_RGBA if label < 0 else (*_GROUP_PALETTE[label % len(_GROUP_PALETTE)], 1.0)
+        for i, (pid, label, gid) in enumerate(
+            zip(self.ped_ids.tolist(), self.labels.tolist(), self.group_ids().tolist(), strict=True)
+        ):
+            colour = _SOLO_RGBA if label < 0 else (*_GROUP_PALETTE[label % len(_GROUP_PALETTE)], 1.0)
+            if rgba is not None:
+                colour = tuple(float(v) for v in rgba[i])
             bodies.append(
                 PersonBody(
                     person_id=pid,
                     group_id=gid,
                     x_m=PARKED_XY_M[0],
                     y_m=PARKED_XY_M[1],
-                    radius_m=PERSON_RADIUS_M,
-                    height_m=PERSON_HEIGHT_M,
-                    rgba=rgba,
+                    radius_m=PERSON_RADIUS_M if radius_m is None else float(radius_m[i]),
+                    height_m=PERSON_HEIGHT_M if height_m is None else float(height_m[i]),
+                    rgba=colour,
                 )
             )
         return bodies

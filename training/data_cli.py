@@ -29,10 +29,41 @@ def inventory() -> dict:
     return doc
 
 
+def render_detector_data(args) -> int:
+    """`sgnav data --detector --out DIR --frames N`: render the detector's labelled RGB-D frames."""
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from training.detector_data import DatasetConfig, DatasetError, render_dataset
+
+    try:
+        cfg = DatasetConfig(frames=args.frames, seed=args.seed)
+        manifest = render_dataset(args.out, cfg, progress=not args.no_progress)
+    except (ValueError, DatasetError) as exc:
+        print(f"sgnav data: {exc}", file=sys.stderr)
+        return 2
+    print(f"detector dataset in {args.out}: {manifest['bytes'] / 1e6:.0f} MB, {manifest['render_seconds']:.0f} s")
+    print(f"{'part':5s} {'scenes':28s} {'episodes':>8s} {'frames':>6s} {'persons':>7s} {'groups':>6s}")
+    for part, e in manifest["split"].items():
+        print(f"{part:5s} {','.join(e['scenes']):28s} {e['episodes']:8d} {e['frames']:6d} "
+              f"{e['person_boxes']:7d} {e['group_boxes']:6d}")
+    if args.json:
+        args.json.write_text(json.dumps(manifest["split"], indent=2) + "\n")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="sgnav data", description=__doc__)
     p.add_argument("--json", type=Path)
+    p.add_argument("--detector", action="store_true",
+                   help="render the detector's labelled RGB-D frames from crowd replays (needs mujoco)")
+    p.add_argument("--out", type=Path, default=Path("runs/detector_data"), help="with --detector: dataset folder")
+    p.add_argument("--frames", type=int, default=7000, help="with --detector: frames to plan (about 2/3 are kept)")
+    p.add_argument("--seed", type=int, default=0, help="with --detector: random seed")
+    p.add_argument("--no-progress", action="store_true", help="with --detector: no progress bar")
     args = p.parse_args(argv)
+    if args.detector:
+        return render_detector_data(args)
     try:
         doc = inventory()
     except DataFormatError as exc:

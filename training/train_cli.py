@@ -17,7 +17,8 @@ LEARNED_MODELS = ("lstm", "o-lstm", "s-lstm", "sg-lstm")
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="sgnav train", description=__doc__)
-    p.add_argument("--model", required=True, help=f"{', '.join(LEARNED_MODELS)}, a comma list, or 'all'")
+    p.add_argument("--model", required=True,
+                   help=f"{', '.join(LEARNED_MODELS)}, a comma list, or 'all'; or 'detector'")
     p.add_argument("--split", default="all", help=f"{', '.join(SPLITS)}, a comma list, or 'all'")
     p.add_argument("--protocol", default="standard", help="standard, paper, or 'all'")
     p.add_argument("--epochs", type=int, help="override the number of epochs")
@@ -28,11 +29,65 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=int, default=1,
                    help="train this many runs side by side, one process and one thread each (2 on a 2-core machine)")
     p.add_argument("--json", type=Path, help="write a summary of the runs as JSON")
+    d = p.add_argument_group("detector (--model detector)")
+    d.add_argument("--data", type=Path, help="rendered dataset folder (default: runs/detector_data)")
+    d.add_argument("--channels", type=int, choices=[3, 4], default=3,
+                   help="3 = RGB, 4 = RGB-D")
+    d.add_argument("--batch-size", type=int, default=16)
+    d.add_argument("--threads", type=int, default=1, help="torch threads")
+    d.add_argument("--init-from", type=Path, help="start from this detector_bn.pt (continue a short run)")
+    d.add_argument("--lr", type=float, help="override the peak learning rate")
+    d.add_argument("--spp-pools", help="comma list of odd SPP max-pool sizes (default: DetectorConfig's 5,9,13)")
+    d.add_argument("--focal-per-class", action="store_true", help="normalise the heatmap loss per class")
+    d.add_argument("--max-minutes", type=float, default=0.0, help="also stop after this much wall time")
+    d.add_argument("--max-val-frames", type=int, default=0, help="validate on the first N frames only")
     return p
+
+
+def train_detector_cli(args) -> int:
+    """`sgnav train --model detector`: train the group/person detector on the rendered frames."""
+    from edge.detector_config import DetectorConfig
+    from firmware_bridge.errors import ConfigError
+    from training.detector_data import DatasetError
+    from training.detector_train import CHECKPOINT_DIR, DATA_DIR, DetectorTrainConfig, train_detector
+
+    kw = {"data": str(args.data or DATA_DIR), "seed": args.seed, "max_steps": args.max_steps,
+          "batch_size": args.batch_size, "threads": args.threads, "in_channels": args.channels}
+    if args.epochs:
+        kw["epochs"] = args.epochs
+    if args.init_from:
+        kw["init_from"] = str(args.init_from)
+    if args.focal_per_class:
+        kw["focal_per_class"] = True
+    if args.max_minutes:
+        kw["max_minutes"] = args.max_minutes
+    if args.max_val_frames:
+        kw["max_val_frames"] = args.max_val_frames
+    if args.lr:
+        kw["lr"] = args.lr
+    try:
+        cfg = DetectorTrainConfig(**kw)
+        arch = DetectorConfig(in_channels=cfg.in_channels)
+        if args.spp_pools:
+            pools = tuple(int(k) for k in args.spp_pools.split(","))
+            arch = DetectorConfig(in_channels=cfg.in_channels, spp_pools=pools)
+        res = train_detector(cfg, out=args.out or CHECKPOINT_DIR, progress=not args.no_progress, detector=arch)
+    except (ConfigError, DatasetError, FileNotFoundError, ValueError) as exc:
+        print(f"sgnav train: {exc}", file=sys.stderr)
+        return 2
+    print(f"detector C={cfg.in_channels}: best val person AP@0.5 {res['val']['person_ap50']:.3f}, "
+          f"group AP@0.5 {res['val']['group_ap50']:.3f} (epoch {res['best_epoch']}, {res['steps']} steps, "
+          f"{res['seconds']:.0f} s) -> {args.out or CHECKPOINT_DIR}")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(res, indent=2) + "\n")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.model == "detector":
+        return train_detector_cli(args)
     try:
         models = parse_names(args.model, LEARNED_MODELS, "model")
         splits = parse_names(args.split, SPLITS, "split")
