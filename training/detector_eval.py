@@ -226,6 +226,42 @@ def _ap_table(detections: Sequence[Detections], frames, cfg: EvalConfig) -> dict
     return {"all": whole, "per_scene": per_scene}
 
 
+def proximity_oracle(frames, cfg: EvalConfig, link_m: float = 1.0) -> dict:
+    """Group AP@0.5 of groups built from the TRUE positions of the visible people, with no labels.
+
+    Per frame: the visible people (their ground-truth boxes and robot-frame positions) linked when
+    within `link_m` of each other (single linkage); each linked part of two or more is a group box (the
+    union of its members' boxes) scored by how tight it is (1 / mean member distance). A perfect person
+    detector plus perfect depth gives exactly this, so it bounds what any single-frame grouping by
+    proximity can reach: the image shows who is near whom, not who walks with whom.
+    """
+    truth = frame_truths(frames, cfg)["group"]
+    per_frame = []
+    for table in frames.tables:
+        boxes = np.asarray(table["person_boxes_px"], np.float64).reshape(-1, 4)
+        xy = np.asarray(table["person_xy_robot_m"], np.float64).reshape(-1, 2)
+        n = xy.shape[0]
+        dist = np.hypot(xy[:, None, 0] - xy[None, :, 0], xy[:, None, 1] - xy[None, :, 1])  # (n, n)
+        part = np.arange(n)
+        changed = True
+        while changed:  # single linkage: every person takes the smallest part id within link_m
+            linked = np.where(dist <= link_m, part[None, :], n)  # (n, n)
+            new = np.minimum(part, linked.min(axis=1))
+            changed = bool(np.any(new != part))
+            part = new[new]
+        out_boxes, scores = [], []
+        for p in np.unique(part).tolist():
+            members = np.flatnonzero(part == p)
+            if members.size < 2:
+                continue
+            b = boxes[members]
+            out_boxes.append([b[:, 0].min(), b[:, 1].min(), b[:, 2].max(), b[:, 3].max()])
+            sub = dist[np.ix_(members, members)]
+            scores.append(1.0 / (1e-3 + sub[sub > 0].mean()))
+        per_frame.append((np.array(out_boxes).reshape(-1, 4), np.array(scores)))
+    return {"link_m": link_m, **class_ap(per_frame, truth, cfg.iou_threshold)}
+
+
 def detector_report(data, checkpoint, model_file=None, part: str = "test", cfg: EvalConfig | None = None) -> dict:
     """AP@0.5 of the float PyTorch detector (and of the int8 NumPy runtime when `model_file` exists) on `part`.
 
@@ -271,5 +307,6 @@ def detector_report(data, checkpoint, model_file=None, part: str = "test", cfg: 
         "eval_config": cfg.to_dict(),
         "runs": runs,
         "int8_note": int8_note,
+        "proximity_oracle": {f"{m:g}": proximity_oracle(frames, cfg, m) for m in (0.8, 1.0, 1.5, 2.5)},
     }
     return doc

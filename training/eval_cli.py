@@ -46,8 +46,33 @@ def eval_detector(args) -> int:
     except (DatasetError, FileNotFoundError, ValueError) as exc:
         print(f"sgnav eval: {exc}", file=sys.stderr)
         return 2
-    # Position error of projected boxes (robot frame, <= 8 m) is measured by sim/perception_check.py;
-    # when it lands, put its {"median": .., "p90": ..} into doc["position_error_m"] here.
+    # Position error of projected boxes (robot frame, within 8 m) on fresh renders of the test scenes:
+    # the int8 detector's boxes (what the robot runs), and ground-truth boxes for reference.
+    if args.model_file is not None and Path(args.model_file).is_file():
+        from edge.detector import Detector
+        from sim.perception_check import ground_truth_boxes, measure_position_error
+
+        detector = Detector.load(args.model_file)
+        uses_depth = detector.config.in_channels == 4
+
+        def detector_boxes(frame):
+            return detector.detect(frame.rgb, frame.depth_m if uses_depth else None)
+
+        def brief(r: dict) -> dict:
+            keep = ("median", "p90", "n")
+            return {
+                **{k: r[k] for k in keep if k in r},
+                "person": {k: r["person"][k] for k in keep if k in r["person"]},
+                "group": {k: r["group"][k] for k in keep if k in r["group"]},
+                "boxes": r.get("boxes"),
+                "unmatched": r.get("unmatched"),
+                "no_depth": r.get("no_depth"),
+                "max_range_m": r.get("max_range_m"),
+                "scenes": r.get("scenes"),
+            }
+
+        doc["position_error_m"] = {**brief(measure_position_error(detector_boxes)), "boxes_from": "int8 detector"}
+        doc["position_error_ground_truth_boxes_m"] = brief(measure_position_error(ground_truth_boxes))
     det = doc["details"]
     print(f"detector AP@0.5 on {det['part']} frames ({det['frames']}, scenes {', '.join(det['scenes'])})")
 
@@ -60,11 +85,22 @@ def eval_detector(args) -> int:
     for scene, r in det["runs"]["float"]["per_scene"].items():
         print(f"  float {scene:10s} group {r['group']['ap']:.3f} ({r['group']['positives']} boxes)  "
               f"person {r['person']['ap']:.3f} ({r['person']['positives']} boxes)")
+    oracle = ", ".join(f"{m} m: {r['ap']:.3f}" for m, r in det["proximity_oracle"].items())
+    print(f"  group AP@0.5 of true positions linked by distance (no detector, no labels): {oracle}")
     if det["int8_note"]:
         print(f"int8: {det['int8_note']}")
     pe = doc["position_error_m"]
-    print("position error: " + ("not measured here (sim/perception_check.py)" if pe is None
-                                else f"median {pe['median']:.3f} m, p90 {pe['p90']:.3f} m"))
+    if pe is None:
+        print("position error: not measured (no int8 model file)")
+    else:
+        reference = doc["position_error_ground_truth_boxes_m"]
+        for label, r in (("int8 detector boxes", pe), ("ground-truth boxes", reference)):
+            print(
+                f"position error, {label} (robot frame, <= {r['max_range_m']:g} m, scenes {', '.join(r['scenes'])}): "
+                f"median {r['median']:.3f} m, p90 {r['p90']:.3f} m; persons {r['person']['median']:.3f} / "
+                f"{r['person']['p90']:.3f} m (n {r['person']['n']}), groups {r['group']['median']:.3f} / "
+                f"{r['group']['p90']:.3f} m (n {r['group']['n']}); unmatched boxes {r['unmatched']}"
+            )
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(doc, indent=2) + "\n")
