@@ -11,7 +11,7 @@ export OPENBLAS_NUM_THREADS ?= 1
 export MKL_NUM_THREADS ?= 1
 export MUJOCO_GL ?= egl
 
-.PHONY: setup run test train quantize eval bench sim faults soak fuzz lint readme clean-venv
+.PHONY: setup run test train train-detector quantize eval eval-detector bench sim faults soak fuzz lint readme clean-venv
 
 LEARNED := lstm,o-lstm,s-lstm,sg-lstm
 # learned models join the tables once their checkpoints exist (make train)
@@ -52,16 +52,43 @@ quantize: setup
 train: setup
 	$(BIN)/sgnav train --model all --split all --protocol all --jobs 2 --json runs/train_summary.json
 
+# The detector: render the dataset (about 5 min, 300 MB under runs/, once), then the two training stages the
+# shipped checkpoint came from (RGB-D; stage 2 continues stage 1 with larger SPP pools and a per-class
+# heatmap loss; its recorded run stopped on a 33-minute wall budget at step 1072, used here as a step budget).
+# About 1 h on 2 cores; then `make quantize` turns it into models/detector.sgm.
+DETECTOR_DATA := runs/detector_data
+$(DETECTOR_DATA)/manifest.json: | setup
+	$(BIN)/sgnav data --detector --out $(DETECTOR_DATA) --frames 7000
+
+train-detector: setup $(DETECTOR_DATA)/manifest.json
+	$(BIN)/sgnav train --model detector --data $(DETECTOR_DATA) --channels 4 --epochs 8 --max-steps 1200 \
+		--max-val-frames 320 --out runs/detector_stage1
+	$(BIN)/sgnav train --model detector --data $(DETECTOR_DATA) --channels 4 --epochs 9 --max-steps 1072 \
+		--max-val-frames 320 --init-from runs/detector_stage1/detector_bn.pt --lr 0.001 --spp-pools 9,17,25 \
+		--focal-per-class --out checkpoints/detector
+
+eval-detector: setup $(DETECTOR_DATA)/manifest.json
+	$(BIN)/sgnav eval --detector --json runs/eval_detector.json
+
 bench: setup
 	$(BIN)/sgnav bench bridge --json runs/bench_bridge.json
 	$(BIN)/sgnav bench gvo --json runs/bench_gvo.json
 	$(BIN)/sgnav bench predictors --json runs/bench_predictors.json
 	$(BIN)/sgnav bench runtime --json runs/bench_runtime.json
+	$(BIN)/sgnav bench runtime --detector --json runs/bench_runtime_detector.json
+	$(BIN)/sgnav bench budget --cores 2 --fps 30 --minutes 10 --json runs/bench_budget.json
+	$(BIN)/sgnav sim --scenario students03_00 --record runs/rec_students03 --camera-hz 30 --duration 20
+	$(BIN)/sgnav bench budget --cores 2 --fps 30 --minutes 10 --replay runs/rec_students03 --perception detector \
+		--json runs/bench_budget_detector.json
 
-# MuJoCo: gait tracking bench, then the 5-scene x 10-episode closed-loop suite
+# MuJoCo: gait tracking bench, the 5-scene x 10-episode closed-loop suite, then the suite through edge-run's
+# pipeline with ground-truth and with camera-detector perception side by side
+EDGE_SUITE_EPISODES ?= 2
 sim: setup
 	$(BIN)/sgnav sim --bench gait --json runs/sim_gait.json
 	$(BIN)/sgnav sim --suite --json runs/sim_suite.json
+	$(BIN)/sgnav sim --suite --perception truth,detector --episodes-per-scene $(EDGE_SUITE_EPISODES) \
+		--json runs/sim_edge_suite.json
 
 # Fault injection (not in `make test`): the suite once per fault class, fuzzing, a simulated-hour soak.
 # FAULT_EPISODES crossings per scene per fault class (the full 10 takes hours on a 2-core board).
