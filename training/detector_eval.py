@@ -241,6 +241,9 @@ def proximity_oracle(frames, cfg: EvalConfig, link_m: float = 1.0) -> dict:
         boxes = np.asarray(table["person_boxes_px"], np.float64).reshape(-1, 4)
         xy = np.asarray(table["person_xy_robot_m"], np.float64).reshape(-1, 2)
         n = xy.shape[0]
+        if n < 2:  # nobody, or one person: no group can be formed
+            per_frame.append((np.zeros((0, 4)), np.zeros(0)))
+            continue
         dist = np.hypot(xy[:, None, 0] - xy[None, :, 0], xy[:, None, 1] - xy[None, :, 1])  # (n, n)
         part = np.arange(n)
         changed = True

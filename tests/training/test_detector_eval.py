@@ -31,7 +31,9 @@ def test_oracle_finds_a_close_pair_and_is_fooled_by_strangers_standing_close():
     )
     frames = SimpleNamespace(tables=[pair])
     assert proximity_oracle(frames, EvalConfig(), link_m=1.0)["ap"] == 1.0
-    frames = SimpleNamespace(tables=[pair, strangers])
+    empty = _table([], [], [], [])
+    alone = _table([[10, 60, 30, 160]], [[5.0, 2.0]], [], [])
+    frames = SimpleNamespace(tables=[pair, strangers, empty, alone])
     r = proximity_oracle(frames, EvalConfig(), link_m=1.0)
     assert r["detections"] == 2 and r["positives"] == 1 and abs(r["ap"] - 0.5) < 1e-9
     assert proximity_oracle(frames, EvalConfig(), link_m=0.3)["detections"] == 0  # nobody within 0.3 m
