@@ -30,7 +30,6 @@ MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
 DEFAULT_MODEL = MODELS_DIR / "standard" / "sg-lstm_univ.sgm"
 DEFAULT_DETECTOR = MODELS_DIR / "detector.sgm"
 STOP_PERIODS = 3  # zero commands streamed before the EStop
-CAMERA_COAST_S = 2.5  # how long a camera track out of view is extrapolated (see make_perception)
 MAX_FRAME_FAULTS = 30  # frames that raised before edge-run stops the robot and exits
 
 
@@ -217,12 +216,7 @@ def make_perception(args: argparse.Namespace, obs_len: int, dt_s: float, camera_
         tuple(spec.get("mount_m", (0.34, 0.0, 0.03))),
         float(spec.get("pitch_down_deg", 0.0)),
     )
-    # A forward camera (about 74 deg across) loses people as soon as they pass beside the robot, where
-    # they matter most: its tracks coast 2.5 s, not the tracker's default 0.8 s (chosen on three suite
-    # crossings, eth_00, zara01_00, students03_00: 2 at-fault contacts with 2.5 s against 6 with 0.8 s).
-    tracker = Tracker(
-        TrackerConfig(dt_s=dt_s, obs_len=obs_len, max_frame_hz=max(60.0, args.fps), max_coast_s=CAMERA_COAST_S)
-    )
+    tracker = Tracker(TrackerConfig(dt_s=dt_s, obs_len=obs_len, max_frame_hz=max(60.0, args.fps)))
     return DetectorPerception(detector, BoxProjector(camera), tracker, args.group_source), str(path)
 
 
