@@ -75,6 +75,8 @@ class LinkCounters:
     foreign: int = 0  # traffic not addressed to us / not ours
     states_sent: int = 0
     heartbeats_sent: int = 0
+    transport_errors: int = 0  # periods whose receive or send failed (the watchdog kept running)
+    last_error: str = ""
 
 
 class FirmwareLink(ABC):
@@ -115,9 +117,19 @@ class FirmwareLink(ABC):
     def service(self, odom: Odometry, t_ns: int | None = None) -> VelocityCommand:
         """One control period: drain input, run the node, publish."""
         t = self.clock.now_ns() if t_ns is None else t_ns
-        self.poll(0.0)
+        # The one place the firmware loop catches transport errors: a failed bus (bus-off, unplugged device)
+        # means no input this period, never a dead loop; the node's watchdog still runs and stops the robot.
+        try:
+            self.poll(0.0)
+        except TransportError as exc:
+            self.counters.transport_errors += 1
+            self.counters.last_error = str(exc)
         out = self.node.tick(t)
-        self.publish(t, odom, out)
+        try:
+            self.publish(t, odom, out)
+        except TransportError as exc:
+            self.counters.transport_errors += 1
+            self.counters.last_error = str(exc)
         return out
 
     def __enter__(self) -> FirmwareLink:

@@ -312,3 +312,55 @@ def test_unplugged_serial_device_stops_the_robot_within_three_periods():
     assert len(stops) == 1 and stops[0] <= LIMIT_PERIODS
     assert rig.monitor.max_drive_gap_periods <= LIMIT_PERIODS
     assert rig.ticks[-1][1].mode == Mode.DRIVE  # plugged back in: it re-armed
+
+
+class _FailingBus:
+    """A real virtual bus whose receive and send raise can.CanError while `failing` (the firmware's own bus off)."""
+
+    def __init__(self, bus: can.BusABC) -> None:
+        self.bus = bus
+        self.failing = False
+
+    def recv(self, timeout=None):
+        if self.failing:
+            raise can.CanError("bus-off")
+        return self.bus.recv(timeout)
+
+    def send(self, msg, timeout=None):
+        if self.failing:
+            raise can.CanError("bus-off")
+        self.bus.send(msg, timeout)
+
+    def shutdown(self) -> None:
+        self.bus.shutdown()
+
+
+def test_a_failing_firmware_bus_stops_the_robot_and_never_ends_the_firmware_loop():
+    clock = SimClock()
+    channel = f"faults-wire-own-bus-{os.getpid()}-{next(_CHANNELS)}"
+    fw_bus = _FailingBus(can.Bus(interface="virtual", channel=channel))
+    host_bus = can.Bus(interface="virtual", channel=channel)
+    host = CanHost(host_bus, CanHostConfig(stream=False), clock=clock)
+    node = FirmwareNode(FirmwareConfig(), clock)
+    link = FirmwareCanLink(fw_bus, node)
+    modes = []
+    try:
+        for k in range(int(3.0 / 0.002)):
+            t = clock.now_ns()
+            fw_bus.failing = 1.0 <= t * 1e-9 < 1.5
+            if k % 10 == 0:
+                host.set_setpoint(0.5, 0.0)
+                host.send_now()
+            out = link.service(Odometry(), t)  # must not raise while the bus is off
+            modes.append((t * 1e-9, out.mode, out.vx_mps))
+            clock.advance(TICK_NS)
+    finally:
+        host.close()
+        host_bus.shutdown()
+        fw_bus.shutdown()
+    assert link.counters.transport_errors > 0 and "bus-off" in link.counters.last_error
+    assert any(m == Mode.DRIVE for t, m, _ in modes if t < 1.0)  # driving before
+    stopped = [t for t, m, v in modes if t >= 1.0 and m != Mode.DRIVE and v == 0.0]
+    assert stopped and stopped[0] <= 1.0 + 3 * PERIOD_S + 0.002  # zero velocity within 3 periods
+    assert all(m != Mode.DRIVE for t, m, _ in modes if 1.0 + 3 * PERIOD_S + 0.002 < t < 1.5)
+    assert any(m == Mode.DRIVE for t, m, _ in modes if t > 2.5)  # fresh commands after the bus is back
