@@ -45,6 +45,7 @@ import numpy as np  # noqa: E402
 from edge.pipeline import Frame  # noqa: E402
 from edge.scheduler import STAGES  # noqa: E402
 
+HOST_RATE_HZ = 50.0  # the command stream under test
 TARGET_E2E_P99_MS = 20.0
 TARGET_MISS_RATE = 0.001
 TARGET_GAP_PERIODS = 2.0
@@ -125,6 +126,7 @@ class CommandReceiver:
         self.link = FirmwareCanLink(bus, self.node)
         self.command_id = BY_TYPE[Command].can_id
         self.arrivals_ns: list[int] = []
+        self.sent_s: list[float] = []  # send times as the bus stamped them: tells a late sender from a late reader
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="bench-firmware", daemon=True)
         self._thread.start()
@@ -137,11 +139,17 @@ class CommandReceiver:
                 self.link.handle_message(msg, t)
                 if msg.arbitration_id == self.command_id:
                     self.arrivals_ns.append(t)
+                    self.sent_s.append(msg.timestamp)  # the sender's clock at send (python-can virtual)
             self.node.tick(t)
 
     def stop(self) -> None:
         self._stop.set()
         self._thread.join()
+
+    def max_send_gap_periods(self, period_s: float) -> float:
+        """Largest gap between two commands as SENT (the host stream's own timing), in periods."""
+        t = np.asarray(self.sent_s[1:], dtype=np.float64)  # the first is the stream's start
+        return float(np.diff(t).max() / period_s) if t.size >= 2 else math.inf
 
     def max_gap_periods(self, period_s: float, after_ns: int) -> float:
         t = np.array([a for a in self.arrivals_ns if a >= after_ns], dtype=np.int64)
@@ -248,7 +256,7 @@ def run_budget(args, cpus: list[int], threads: str, models_dir: Path, detector_p
     host_bus = can.Bus(interface="virtual", channel=channel)
     fw_bus = can.Bus(interface="virtual", channel=channel)
     receiver = CommandReceiver(fw_bus)
-    host = CanHost(host_bus, CanHostConfig(stream=True))
+    host = CanHost(host_bus, CanHostConfig(stream=True, rate_hz=HOST_RATE_HZ))
     scheduler = Scheduler(SchedulerConfig(fps=args.fps))
     goal = robot.goal if robot is not None else (reader.goal_m or (10.0, 0.0))
     pipeline = Pipeline(perception, predictor, Controller(GVOConfig()), host, scheduler, goal)
@@ -363,7 +371,8 @@ def _print(out, summary, args, host_stats, receiver, load_start, robot, trips: i
     )
     print(
         f"command stream at the firmware: {len(receiver.arrivals_ns)} commands, max gap "
-        f"{gap if gap is not None else 'n/a'} periods; host overruns {host_stats.overruns}, "
+        f"{gap if gap is not None else 'n/a'} periods (as sent by the host: "
+        f"{receiver.max_send_gap_periods(1.0 / HOST_RATE_HZ):.3f}); host overruns {host_stats.overruns}, "
         f"firmware failsafe trips before the final EStop {trips}"
     )
     if robot is not None:
