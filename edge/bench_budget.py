@@ -285,7 +285,7 @@ def run_budget(args, cpus: list[int], threads: str, models_dir: Path, detector_p
                 break
             if reader is not None:
                 loop, k_rel = divmod(k_tick, len(reader))
-                k = reader.index_at(k_rel / args.fps)
+                k = reader.index_at(k_rel / args.fps, 0.5 / args.fps)
                 if (loop, k) <= last_key:
                     continue  # no new frame yet
                 last_key = (loop, k)

@@ -512,7 +512,7 @@ def _run_live(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main:
                 stopped_by = "duration"
                 break
             if reader is not None:
-                k = reader.index_at(t_rel_s)
+                k = reader.index_at(t_rel_s, 0.5 / args.fps)
                 if k >= len(reader) - 1 and last_k >= len(reader) - 1:
                     break
                 if k <= last_k:

@@ -189,9 +189,14 @@ class ReplayReader:
         return out
 
     # ---- frames -------------------------------------------------------------------------------------
-    def index_at(self, t_rel_s: float) -> int:
-        """The newest frame captured at or before t_rel_s after the first one (-1: none yet)."""
-        return int(np.searchsorted(self.times_s - self.times_s[0], t_rel_s + 1e-9, side="right")) - 1
+    def index_at(self, t_rel_s: float, tolerance_s: float = 0.0) -> int:
+        """The newest frame captured at or before t_rel_s (+ tolerance_s) after the first one (-1: none yet).
+
+        Play a sequence at its own frame rate with tolerance_s = half a frame period: recorded stamps
+        jitter (a simulator's 2 ms ticks give 32/34 ms for 30 Hz), and without it a third of the
+        frames would land just after their tick and be skipped."""
+        t = t_rel_s + tolerance_s + 1e-9
+        return int(np.searchsorted(self.times_s - self.times_s[0], t, side="right")) - 1
 
     def frame(self, k: int, load_images: bool = True) -> Frame:
         if not 0 <= k < len(self.rows):

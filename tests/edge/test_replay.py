@@ -58,6 +58,12 @@ def test_index_at_is_the_newest_frame_already_captured(tmp_path):
     assert r.index_at(1.5 / 15.0) == 1
     assert r.index_at(2 / 15.0) == 2
     assert r.index_at(100.0) == 4
+    # jittered stamps (0, .034, .068, .100, ...) played at 30 fps: with half a frame of tolerance every
+    # tick gets its own frame, without it a third of them repeat the previous one
+    times = np.array([0.0, 0.034, 0.068, 0.100, 0.134, 0.168, 0.200])
+    r.times_s = times
+    assert [r.index_at(k / 30.0, 0.5 / 30.0) for k in range(7)] == [0, 1, 2, 3, 4, 5, 6]
+    assert [r.index_at(k / 30.0) for k in range(7)] == [0, 0, 1, 3, 3, 4, 6]
 
 
 def _edit_csv(path, line_no, new_line):
