@@ -30,6 +30,7 @@ from edge.detector_config import DetectorConfig, conv_layout
 from edge.detector_decode import DecodeConfig
 from edge.int8_scheme import ACTIVATION_MODES, MAX_EXACT_K
 from edge.model_file import ModelFileError, Schema
+from edge.model_file import check_meta as check_meta_types  # this module's check_meta reads the whole meta
 
 LAYOUT = "sgnav-detector"
 LAYOUT_VERSION = 1
@@ -75,25 +76,6 @@ def file_schema(config: DetectorConfig) -> Schema:
     return Schema(tensors=tensor_layout(config), meta=META_TYPES)
 
 
-def _check_meta_types(meta: dict, where: str) -> None:
-    for key, kind in META_TYPES.items():
-        value: object = meta
-        for part in key.split("."):
-            if not isinstance(value, dict) or part not in value:
-                raise ModelFileError(f"{where}: meta key {key!r} is missing; regenerate it with `make quantize`")
-            value = value[part]
-        if kind is float:
-            ok = isinstance(value, int | float) and not isinstance(value, bool)
-        elif kind is int:
-            ok = isinstance(value, int) and not isinstance(value, bool)
-        else:
-            ok = isinstance(value, kind)
-        if not ok:
-            raise ModelFileError(
-                f"{where}: meta key {key!r} is {value!r} ({type(value).__name__}), expected {kind.__name__}"
-            )
-
-
 def _exact_config(cls, data: dict, what: str, where: str):
     """A FrozenConfig from meta[what] carrying every field and nothing else (refusals as ModelFileError)."""
     fields = {f.name for f in dataclasses.fields(cls)}
@@ -118,7 +100,7 @@ def check_meta(meta: dict, where: str) -> tuple[DetectorConfig, DecodeConfig, st
         raise ModelFileError(
             f"{where}: meta layout is {meta.get('layout')!r}, this loader reads detector files ({LAYOUT!r})"
         )
-    _check_meta_types(meta, where)
+    check_meta_types(meta, META_TYPES, where)
     if meta["layout_version"] != LAYOUT_VERSION or meta["model"] != MODEL:
         raise ModelFileError(
             f"{where}: meta layout_version {meta['layout_version']} / model {meta['model']!r}, this runtime "

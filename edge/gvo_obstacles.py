@@ -165,11 +165,6 @@ def build_obstacles(
     is_group = np.array([ent.member_count > 1 for ent in entities], dtype=bool)
     radius = np.array([ent.radius_m for ent in entities], dtype=np.float64)
 
-    # A track far outside any planning range (a garbage detection, a teleported track) is not predicted:
-    # predictors refuse positions they cannot represent; it stays an obstacle as a new entity, where it is.
-    for i in np.flatnonzero(known).tolist():
-        if np.abs(entities[i].history_m - robot_xy_m).max() > FAR_ENTITY_M:
-            known[i] = False
     idx_known = np.flatnonzero(known)
     if idx_known.size:
         obs_len, dt_s = predictor.obs_len, predictor.dt_s
@@ -181,7 +176,16 @@ def build_obstacles(
                     f"entity {ent.entity_id}: history spacing {ent.dt_s} s differs from the predictor's {dt_s} s"
                 )
             _padded_history(ent.history_m, obs_len, obs[row])
-        mean_m, sigma_m = predictor.predict(obs)  # (n_known, P, 2) each
+        # A track far outside any planning range (a garbage detection, a teleported track) is not predicted:
+        # predictors refuse positions they cannot represent; it stays an obstacle as a new entity, where it is.
+        far = np.abs(obs - np.asarray(robot_xy_m, np.float64)).max(axis=(1, 2)) > FAR_ENTITY_M  # (n_known,)
+        if np.any(far):
+            known[idx_known[far]] = False
+            idx_known, obs = idx_known[~far], obs[~far]
+        if obs.shape[0]:
+            mean_m, sigma_m = predictor.predict(obs)  # (n_known, P, 2) each
+        else:  # every one was far
+            mean_m = sigma_m = np.zeros((0, 1, 2))
         mean_m, sigma_m = np.asarray(mean_m, np.float64), np.abs(np.asarray(sigma_m, np.float64))
         if mean_m.ndim != 3 or mean_m.shape[0] != obs.shape[0] or mean_m.shape[2] != 2 or sigma_m.shape != mean_m.shape:
             raise ValueError(

@@ -316,7 +316,13 @@ def _check_schema(entries: list[dict[str, Any]], meta: dict[str, Any], expect: S
             raise _fail(where, f"tensor {name!r} has shape {got}, expected {want}")
         if by_name[name]["dtype"] != dtype:
             raise _fail(where, f"tensor {name!r} has dtype {by_name[name]['dtype']}, expected {dtype}")
-    for key, types in expect.meta.items():
+    check_meta(meta, expect.meta, where)
+
+
+def check_meta(meta: dict[str, Any], meta_types: dict[str, Any], where: str) -> None:
+    """Every dotted key of `meta_types` present in `meta` with its type (`float` accepts an int, `int` or
+    `float` never a bool); a `ModelFileError` names the first key that is not."""
+    for key, types in meta_types.items():
         types = types if isinstance(types, tuple) else (types,)
         value: Any = meta
         for part in key.split("."):

@@ -31,7 +31,7 @@ import math
 from dataclasses import dataclass
 
 from edge.int8_scheme import ACTIVATION_MODES, INT8_SITES
-from edge.model_file import ModelFileError, Schema
+from edge.model_file import ModelFileError, Schema, check_meta
 
 LAYOUT = "sgnav-trajectory-lstm"  # meta["layout"]: what the tensors below mean
 LAYOUT_VERSION = 1
@@ -169,21 +169,7 @@ def check_meta_types(meta: dict, where: str) -> None:
     (the same rules as `Schema.meta`: `float` accepts an int, `int` never a bool)."""
     if isinstance(meta.get("layout"), str) and meta["layout"] != LAYOUT:  # e.g. a detector file
         raise ModelFileError(f"{where}: meta layout is {meta['layout']!r}, this loader reads {LAYOUT!r} files")
-    for key, kind in META_TYPES.items():
-        value: object = meta
-        for part in key.split("."):
-            if not isinstance(value, dict) or part not in value:
-                raise ModelFileError(f"{where}: meta key {key!r} is missing; regenerate it with `make quantize`")
-            value = value[part]
-        if kind is float:
-            ok = isinstance(value, int | float) and not isinstance(value, bool)
-        elif kind is int:
-            ok = isinstance(value, int) and not isinstance(value, bool)
-        else:
-            ok = isinstance(value, kind)
-        if not ok:
-            raise ModelFileError(f"{where}: meta key {key!r} is {value!r} ({type(value).__name__}), expected "
-                                 f"{kind.__name__}")
+    check_meta(meta, META_TYPES, where)
 
 
 def file_schema(cfg: NetConfig) -> Schema:

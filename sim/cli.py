@@ -143,9 +143,7 @@ def _closed_loop(args: argparse.Namespace) -> int:
         print(f"sgnav sim: {exc}", file=sys.stderr)
         return 2
     if args.json:
-        path = Path(args.json)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(figures, indent=2) + "\n")
+        _write_json(args.json, figures)
     return 0
 
 
@@ -199,9 +197,7 @@ def _faults(args: argparse.Namespace) -> int:
         print(f"sgnav sim: {exc}", file=sys.stderr)
         return 2
     if args.json:
-        path = Path(args.json)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(figures, indent=2) + "\n")
+        _write_json(args.json, figures)
     return 0 if ok else 1
 
 
@@ -251,7 +247,11 @@ def _edge_suite(args: argparse.Namespace) -> int:
         print(f"sgnav sim: {exc}", file=sys.stderr)
         return 2
     if args.json:
-        path = Path(args.json)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(figures, indent=2) + "\n")
+        _write_json(args.json, figures)
     return 0
+
+
+def _write_json(path: str | Path, figures: dict) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(figures, indent=2) + "\n")

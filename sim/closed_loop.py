@@ -68,7 +68,7 @@ from sim.episode_metrics import EpisodeMetrics, MetricsRecorder
 from sim.faults import FaultPlan, FaultyBus, FaultyPort, JumpClock, StopMonitor, frame_problem
 from sim.go2_world import Go2World
 from sim.scenario import Scenario
-from sim.sim_robot import ESTIMATORS, SimRobot
+from sim.sim_robot import ESTIMATORS, SimRobot, sync_host
 from sim.topdown import Trace, draw_topdown
 from training.replay_crowd import Replay, load_replay
 
@@ -232,7 +232,7 @@ def run_episode(
                     prev_robot, prev_people = base_xy, people
                     continue  # edge-run is dead, or its pipeline is stuck (the host streams the last setpoint)
                 if faults is None:
-                    _sync_host(host, robot.link)
+                    sync_host(host, robot.link)
                 else:
                     hosts.sync(robot_bus)
                 state = host.latest_state()
@@ -286,11 +286,7 @@ def run_episode(
             camera.close()
         if video is not None:
             video.release()
-    metrics.sim_s = robot.t_ns * 1e-9
-    metrics.wall_s = wall_s
-    metrics.realtime_factor = metrics.sim_s / max(wall_s, 1e-9)
-    if not metrics.reached:
-        metrics.time_s = max((robot.t_ns - warm_ns) * 1e-9, 0.0)
+    metrics.finish_timing(robot.t_ns * 1e-9, wall_s, warm_ns * 1e-9)
     metrics.success = metrics.reached and metrics.at_fault_collisions == 0 and not metrics.fell
     if step_ns:
         ms = np.asarray(step_ns, dtype=np.float64) / 1e6
@@ -301,16 +297,6 @@ def run_episode(
     if out_dir is not None:
         write_run_folder(out_dir, scenario, cfg, gvo, metrics, trace, bodies)
     return metrics
-
-
-def _sync_host(host: CanHost, link: FirmwareCanLink, timeout_s: float = 2.0) -> None:
-    """Wait until the host's receive thread has taken every frame the firmware has sent."""
-    sent = 2 * link.counters.states_sent + link.counters.heartbeats_sent
-    deadline = time.monotonic() + timeout_s
-    while host.stats().frames_received < sent:
-        if time.monotonic() > deadline:
-            raise TransportError(f"host received {host.stats().frames_received} of {sent} firmware frames")
-        time.sleep(0.0001)
 
 
 def write_run_folder(

@@ -38,7 +38,7 @@ from edge.pipeline import CommandSink, Frame, FrameResult, Pipeline
 from firmware_bridge.can_log import CanLog
 from firmware_bridge.clock import s_to_ns
 from firmware_bridge.config import FrozenConfig, require_positive
-from firmware_bridge.errors import ConfigError, TransportError
+from firmware_bridge.errors import ConfigError
 from firmware_bridge.firmware_link import FirmwareCanLink
 from firmware_bridge.host import HostStats
 from firmware_bridge.host_can import CanHost, CanHostConfig
@@ -49,7 +49,7 @@ from sim.crowd_contact import CrowdContact
 from sim.episode_metrics import EpisodeMetrics, MetricsRecorder
 from sim.go2_world import Go2World
 from sim.scenario import Scenario
-from sim.sim_robot import ESTIMATORS, SimRobot
+from sim.sim_robot import ESTIMATORS, SimRobot, sync_host
 from sim.topdown import Trace
 from training.replay_crowd import load_replay
 
@@ -229,7 +229,7 @@ def run_edge_sim(
             if t_ns < next_frame:
                 continue
             next_frame += frame_ns
-            _sync_host(host, robot.link)
+            sync_host(host, robot.link)
             if ep_t_s < 0.0:
                 host.set_setpoint(0.0, 0.0)  # stand up in place; the node arms on these
                 prev_robot, prev_people = base_xy, people
@@ -273,11 +273,7 @@ def run_edge_sim(
             log.stop()
         if camera is not None:
             camera.close()
-    metrics.sim_s = robot.t_ns * 1e-9
-    metrics.wall_s = wall_s
-    metrics.realtime_factor = metrics.sim_s / max(wall_s, 1e-9)
-    if not metrics.reached:
-        metrics.time_s = max((robot.t_ns - warm_ns) * 1e-9, 0.0)
+    metrics.finish_timing(robot.t_ns * 1e-9, wall_s, warm_ns * 1e-9)
     in_time = metrics.time_s <= limit_s + 1e-9
     if metrics.reached and not in_time:
         metrics.events.append(f"goal reached after the time limit ({metrics.time_s:.1f} s > {limit_s:.1f} s)")
@@ -308,13 +304,3 @@ def random_appearance(n: int, seed: int) -> tuple[np.ndarray | None, np.ndarray 
     rgba = np.ones((n, 4))
     rgba[:, :3] = [colorsys.hsv_to_rgb(*row) for row in hsv.tolist()] if n else np.zeros((0, 3))
     return rgba, rng.uniform(0.17, 0.27, n), rng.uniform(1.50, 1.95, n)
-
-
-def _sync_host(host: CanHost, link: FirmwareCanLink, timeout_s: float = 2.0) -> None:
-    """Wait until the host's receive thread has taken every frame the firmware has sent."""
-    sent = 2 * link.counters.states_sent + link.counters.heartbeats_sent
-    deadline = time.monotonic() + timeout_s
-    while host.stats().frames_received < sent:
-        if time.monotonic() > deadline:
-            raise TransportError(f"host received {host.stats().frames_received} of {sent} firmware frames")
-        time.sleep(0.0001)

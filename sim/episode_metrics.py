@@ -52,6 +52,14 @@ class EpisodeMetrics:
     camera_frames: int = 0
     events: list[str] = field(default_factory=list)
 
+    def finish_timing(self, sim_s: float, wall_s: float, warmup_s: float) -> None:
+        """Simulated and wall time of the whole episode; an episode that never reached the goal ends now."""
+        self.sim_s = sim_s
+        self.wall_s = wall_s
+        self.realtime_factor = sim_s / max(wall_s, 1e-9)
+        if not self.reached:
+            self.time_s = max(sim_s - warmup_s, 0.0)
+
     @property
     def time_ratio(self) -> float | None:
         return self.time_s / self.straight_s if self.success and self.straight_s > 0 else None

@@ -11,10 +11,11 @@ TrotGait; the sim only supplies the LowLevel, the odometry channel and time.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 
 from firmware_bridge.clock import SimClock, s_to_ns
-from firmware_bridge.errors import ConfigError
+from firmware_bridge.errors import ConfigError, TransportError
 from firmware_bridge.firmware_link import FirmwareLink
 from firmware_bridge.firmware_node import FirmwareConfig, FirmwareNode
 from firmware_bridge.firmware_runtime import FirmwareRuntime
@@ -70,3 +71,14 @@ class SimRobot:
         x, y = w.base_pos_m()[0:2]
         w.rehome(float(x), float(y), w.base_yaw_rad())
         self.gait.reset(self.lowlevel.read_lowstate())
+
+
+def sync_host(host, link: FirmwareLink, timeout_s: float = 2.0) -> None:
+    """Wait until the host's receive thread has taken every frame the firmware link has sent (2 state frames
+    per state period plus the heartbeats), so a lockstep loop's host sees the robot as it is now."""
+    sent = 2 * link.counters.states_sent + link.counters.heartbeats_sent
+    deadline = time.monotonic() + timeout_s
+    while host.stats().frames_received < sent:
+        if time.monotonic() > deadline:
+            raise TransportError(f"host received {host.stats().frames_received} of {sent} firmware frames")
+        time.sleep(0.0001)
