@@ -2,9 +2,14 @@
 
 - collision: a robot geom (body or legs) touches a person's capsule; counted
   once per person per episode, classified at the first contact: at fault when
-  the robot moves (> 0.05 m/s) toward the person (base velocity . direction to
-  the person > 0) and the person has been visible (since their first
-  annotation) for at least 0.8 s; else "other";
+  the robot moves (> 0.05 m/s) toward the person (velocity . direction to the
+  person > 0) and the person has been visible (since their first annotation)
+  for at least 0.8 s; else "other". The GVO issue wrote this for a car model;
+  a trotting base sways by +-0.05-0.1 m/s at zero command, so "the robot's
+  velocity" here is the base velocity averaged over the last trot cycle
+  (`TrotConfig.period_s`, 0.34 s): its locomotion, not its sway. The count
+  with the instantaneous base velocity is kept beside it
+  (`at_fault_instantaneous`), so both can be read;
 - robot-caused group split: while the robot moves, its centre crosses the
   segment joining two members of one labelled group that are both present, in
   one linked part (links <= 2.5 m now) and at most 3 m apart (the bench's own
@@ -25,9 +30,12 @@ import numpy as np
 
 from edge.entities import PERSON_RADIUS_M
 from edge.group_linking import link_groups
+from firmware_bridge.gait_trot import TrotConfig
 from training.replay_crowd import AT_FAULT_VISIBLE_S, MOVING_MPS, split_crossings
 
 GROUP_SPACE_INFLATE_M = PERSON_RADIUS_M
+GAIT_WINDOW_S = TrotConfig().period_s  # the at-fault test's velocity: the base's mean over one trot cycle
+TICK_S = 0.002  # the recorder's on_tick rate (500 Hz control)
 
 
 @dataclass
@@ -41,6 +49,7 @@ class EpisodeMetrics:
     straight_s: float = 0.0
     at_fault_collisions: int = 0
     other_collisions: int = 0
+    at_fault_instantaneous: int = 0  # the same contacts judged by the instantaneous base velocity (sway included)
     group_splits: int = 0
     group_space_s: float = 0.0
     min_distance_m: float = math.inf
@@ -78,7 +87,16 @@ class _Labels:
 
 
 class MetricsRecorder:
-    def __init__(self, metrics: EpisodeMetrics, ped_ids: np.ndarray, labels: np.ndarray, seen_from_s: np.ndarray):
+    def __init__(
+        self,
+        metrics: EpisodeMetrics,
+        ped_ids: np.ndarray,
+        labels: np.ndarray,
+        seen_from_s: np.ndarray,
+        *,
+        tick_s: float = TICK_S,
+        window_s: float = GAIT_WINDOW_S,
+    ):
         self.m = metrics
         self.ped_ids = ped_ids  # (n,)
         self.labels = labels  # (n,)
@@ -86,6 +104,8 @@ class MetricsRecorder:
         self._collided = np.zeros(ped_ids.size, dtype=bool)
         self._was_touching = np.zeros(ped_ids.size, dtype=bool)
         self._adapter = _Labels(labels)
+        self._vel = np.zeros((max(1, round(window_s / tick_s)), 2))  # ring of the last trot cycle's base velocities
+        self._n_vel = 0
 
     def on_tick(
         self,
@@ -97,26 +117,37 @@ class MetricsRecorder:
         touching: np.ndarray,
     ) -> None:
         """Every control tick (500 Hz): distances and contacts. Arrays: (2,), (2,), (n, 2), (n,)."""
+        ring = self._vel
+        ring[self._n_vel % ring.shape[0]] = robot_vel
+        self._n_vel += 1
         here = ~np.isnan(people_xy[:, 0])
         if here.any():
             d = np.hypot(people_xy[here, 0] - robot_xy[0], people_xy[here, 1] - robot_xy[1])
             self.m.min_distance_m = min(self.m.min_distance_m, float(d.min()))
         new = touching & ~self._was_touching & ~self._collided
         self._was_touching[:] = touching
+        if not new.any():
+            return
+        mean_vel = ring[: min(self._n_vel, ring.shape[0])].mean(axis=0)  # (2,) over the last trot cycle
         for j in np.flatnonzero(new).tolist():
             self._collided[j] = True
-            speed = float(np.hypot(robot_vel[0], robot_vel[1]))
-            toward = float(robot_vel @ (people_xy[j] - robot_xy)) > 0.0
+            to_person = people_xy[j] - robot_xy
             visible_s = t_s - float(self.seen_from_s[j])
-            fault = speed > MOVING_MPS and toward and visible_s >= AT_FAULT_VISIBLE_S - 1e-9
+            visible = visible_s >= AT_FAULT_VISIBLE_S - 1e-9
+            speed = float(np.hypot(mean_vel[0], mean_vel[1]))
+            toward = float(mean_vel @ to_person) > 0.0
+            fault = speed > MOVING_MPS and toward and visible
+            inst_speed = float(np.hypot(robot_vel[0], robot_vel[1]))
+            if inst_speed > MOVING_MPS and float(robot_vel @ to_person) > 0.0 and visible:
+                self.m.at_fault_instantaneous += 1
             if fault:
                 self.m.at_fault_collisions += 1
             else:
                 self.m.other_collisions += 1
             self.m.events.append(
                 f"t={episode_t_s:5.1f} s {'AT-FAULT' if fault else 'other'} collision with ped "
-                f"{int(self.ped_ids[j])}: robot {speed:.2f} m/s {'toward' if toward else 'away'}, "
-                f"visible {visible_s:.1f} s"
+                f"{int(self.ped_ids[j])}: robot {speed:.2f} m/s over the last trot cycle "
+                f"({inst_speed:.2f} m/s now) {'toward' if toward else 'away'}, visible {visible_s:.1f} s"
             )
 
     def on_control(

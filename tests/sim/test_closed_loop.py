@@ -77,6 +77,21 @@ def test_collisions_are_classified_at_first_contact():
     assert m.min_distance_m == pytest.approx(0.5)
 
 
+def test_at_fault_uses_the_trot_cycle_velocity_not_the_sway():
+    """A base swaying +-0.1 m/s at zero mean is not moving; a steady 0.1 m/s is (both counts kept)."""
+    ids, labels, seen = np.array([1]), np.array([-1]), np.array([0.0])
+    robot, person = np.array([0.0, 0.0]), np.array([[0.5, 0.0]])
+    for steady, expect in ((False, (0, 1, 1)), (True, (1, 0, 1))):
+        m = EpisodeMetrics("x", "zara01")
+        rec = MetricsRecorder(m, ids, labels, seen, tick_s=0.002, window_s=0.34)
+        for k in range(400):  # 0.8 s of ticks, no contact; sway period = the trot cycle
+            vx = 0.1 if steady else 0.1 * np.sin(2 * np.pi * k * 0.002 / 0.34)
+            rec.on_tick(10.0, 1.0, robot, np.array([vx, 0.0]), person, np.array([False]))
+        rec.on_tick(10.0, 1.0, robot, np.array([0.1, 0.0]), person, np.array([True]))  # contact at a sway peak
+        assert (m.at_fault_collisions, m.other_collisions, m.at_fault_instantaneous) == expect
+        assert "over the last trot cycle" in m.events[0]
+
+
 def test_scenario_files_load():
     names = scenario_names()
     assert {"eth_00", "hotel_00", "zara01_00", "zara02_00", "students03_00"} <= set(names)
