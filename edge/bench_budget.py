@@ -13,9 +13,13 @@ clock, pinned to --cores CPUs with BLAS capped at that many threads, for --minut
   pipeline's own commands; the crowd loops with new identities. With --replay DIR, a
   recorded sequence (sgnav sim --record) played in a loop, images decoded in the capture
   stage (the detector needs them: --perception detector).
-- commands: the host's 50 Hz stream thread (CanHost, stream=True) on a python-can virtual
-  bus to a firmware node (FirmwareCanLink + FirmwareNode on its own thread) that stamps
-  every command it receives; the largest gap between two is reported in stream periods.
+- commands: the host's 50 Hz stream, as edge-run runs it: by default in its own process
+  (`firmware_bridge.host_process.ProcessHost`, CanHost inside, stream=True), with a firmware
+  node (`firmware_bridge.stream_check.CommandReceiver`: FirmwareCanLink + FirmwareNode on its
+  own thread) on a python-can virtual bus in that same child process, stamping every command
+  it receives; `--stream thread` puts the host's stream thread and the receiver in this process
+  instead (the pre-process design, for comparison). The largest gap between two commands is
+  reported in stream periods, at the receiver and as sent.
 
 Prints per-stage and end-to-end p50/p99/max, deadline misses and the miss rate, dropped
 frames, the command gap and the load average; exits 1 when the end-to-end p99 exceeds the
@@ -36,7 +40,6 @@ import argparse  # noqa: E402
 import json  # noqa: E402
 import math  # noqa: E402
 import sys  # noqa: E402
-import threading  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -112,52 +115,6 @@ class CarRobot:
         return False
 
 
-class CommandReceiver:
-    """A firmware node on the bus, on its own thread, stamping every command frame it takes."""
-
-    def __init__(self, bus) -> None:
-        from firmware_bridge.firmware_link import FirmwareCanLink
-        from firmware_bridge.firmware_node import FirmwareNode
-        from firmware_bridge.messages import Command
-        from firmware_bridge.protocol_spec import BY_TYPE
-
-        self.bus = bus
-        self.node = FirmwareNode()
-        self.link = FirmwareCanLink(bus, self.node)
-        self.command_id = BY_TYPE[Command].can_id
-        self.arrivals_ns: list[int] = []
-        self.sent_s: list[float] = []  # send times as the bus stamped them: tells a late sender from a late reader
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._loop, name="bench-firmware", daemon=True)
-        self._thread.start()
-
-    def _loop(self) -> None:
-        while not self._stop.is_set():
-            msg = self.bus.recv(0.05)
-            t = time.monotonic_ns()
-            if msg is not None:
-                self.link.handle_message(msg, t)
-                if msg.arbitration_id == self.command_id:
-                    self.arrivals_ns.append(t)
-                    self.sent_s.append(msg.timestamp)  # the sender's clock at send (python-can virtual)
-            self.node.tick(t)
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join()
-
-    def max_send_gap_periods(self, period_s: float) -> float:
-        """Largest gap between two commands as SENT (the host stream's own timing), in periods."""
-        t = np.asarray(self.sent_s[1:], dtype=np.float64)  # the first is the stream's start
-        return float(np.diff(t).max() / period_s) if t.size >= 2 else math.inf
-
-    def max_gap_periods(self, period_s: float, after_ns: int) -> float:
-        t = np.array([a for a in self.arrivals_ns if a >= after_ns], dtype=np.int64)
-        if t.size < 2:
-            return math.inf
-        return float(np.diff(t).max() * 1e-9 / period_s)
-
-
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="sgnav bench budget", description="real-time frame budget check")
     p.add_argument("--cores", type=int, default=2)
@@ -168,6 +125,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--perception", choices=("truth", "detector"), default="truth")
     p.add_argument("--model", type=Path, default=None, help="SG-LSTM model file")
     p.add_argument("--detector-model", type=Path, default=None, help="detector file (default models/detector.sgm)")
+    p.add_argument(
+        "--stream",
+        choices=("process", "thread"),
+        default="process",
+        help="the 50 Hz command stream in its own process (edge-run's default) or a thread of this one",
+    )
     p.add_argument("--json", metavar="PATH")
     return p
 
@@ -217,7 +180,9 @@ def run_budget(args, cpus: list[int], threads: str, models_dir: Path, detector_p
     from edge.replay import ReplayError, ReplayReader
     from edge.scheduler import FrameTicker, Scheduler, SchedulerConfig, percentiles_ms
     from firmware_bridge.host_can import CanHost, CanHostConfig
+    from firmware_bridge.host_process import ProcessHost
     from firmware_bridge.messages import EStopReason
+    from firmware_bridge.stream_check import CommandReceiver, max_gap_periods
 
     # ---- frames, once, outside the timed loop -------------------------------------------------------
     t_prep = time.perf_counter()
@@ -253,10 +218,18 @@ def run_budget(args, cpus: list[int], threads: str, models_dir: Path, detector_p
     perception, _ = make_perception(ns, predictor.obs_len, predictor.dt_s, None)
 
     channel = f"sgnav-bench-budget-{os.getpid()}"
-    host_bus = can.Bus(interface="virtual", channel=channel)
-    fw_bus = can.Bus(interface="virtual", channel=channel)
-    receiver = CommandReceiver(fw_bus)
-    host = CanHost(host_bus, CanHostConfig(stream=True, rate_hz=HOST_RATE_HZ))
+    receiver = buses = None
+    if args.stream == "process":  # the stream and a firmware stand-in share a child process and its bus
+        host = ProcessHost(
+            can=f"virtual:{channel}",
+            config={"rate_hz": HOST_RATE_HZ},
+            probe="firmware_bridge.stream_check:receiver_probe",
+        )
+        host.wait_ready(10.0)
+    else:
+        buses = (can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel))
+        receiver = CommandReceiver(buses[1])
+        host = CanHost(buses[0], CanHostConfig(stream=True, rate_hz=HOST_RATE_HZ))
     scheduler = Scheduler(SchedulerConfig(fps=args.fps))
     goal = robot.goal if robot is not None else (reader.goal_m or (10.0, 0.0))
     pipeline = Pipeline(perception, predictor, Controller(GVOConfig()), host, scheduler, goal)
@@ -316,18 +289,24 @@ def run_budget(args, cpus: list[int], threads: str, models_dir: Path, detector_p
                     pipeline.goal_m = robot.goal.copy()
                     pipeline.controller.reset()
     finally:
-        trips = receiver.node.counters.trips  # failsafe trips while running (the final EStop trips too)
+        t_stop_ns = time.monotonic_ns()  # failsafe trips from here on are the final EStop's
         host.set_setpoint(0.0, 0.0)
         host.estop(EStopReason.OPERATOR)
         time.sleep(0.05)
         host_stats = host.stats()
         host.close()
-        receiver.stop()
-        host_bus.shutdown()
-        fw_bus.shutdown()
+        if receiver is not None:
+            report = receiver.stop()
+            for bus in buses:
+                bus.shutdown()
+        else:
+            report = host.probe_report
+    if report is None:
+        raise StartupError("the command stream process returned no receiver report (it did not close cleanly)")
+    trips = int(np.count_nonzero(report["trip_ns"] < t_stop_ns))
     scheduler.dropped_frames = ticker.dropped + stale
     summary = scheduler.summary()
-    gap = receiver.max_gap_periods(1.0 / host.config.rate_hz, t_first_ns or 0)
+    gap = max_gap_periods(report, 1.0 / host.config.rate_hz, t_first_ns or 0)
     load_avg = os.getloadavg()[0]
     out = {
         "fps": args.fps,
@@ -343,7 +322,7 @@ def run_budget(args, cpus: list[int], threads: str, models_dir: Path, detector_p
     }
     wall_ms = scheduler.log.e2e_ms()
     cpu_ms = np.asarray(cpu_ns, dtype=np.float64)[: wall_ms.size] / 1e6
-    _print(out, summary, args, host_stats, receiver, load_start, robot, trips)
+    _print(out, summary, args, host_stats, report, load_start, robot, trips)
     c = percentiles_ms(cpu_ms)
     preempted = int(np.count_nonzero(wall_ms - cpu_ms > 5.0))
     print(
@@ -353,7 +332,9 @@ def run_budget(args, cpus: list[int], threads: str, models_dir: Path, detector_p
     return out
 
 
-def _print(out, summary, args, host_stats, receiver, load_start, robot, trips: int) -> None:
+def _print(out, summary, args, host_stats, report: dict, load_start, robot, trips: int) -> None:
+    from firmware_bridge.stream_check import max_send_gap_periods
+
     print(f"{'stage':<11} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'budget':>7}")
     for s in STAGES:
         v = summary["stages_ms"][s]
@@ -370,9 +351,9 @@ def _print(out, summary, args, host_stats, receiver, load_start, robot, trips: i
         f"skips {summary['skips']}, dropped frames {summary['dropped_frames']}"
     )
     print(
-        f"command stream at the firmware: {len(receiver.arrivals_ns)} commands, max gap "
+        f"command stream ({args.stream}) at the firmware: {report['arrivals_ns'].size} commands, max gap "
         f"{gap if gap is not None else 'n/a'} periods (as sent by the host: "
-        f"{receiver.max_send_gap_periods(1.0 / HOST_RATE_HZ):.3f}); host overruns {host_stats.overruns}, "
+        f"{max_send_gap_periods(report, 1.0 / HOST_RATE_HZ):.3f}); host overruns {host_stats.overruns}, "
         f"firmware failsafe trips before the final EStop {trips}"
     )
     if robot is not None:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import signal
 import sys
 import threading
@@ -54,6 +55,13 @@ def _parser() -> argparse.ArgumentParser:
         choices=("tracks", "boxes"),
         default="tracks",
         help="detector perception: groups from the tracks' motion (default) or from the detector's group boxes",
+    )
+    p.add_argument(
+        "--stream",
+        choices=("process", "thread"),
+        default="process",
+        help="--can/--mavlink: the 50 Hz command stream in its own process (default: perception cannot "
+        "delay it) or in a thread of edge-run",
     )
     p.add_argument("--predictor", choices=("sg-lstm", "cv"), default="sg-lstm")
     p.add_argument("--model", type=Path, default=None, help="SG-LSTM model file (default: models/standard/...)")
@@ -94,8 +102,7 @@ def process_age_s() -> float | None:
 
 
 def peak_rss_mb() -> float:
-    import resource
-
+    """Peak resident set size of this process (Linux ru_maxrss is in KiB)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
@@ -277,7 +284,8 @@ def _print_timing(summary: dict, out_dir: Path) -> None:
         f"deadline misses: {t['deadline_misses']} of {t['frames']} frames ({100 * t['miss_rate']:.2f}%), "
         f"skips {t['skips']}, dropped frames {t['dropped_frames']}"
     )
-    print(f"peak RSS {summary['peak_rss_mb']:.0f} MB")
+    child = summary.get("stream_process_peak_rss_mb")
+    print(f"peak RSS {summary['peak_rss_mb']:.0f} MB" + (f" (command stream process: {child:.0f} MB)" if child else ""))
     if summary.get("plots_skipped"):
         print(f"plots: {summary['plots_skipped']}")
     print(f"run folder: {out_dir}")
@@ -447,14 +455,23 @@ def _open_sink(args: argparse.Namespace, out_dir: Path):
     from edge.pipeline import DryRunSink
     from edge.run_folder import CAN_LOG
     from firmware_bridge.errors import BridgeError
+    from firmware_bridge.host_process import ProcessHost
     from firmware_bridge.transport import open_host_transport
 
     if args.dry_run:
         return DryRunSink(), ""
+    config = {"log_path": str(out_dir / CAN_LOG)} if args.can else {}
+    log = CAN_LOG if args.can else ""
     try:
-        if args.can:
-            return open_host_transport(can=args.can, config={"log_path": str(out_dir / CAN_LOG)}), CAN_LOG
-        return open_host_transport(mavlink=args.mavlink), ""
+        if args.stream == "thread":
+            return open_host_transport(can=args.can, mavlink=args.mavlink, config=config), log
+        host = ProcessHost(can=args.can, mavlink=args.mavlink, config=config)
+        try:
+            host.wait_ready(10.0)
+        except BridgeError:
+            host.close()
+            raise
+        return host, log
     except BridgeError as exc:
         raise StartupError(str(exc)) from exc
 
@@ -571,6 +588,7 @@ def _run_live(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main:
         "commands_sent": host_stats.commands_sent if stats is not None else getattr(sink, "count", 0),
         "command_stream": (
             {
+                "in": "process" if hasattr(sink, "child_pid") else "thread",
                 "estops_sent": host_stats.estops_sent,
                 "heartbeats_sent": host_stats.heartbeats_sent,
                 "overruns": host_stats.overruns,
@@ -585,6 +603,12 @@ def _run_live(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main:
             "messages": faults[:20],
             "host_last_error": host_stats.last_error if stats is not None else "",
         },
+        # the forked stream process's peak (pages shared copy-on-write with edge-run count in both)
+        "stream_process_peak_rss_mb": (
+            round(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0, 1)
+            if hasattr(sink, "child_pid")
+            else None
+        ),
         "startup_s": None if startup_s is None else round(startup_s, 3),
         "first_command_planned_s": None if first_command_s is None else round(first_command_s, 3),
         "can_log": can_log,

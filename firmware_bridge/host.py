@@ -62,6 +62,18 @@ class HostStats:
     last_error: str = ""
 
 
+def check_setpoint(speed_mps: float, steer_rad: float) -> tuple[float, float]:
+    """(speed, steer) as floats, or RangeError naming the one outside the wire's range."""
+    speed_mps, steer_rad = float(speed_mps), float(steer_rad)
+    for name, value, (lo, hi) in (
+        ("speed_mps", speed_mps, SPEED_RANGE_MPS),
+        ("steer_rad", steer_rad, STEER_RANGE_RAD),
+    ):
+        if not (math.isfinite(value) and lo <= value <= hi):
+            raise RangeError(f"{name} = {value!r} is outside [{lo}, {hi}]")
+    return speed_mps, steer_rad
+
+
 class HostTransport(ABC):
     """What `edge-run` talks to."""
 
@@ -130,13 +142,7 @@ class StreamingHost(HostTransport):
 
     # ---- HostTransport ----------------------------------------------------------------------------
     def set_setpoint(self, speed_mps: float, steer_rad: float) -> None:
-        speed_mps, steer_rad = float(speed_mps), float(steer_rad)
-        for name, value, (lo, hi) in (
-            ("speed_mps", speed_mps, SPEED_RANGE_MPS),
-            ("steer_rad", steer_rad, STEER_RANGE_RAD),
-        ):
-            if not (math.isfinite(value) and lo <= value <= hi):
-                raise RangeError(f"{name} = {value!r} is outside [{lo}, {hi}]")
+        speed_mps, steer_rad = check_setpoint(speed_mps, steer_rad)
         with self._lock:
             self._speed_mps, self._steer_rad = speed_mps, steer_rad
             self._setpoint_ns = self.clock.now_ns()

@@ -184,10 +184,17 @@ def test_no_frame_the_host_sent_or_received_is_missing_from_its_log(tmp_path):
     rig = CanRig("loss=0.2,dup=0.05,reorder=0.05,bitflip=0.002,busoff@1s+0.1s", seed=3, log_path=path)
     try:
         rig.run(4.0)
-        deadline = time.monotonic() + 5.0
-        while time.monotonic() < deadline:  # the host's receive thread drains the bus
+        # the host's receive thread drains the bus: wait until it has taken nothing new for 0.5 s (a count
+        # compared with frames sent is no stop rule: duplicates reach it early, and on a loaded machine the
+        # log was then closed with frames still queued)
+        deadline = time.monotonic() + 20.0
+        last, still_since = -1, time.monotonic()
+        while time.monotonic() < deadline:
             st = rig.host.stats()
-            if st.frames_received + st.bad_frames + st.foreign_frames >= rig.bus.counters.sent:
+            total = st.frames_received + st.bad_frames + st.foreign_frames
+            if total != last:
+                last, still_since = total, time.monotonic()
+            elif time.monotonic() - still_since > 0.5:
                 break
             time.sleep(0.01)
     finally:
