@@ -115,8 +115,11 @@ class FirmwareLink(ABC):
             self.counters.heartbeats_sent += 1
 
     def service(self, odom: Odometry, t_ns: int | None = None) -> VelocityCommand:
-        """One control period: drain input, run the node, publish."""
-        t = self.clock.now_ns() if t_ns is None else t_ns
+        """One control period: drain input, run the node, publish.
+
+        Without `t_ns` the period is stamped AFTER the input is drained: frames are stamped as they are
+        handled, and a tick stamped before them would see its newest command in the future (the node reads
+        a clock running backwards as a timeout and stops the robot on every command)."""
         # The one place the firmware loop catches transport errors: a failed bus (bus-off, unplugged device)
         # means no input this period, never a dead loop; the node's watchdog still runs and stops the robot.
         try:
@@ -124,6 +127,7 @@ class FirmwareLink(ABC):
         except TransportError as exc:
             self.counters.transport_errors += 1
             self.counters.last_error = str(exc)
+        t = self.clock.now_ns() if t_ns is None else t_ns
         out = self.node.tick(t)
         try:
             self.publish(t, odom, out)

@@ -140,3 +140,35 @@ def test_a_killed_parent_leaves_a_stopped_robot_and_a_readable_log(tmp_path):
     assert any(isinstance(f, Command) and f.speed_mps == 0.0 for f in after)  # then zero speed
     assert isinstance(frames[-1], EStop) and frames[-1].reason == EStopReason.HOST_FAULT  # and an EStop last
     assert BY_TYPE[EStop].can_id in {m.arbitration_id for m in can.LogReader(str(log))}
+
+
+def test_over_mavlink_udp_loopback_with_the_firmware_in_this_process():
+    """The wire leaves the child for real: MAVLink 2 over UDP 127.0.0.1 to a firmware link polled here."""
+    from firmware_bridge.byte_port import UdpPort
+    from firmware_bridge.firmware_link import FirmwareMavlinkLink
+    from firmware_bridge.firmware_node import FirmwareNode
+    from firmware_bridge.messages import Mode, Odometry
+
+    fw_port = UdpPort("127.0.0.1", 0, listen=True)
+    node = FirmwareNode()
+    link = FirmwareMavlinkLink(fw_port, node)
+    host = ProcessHost(mavlink=f"udpout:127.0.0.1:{fw_port.local_address[1]}")
+    try:
+        host.wait_ready(10.0)
+        deadline = time.monotonic() + 10.0
+        drove = 0.0
+        while time.monotonic() < deadline:
+            host.set_setpoint(0.4, 0.0)  # a planner refreshes it (an older one is streamed as zero)
+            out = link.service(Odometry(x_m=1.5, vx_mps=0.4))  # the firmware's loop, here at ~500 Hz
+            if out.mode == Mode.DRIVE:
+                drove = max(drove, out.vx_mps)
+            if node.counters.accepted > 10 and host.latest_state() is not None and drove > 0.39:
+                break
+            time.sleep(0.002)
+        state, stats = host.latest_state(), host.stats()
+    finally:
+        host.close()
+        fw_port.close()
+    assert node.counters.accepted > 10 and drove == pytest.approx(0.4, abs=0.01)
+    assert stats.firmware_compatible is True and stats.firmware_mode is not None
+    assert state is not None and state.x_m == pytest.approx(1.5, abs=0.05)
