@@ -12,6 +12,9 @@
        kind "person", each group as ONE group entity; odometry frame, history rows config.dt_s apart
        (the predictor's step), oldest first, last row at t_s, up to obs_len rows.
     tracker.group_members() -> {group id: (person ids,)}: who each reported group holds now.
+    tracker.last_person_track_ids  (n,) int64, read-only: per person detection row of the last update (rows
+                      as given), the id of the REPORTED (confirmed) track it updated or started; -1 when the
+                      row was dropped (non-finite), went to a still-tentative track, or found no free slot.
     tracker.stats: counters (frames, non-finite detections dropped, births, deletions, capacity drops).
 
 Detections are moved to the odometry frame with the pose first, so tracks (and the predictor) see world
@@ -184,6 +187,9 @@ class Tracker:
         self._frames = 0
         self._col = -1
         self._t_s: float | None = None
+        self._n_person_rows = 0
+        self._last_person_ids = np.zeros(0, dtype=np.int64)
+        self._last_person_ids.flags.writeable = False
         self.stats = TrackerStats()
 
     # ---- the one entry point -------------------------------------------------------------------------
@@ -195,7 +201,7 @@ class Tracker:
         group_xy_m: np.ndarray | None = None,
         person_group: np.ndarray | None = None,
     ) -> list[Entity]:
-        person_w, group_w, owner_det = self._check(t_s, pose, person_xy_m, group_xy_m, person_group)
+        person_w, group_w, owner_det, person_rows = self._check(t_s, pose, person_xy_m, group_xy_m, person_group)
         cfg = self.config
         dt = 0.0 if self._t_s is None else t_s - self._t_s
         self._t_s = float(t_s)
@@ -214,6 +220,7 @@ class Tracker:
         pre_rows, pre_cols = self._match_by_members(members)
         group_slot = self._associate(self._groups, group_w, t_s, pre_rows, pre_cols, members)
         self._update_membership(group_slot, members)
+        self._record_person_ids(person_slot, person_rows)
         for table in (self._persons, self._groups):
             col = table.ring[:, self._col]
             col[:] = np.nan
@@ -228,6 +235,24 @@ class Tracker:
             mine = np.flatnonzero((self._owner == slot) & persons.confirmed)
             out[int(groups.ids[slot])] = tuple(sorted(int(i) for i in persons.ids[mine]))
         return out
+
+    @property
+    def last_person_track_ids(self) -> np.ndarray:
+        """(n,) int64 read-only, n = person detection rows given to the last update (0 before any): the id of
+        the confirmed (reported) track each row updated or started, -1 = dropped (non-finite), tentative
+        track, or no free slot. The tracker's own non-writeable array: the next update replaces it, never edits it."""
+        return self._last_person_ids
+
+    def _record_person_ids(self, person_slot: np.ndarray, person_rows: np.ndarray) -> None:
+        """Set last_person_track_ids from the slot of each kept person row (person_slot (k,), person_rows (k,)
+        their rows in the input)."""
+        persons = self._persons
+        ids = np.full(self._n_person_rows, -1, dtype=np.int64)  # (n,) input rows
+        ok = person_slot >= 0
+        slots = person_slot[ok]
+        ids[person_rows[ok]] = np.where(persons.confirmed[slots], persons.ids[slots], -1)
+        ids.flags.writeable = False
+        self._last_person_ids = ids
 
     # ---- association -----------------------------------------------------------------------------------
     def _associate(
@@ -465,6 +490,7 @@ class Tracker:
         persons = self._points("person_xy_m", person_xy_m)
         groups = self._points("group_xy_m", np.zeros((0, 2)) if group_xy_m is None else group_xy_m)
         n, g = persons.shape[0], groups.shape[0]
+        self._n_person_rows = n
         if person_group is None:
             owner = np.full(n, -1, dtype=np.int64)
         else:
@@ -487,6 +513,7 @@ class Tracker:
             persons[good_p] @ rot.T + pose_a[:2],
             groups[good_g] @ rot.T + pose_a[:2],
             owner[good_p],
+            np.flatnonzero(good_p),  # (k,) input row of each kept person detection
         )
 
     @staticmethod

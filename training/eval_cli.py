@@ -32,6 +32,10 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--checkpoint", type=Path, help="float checkpoint folder (default: checkpoints/detector)")
     d.add_argument("--model-file", type=Path, default=Path("models/detector.sgm"), help="int8 detector file")
     d.add_argument("--part", default="test", choices=["train", "val", "test"], help="which frames to score")
+    d.add_argument("--no-tracks", action="store_true",
+                   help="skip the group AP through the runtime path (renders test-scene clips: minutes)")
+    d.add_argument("--tracks-clips", type=int, default=32, metavar="N",
+                   help="clips rendered for the runtime-path group AP (default 32, 10 s each at 10 Hz)")
     return p
 
 
@@ -41,6 +45,9 @@ def eval_detector(args) -> int:
     from training.detector_eval import detector_report
     from training.detector_train import CHECKPOINT_DIR, DATA_DIR
 
+    if not args.no_tracks and args.tracks_clips < 1:
+        print(f"sgnav eval: --tracks-clips must be >= 1, got {args.tracks_clips}", file=sys.stderr)
+        return 2
     try:
         doc = detector_report(args.data or DATA_DIR, args.checkpoint or CHECKPOINT_DIR, args.model_file, args.part)
     except (DatasetError, FileNotFoundError, ValueError) as exc:
@@ -73,6 +80,21 @@ def eval_detector(args) -> int:
 
         doc["position_error_m"] = {**brief(measure_position_error(detector_boxes)), "boxes_from": "int8 detector"}
         doc["position_error_ground_truth_boxes_m"] = brief(measure_position_error(ground_truth_boxes))
+    # Group AP@0.5 of the boxes edge-run's camera path implies (person detections -> tracker -> trajectory
+    # grouping) on rendered test-scene clips, beside the single-frame figures on the same frames.
+    tracks = None
+    if not args.no_tracks:
+        from training.detector_tracks_eval import TracksEvalConfig, TracksEvalError, detector_tracks_report, summary
+
+        try:
+            tracks = detector_tracks_report(
+                args.checkpoint or CHECKPOINT_DIR, args.model_file, TracksEvalConfig(clips=args.tracks_clips)
+            )
+        except (TracksEvalError, FileNotFoundError, ValueError) as exc:
+            print(f"sgnav eval: runtime-path group AP: {exc}", file=sys.stderr)
+            return 2
+        doc.update(summary(tracks))
+        doc["details"]["tracks"] = tracks
     det = doc["details"]
     print(f"detector AP@0.5 on {det['part']} frames ({det['frames']}, scenes {', '.join(det['scenes'])})")
 
@@ -101,6 +123,42 @@ def eval_detector(args) -> int:
                 f"{r['person']['p90']:.3f} m (n {r['person']['n']}), groups {r['group']['median']:.3f} / "
                 f"{r['group']['p90']:.3f} m (n {r['group']['n']}); unmatched boxes {r['unmatched']}"
             )
+    if tracks is not None:
+        t = doc["group_ap50_tracks"]
+        sf, nb = doc["single_frame_ap50_on_tracks_frames"], doc["no_burn_in_ap50_on_tracks_frames"]
+        cfg = tracks["config"]
+        print(f"group AP@0.5 through the runtime path (detector persons -> tracker -> trajectory grouping), "
+              f"{t['clips']} clips / {t['frames']} frames")
+        print(f"  scenes {', '.join(cfg['scenes'])}, {cfg['clip_s']:g} s clips at {t['fps']:g} Hz, burn-in "
+              f"{t['burn_in_s']:g} s per clip; runtime decode score > {tracks['runtime_decode']['score_threshold']:g}; "
+              f"group box = union of >= 2 members matched this frame, score = their mean")
+        print(f"  {'':36s} {'float':>6s} {'int8':>6s}")
+        print(f"  {'group AP, runtime path (tracks)':36s} {cell(t['float'])} {cell(t['int8'])}")
+        print(f"  {'group AP, single frame, same frames':36s} {cell(sf['group']['float'])} {cell(sf['group']['int8'])}")
+        print(f"  {'person AP, single frame, same frames':36s} {cell(sf['person']['float'])} "
+              f"{cell(sf['person']['int8'])}")
+        print(f"  no burn-in ({nb['frames']} frames): group tracks {cell(nb['tracks_group']['float'])} "
+              f"{cell(nb['tracks_group']['int8'])}, group single frame {cell(nb['single_frame_group']['float'])} "
+              f"{cell(nb['single_frame_group']['int8'])}, person single frame "
+              f"{cell(nb['single_frame_person']['float'])} {cell(nb['single_frame_person']['int8'])}")
+        for name in ("float", "int8"):
+            r = tracks["runs"].get(name)
+            if r is None:
+                continue
+            g = r["tracks"]["group"]
+            scenes = "; ".join(
+                f"{scene} tracks {s['tracks']['group']['ap']:.3f} / single frame {s['single_frame']['group']['ap']:.3f}"
+                for scene, s in r["per_scene"].items()
+            )
+            print(f"  {name:5s} runtime groups: precision {g['precision']:.3f}, max recall {g['max_recall']:.3f} "
+                  f"({g['detections']} boxes, {g['positives']} true groups); per scene group AP: {scenes}")
+        ref = doc.get("group_ap50_tracks_truth_boxes")
+        if ref is not None:
+            print(f"  ground-truth person boxes through the same projection, tracker and grouping: group AP "
+                  f"{ref['ap']:.3f} (one score for all: precision {ref['precision']:.3f}, recall "
+                  f"{ref['max_recall']:.3f})")
+        print(f"  ({tracks['frames_total']} frames rendered, {tracks['frames_camera_in_person']} with the camera "
+              f"inside a person not scored; {tracks['seconds']:.0f} s)")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(doc, indent=2) + "\n")

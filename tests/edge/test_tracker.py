@@ -128,6 +128,32 @@ def test_nonfinite_detections_are_dropped_and_counted():
     assert tracker.stats.nonfinite_dropped == 3
 
 
+
+def test_last_person_track_ids_name_the_reported_track_of_every_detection_row():
+    tracker = Tracker(TrackerConfig(birth_hits=3))
+    assert tracker.last_person_track_ids.shape == (0,)  # before any update
+    world = np.array([[3.0, 1.0], [5.0, -2.0]])
+    seen = []
+    for k in range(3):  # tentative for birth_hits - 1 frames, then the ids of the reported tracks
+        frame(tracker, k / FPS, (0.0, 0.0, 0.0), world)
+        seen.append(tracker.last_person_track_ids.tolist())
+    assert seen == [[-1, -1], [-1, -1], [0, 1]]
+    pose = (0.5, 0.0, 0.3)  # rows in another order, a non-finite row, and a clutter detection far away
+    det = np.vstack([to_robot(world[::-1], pose), [[np.nan, 0.0]], [[9.0, 9.0]]])
+    ents = tracker.update(3 / FPS, pose, det)
+    ids = tracker.last_person_track_ids
+    assert ids.dtype == np.int64 and ids.tolist() == [1, 0, -1, -1]  # follows the rows; clutter is tentative
+    position = {e.entity_id: e.position_m for e in ents}
+    assert sorted(position) == [0, 1]
+    for row in (0, 1):  # the id named for a row is the reported track at that detection
+        assert np.hypot(*(position[int(ids[row])] - world[::-1][row])) < 0.05
+    with pytest.raises(ValueError):
+        ids[0] = 5  # read-only
+    tracker.update(4 / FPS, pose, np.zeros((0, 2)))
+    assert tracker.last_person_track_ids.shape == (0,) and ids.tolist() == [1, 0, -1, -1]  # replaced, not edited
+    tracker.reset()
+    assert tracker.last_person_track_ids.shape == (0,)
+
 def test_bad_input_is_named():
     tracker = Tracker()
     tracker.update(1.0, (0.0, 0.0, 0.0), np.zeros((0, 2)))
