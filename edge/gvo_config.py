@@ -13,6 +13,8 @@ import math
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
+MAX_SEGMENTS = 1000  # plan segments per rollout (horizon_s / plan_dt_s): the default is 15
+
 
 class ConfigError(ValueError):
     """A configuration key or value is invalid; the message names it."""
@@ -112,6 +114,11 @@ class GVOConfig:
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ConfigError(f"GVOConfig.{name} must be an int >= {low}, got {value!r}")
         n = self.horizon_s / self.plan_dt_s
+        if not (math.isfinite(n) and n <= MAX_SEGMENTS):
+            raise ConfigError(
+                f"GVOConfig.horizon_s / plan_dt_s ({self.horizon_s} / {self.plan_dt_s}) must be at most "
+                f"{MAX_SEGMENTS} plan segments"
+            )
         if abs(n - round(n)) > 1e-9 or round(n) < 1:
             raise ConfigError(
                 f"GVOConfig.horizon_s ({self.horizon_s}) must be a whole multiple of plan_dt_s ({self.plan_dt_s})"

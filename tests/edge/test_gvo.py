@@ -234,3 +234,18 @@ def test_sg_lstm_model_file_plugs_into_the_controller():
     assert mean.shape == (2, 12, 2) and sigma.shape == (2, 12, 2)
     assert np.all(np.isfinite(mean)) and np.all(sigma > 0)
     assert mean[0, -1, 0] > obs[0, -1, 0]  # a walker keeps walking forward
+
+
+def test_bad_gvo_configs_are_refused_with_the_field_named():
+    from edge.gvo_config import ConfigError
+
+    for data, field in (
+        ({"horizon_s": 1e308}, "plan segments"),  # found by sgnav bench fuzz: an OverflowError before
+        ({"horizon_s": 3.1}, "whole multiple"),
+        ({"margin_m": -1.0}, "margin_m"),
+        ({"no_such_key": 1}, "no_such_key"),
+    ):
+        with pytest.raises(ConfigError, match=field):
+            GVOConfig.from_dict(data)
+    with pytest.raises(ConfigError):
+        GVOConfig.from_dict([1, 2])
