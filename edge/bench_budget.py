@@ -322,7 +322,7 @@ def run_budget(args, cpus: list[int], threads: str, models_dir: Path, detector_p
     }
     wall_ms = scheduler.log.e2e_ms()
     cpu_ms = np.asarray(cpu_ns, dtype=np.float64)[: wall_ms.size] / 1e6
-    _print(out, summary, args, host_stats, report, load_start, robot, trips)
+    _print(out, summary, args, host_stats, report, load_start, robot, trips, getattr(host, "priority", ""))
     c = percentiles_ms(cpu_ms)
     preempted = int(np.count_nonzero(wall_ms - cpu_ms > 5.0))
     print(
@@ -332,7 +332,7 @@ def run_budget(args, cpus: list[int], threads: str, models_dir: Path, detector_p
     return out
 
 
-def _print(out, summary, args, host_stats, report: dict, load_start, robot, trips: int) -> None:
+def _print(out, summary, args, host_stats, report: dict, load_start, robot, trips: int, priority: str) -> None:
     from firmware_bridge.stream_check import max_send_gap_periods
 
     print(f"{'stage':<11} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'budget':>7}")
@@ -350,8 +350,9 @@ def _print(out, summary, args, host_stats, report: dict, load_start, robot, trip
         f"frames {out['frames']}, deadline misses {summary['deadline_misses']} ({100 * out['miss_rate']:.3f}%), "
         f"skips {summary['skips']}, dropped frames {summary['dropped_frames']}"
     )
+    where = args.stream + (", " + priority if priority else "")
     print(
-        f"command stream ({args.stream}) at the firmware: {report['arrivals_ns'].size} commands, max gap "
+        f"command stream ({where}) at the firmware: {report['arrivals_ns'].size} commands, max gap "
         f"{gap if gap is not None else 'n/a'} periods (as sent by the host: "
         f"{max_send_gap_periods(report, 1.0 / HOST_RATE_HZ):.3f}); host overruns {host_stats.overruns}, "
         f"firmware failsafe trips before the final EStop {trips}"

@@ -589,6 +589,7 @@ def _run_live(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main:
         "command_stream": (
             {
                 "in": "process" if hasattr(sink, "child_pid") else "thread",
+                "priority": getattr(sink, "priority", "edge-run's own"),
                 "estops_sent": host_stats.estops_sent,
                 "heartbeats_sent": host_stats.heartbeats_sent,
                 "overruns": host_stats.overruns,

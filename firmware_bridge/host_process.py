@@ -21,6 +21,12 @@ SIGTERM, the child streams zero speed for `STOP_PERIODS`, latches an EStop, clos
 so the firmware sees an orderly stop rather than a timeout. The child ignores SIGINT: Ctrl-C reaches
 the whole process group, and the parent stops the robot in order itself.
 
+Priority: the child asks for SCHED_RR priority 10 before it opens the wire (its threads inherit it), else
+nice -10, else keeps the default; `ProcessHost.priority` says which it got. It sleeps almost all the
+time, so a real-time policy costs the rest of the board nothing, and a loaded board then delays the
+stream only by the kernel's wake-up latency. (Without it, `sgnav bench budget` at a load average of
+3.5-4.4 on 2 cores still saw a 3.3-period gap: the child waited for a CPU like everyone else.)
+
 The child is forked where the platform can (it inherits the imported wire code: no second start-up),
 otherwise spawned. `probe="module:function"` runs function(host, spec) in the child after the host
 opens, and the object it returns is stopped at close: `stop()` returns a picklable report, handed
@@ -43,6 +49,8 @@ from firmware_bridge.host import HostConfig, HostStats, HostTransport, check_set
 from firmware_bridge.messages import EStopReason, Fault, Mode, State
 
 STOP_PERIODS = 3  # zero-speed periods the child streams before its EStop when nobody tells it to stop
+STREAM_RT_PRIORITY = 10  # SCHED_RR priority the child asks for (low among real-time tasks)
+STREAM_NICE = -10  # the fallback when real-time scheduling is not permitted
 ERROR_BYTES = 240  # the last error message published to the parent, truncated to this
 
 # the shared snapshot: one float64 row; integers are exact below 2**53
@@ -112,6 +120,7 @@ class ProcessHost(HostTransport):
         self._ready = False
         self._closed = False
         self.child_pid = self._proc.pid
+        self.priority = "unknown (not started yet)"  # set by wait_ready: the scheduling the child got
         self.probe_report: Any = None
 
     # ---- start-up ----------------------------------------------------------------------------------
@@ -128,6 +137,7 @@ class ProcessHost(HostTransport):
         if kind != "ready":
             self._proc.join(2.0)
             raise TransportError(f"the command stream process could not open the wire: {detail}")
+        self.priority = str(detail["priority"])
         self._ready = True
 
     # ---- HostTransport -----------------------------------------------------------------------------
@@ -234,6 +244,20 @@ def _start_probe(probe: str, host: HostTransport, wire: dict) -> Any:
     return getattr(importlib.import_module(module), name)(host, wire)
 
 
+def _raise_priority() -> str:
+    """Real-time round-robin if permitted, else a negative nice, else nothing; says which."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(STREAM_RT_PRIORITY))
+        return f"SCHED_RR {STREAM_RT_PRIORITY}"
+    except (AttributeError, OSError):
+        pass
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, STREAM_NICE)
+        return f"nice {STREAM_NICE}"
+    except (AttributeError, OSError):
+        return "default (not permitted to raise it)"
+
+
 def _child_main(wire: dict, probe: str | None, conn, parent_end, parent_pid: int, snap, error_buf) -> None:
     from firmware_bridge.transport import open_host_transport
 
@@ -242,6 +266,7 @@ def _child_main(wire: dict, probe: str | None, conn, parent_end, parent_pid: int
     terminated = threading.Event()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C: the parent stops the robot and closes us
     signal.signal(signal.SIGTERM, lambda *_: terminated.set())
+    priority = _raise_priority()  # before the host starts its threads: they inherit it
     try:
         host = open_host_transport(can=wire["can"], mavlink=wire["mavlink"], config=wire["config"])
     except Exception as exc:  # noqa: BLE001 - any failure to open is reported to the parent, not raised here
@@ -251,7 +276,7 @@ def _child_main(wire: dict, probe: str | None, conn, parent_end, parent_pid: int
     tap = None
     try:
         tap = _start_probe(probe, host, wire) if probe else None
-        conn.send(("ready", os.getpid()))
+        conn.send(("ready", {"pid": os.getpid(), "priority": priority}))
         orderly = False
         while not terminated.is_set() and os.getppid() == parent_pid:  # re-parented: the parent died
             _publish(host, snap, error_buf)

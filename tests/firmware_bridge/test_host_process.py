@@ -59,6 +59,7 @@ def test_setpoints_reach_the_firmware_and_stats_come_back(tmp_path):
     host.close()
     report = host.probe_report
     assert stats.commands_sent >= 5 and stats.heartbeats_sent >= 1
+    assert host.priority.startswith(("SCHED_RR", "nice", "default"))
     # the probe's bus opens just after the host's stream starts: it may miss the very first command
     assert report["speeds_mps"].size >= stats.commands_sent - 1
     assert np.any(np.isclose(report["speeds_mps"], 0.5, atol=0.01))

@@ -192,7 +192,7 @@ def test_bench_budget_json_has_exactly_the_documented_keys(tmp_path):
     assert all(set(v) == {"p50", "p99"} for v in doc["stages_ms"].values())
     assert doc["max_command_gap_periods"] is not None and doc["max_command_gap_periods"] >= 0.5
     assert (res.returncode == 0) == (doc["e2e_ms"]["p99"] <= 1000.0 / 30.0)
-    assert "end-to-end" in res.stdout and "command stream (process) at the firmware" in res.stdout
+    assert "end-to-end" in res.stdout and "command stream (process" in res.stdout
 
 
 @pytest.mark.slow
