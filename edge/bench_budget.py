@@ -47,6 +47,7 @@ import numpy as np  # noqa: E402
 
 from edge.pipeline import Frame  # noqa: E402
 from edge.scheduler import STAGES  # noqa: E402
+from edge.wake_latency import WakeMonitor, explained  # noqa: E402
 
 HOST_RATE_HZ = 50.0  # the command stream under test
 TARGET_E2E_P99_MS = 20.0
@@ -243,6 +244,7 @@ def run_budget(args, cpus: list[int], threads: str, models_dir: Path, detector_p
         flush=True,
     )
     load_start = os.getloadavg()[0]
+    monitor = WakeMonitor()  # the machine's own wake-up stalls, to read the command gaps against
     t0_ns = None
     t_first_ns = None
     last_key = (0, -1)
@@ -301,6 +303,7 @@ def run_budget(args, cpus: list[int], threads: str, models_dir: Path, detector_p
                 bus.shutdown()
         else:
             report = host.probe_report
+        wake = monitor.stop()
     if report is None:
         raise StartupError("the command stream process returned no receiver report (it did not close cleanly)")
     trips = int(np.count_nonzero(report["trip_ns"] < t_stop_ns))
@@ -329,7 +332,36 @@ def run_budget(args, cpus: list[int], threads: str, models_dir: Path, detector_p
         f"end-to-end CPU time of the pipeline thread: p50 {c['p50']} ms, p99 {c['p99']} ms, max {c['max']} ms; "
         f"{preempted} frames spent > 5 ms waiting (off-CPU: other load, or the GIL held by another thread)"
     )
+    _print_gaps(report, wake, 1.0 / host.config.rate_hz, t_first_ns or 0)
     return out
+
+
+def _print_gaps(report: dict, wake: dict, period_s: float, after_ns: int) -> None:
+    """Every command gap over the target, read against the machine's own wake-up stalls."""
+    arrivals = report["arrivals_ns"]
+    arrivals = arrivals[arrivals >= after_ns]
+    period_ns = period_s * 1e9
+    d = np.diff(arrivals)
+    over = np.flatnonzero(d > TARGET_GAP_PERIODS * period_ns)
+    # a gap is the machine's when a process that only sleeps was itself stalled for at least the gap's excess
+    mine = [
+        int(i)
+        for i in over.tolist()
+        if not explained(
+            int(arrivals[i]), int(arrivals[i + 1]), wake["stalls"], int(d[i] - TARGET_GAP_PERIODS * period_ns)
+        )
+    ]
+    worst = max((d[i] / period_ns for i in mine), default=None)
+    print(
+        f"machine wake-up latency (a process at the stream's priority that only sleeps 2 ms): p50 "
+        f"{wake['p50_ms']:.3f} ms, p99 {wake['p99_ms']:.3f} ms, max {wake['max_ms']:.1f} ms, "
+        f"{wake['stalls'].shape[0]} stalls over 10 ms"
+    )
+    print(
+        f"command gaps over {TARGET_GAP_PERIODS:g} periods at the firmware: {over.size}; "
+        f"{over.size - len(mine)} of them overlap a machine stall at least as long as their excess; "
+        f"the largest one that does not: {f'{worst:.3f} periods' if worst is not None else 'none'}"
+    )
 
 
 def _print(out, summary, args, host_stats, report: dict, load_start, robot, trips: int, priority: str) -> None:

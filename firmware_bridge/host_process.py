@@ -35,6 +35,7 @@ back as `ProcessHost.probe_report` (benches use it to put a firmware stand-in be
 
 from __future__ import annotations
 
+import gc
 import importlib
 import multiprocessing
 import os
@@ -262,6 +263,9 @@ def _child_main(wire: dict, probe: str | None, conn, parent_end, parent_pid: int
     from firmware_bridge.transport import open_host_transport
 
     parent_end.close()  # a forked child holds both ends: without this it would never read end-of-file
+    # A forked child inherits the parent's whole heap (models, NumPy, ...): a full garbage collection
+    # would walk all of it with the GIL held, copying every page it touches, and the stream would wait.
+    gc.freeze()  # the inherited objects are never collected here; only what the child allocates is
 
     terminated = threading.Event()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C: the parent stops the robot and closes us

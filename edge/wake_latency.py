@@ -1,0 +1,85 @@
+"""The board's own wake-up latency: a process that does nothing but sleep, to tell a late command stream
+from a stalled machine.
+
+    mon = WakeMonitor(period_s=0.002)   # forks a child at the stream's priority (SCHED_RR 10 if permitted)
+    ...                                 # the work under test runs
+    report = mon.stop()                 # {"wakeups", "p50_ms", "p99_ms", "max_ms", "stalls": (k, 2) int64}
+
+The child sleeps `period_s` at a time and stamps how late each wake-up is; every wake-up later than
+`stall_ms` is kept as a stall, (wake time, lateness) in monotonic ns. `explained(gap_start_ns, gap_end_ns,
+...)` says whether a gap in some other stream overlaps such a stall: if even this process could not run,
+nothing in that process could. On the 2-core dev VM (a Firecracker microVM) a 3-minute run of exactly
+this loop, machine otherwise idle, saw wake-ups up to 143 ms late (12 over 20 ms).
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import time
+
+import numpy as np
+
+RT_PRIORITY = 10  # the same as firmware_bridge.host_process.STREAM_RT_PRIORITY
+
+
+def _monitor(conn, period_s: float, stall_ns: int) -> None:
+    try:
+        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(RT_PRIORITY))
+    except (AttributeError, OSError):
+        pass
+    period_ns = round(period_s * 1e9)
+    late = []  # every wake-up's lateness, ns
+    stalls = []
+    next_ns = time.monotonic_ns() + period_ns
+    while not conn.poll(0):
+        time.sleep(max(next_ns - time.monotonic_ns(), 0) * 1e-9)
+        now = time.monotonic_ns()
+        d = now - next_ns
+        late.append(d)
+        if d > stall_ns:
+            stalls.append((now, d))
+        next_ns += period_ns
+        if now - next_ns > period_ns:  # fell behind: start again from now, do not count a burst
+            next_ns = now + period_ns
+    lat = np.asarray(late, dtype=np.int64)
+    conn.send(
+        {
+            "wakeups": int(lat.size),
+            "p50_ms": float(np.percentile(lat, 50) / 1e6) if lat.size else None,
+            "p99_ms": float(np.percentile(lat, 99) / 1e6) if lat.size else None,
+            "max_ms": float(lat.max() / 1e6) if lat.size else None,
+            "stalls": np.asarray(stalls, dtype=np.int64).reshape(-1, 2),
+        }
+    )
+
+
+class WakeMonitor:
+    def __init__(self, period_s: float = 0.002, stall_ms: float = 10.0) -> None:
+        methods = multiprocessing.get_all_start_methods()
+        ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(
+            target=_monitor, args=(child, period_s, round(stall_ms * 1e6)), name="sgnav-wake-monitor", daemon=True
+        )
+        self._proc.start()
+        child.close()
+
+    def stop(self, timeout_s: float = 10.0) -> dict:
+        self._conn.send("stop")
+        report = self._conn.recv() if self._conn.poll(timeout_s) else None
+        self._proc.join(timeout_s)
+        if self._proc.is_alive():
+            self._proc.terminate()
+        if report is None:
+            raise RuntimeError("the wake-up monitor did not report")
+        return report
+
+
+def explained(gap_start_ns: int, gap_end_ns: int, stalls: np.ndarray, min_stall_ns: int) -> bool:
+    """Does a machine stall of at least `min_stall_ns` overlap [gap_start_ns, gap_end_ns]?"""
+    if stalls.shape[0] == 0:
+        return False
+    begin = stalls[:, 0] - stalls[:, 1]  # the monitor should have woken here
+    big = stalls[:, 1] >= min_stall_ns
+    return bool(np.any(big & (begin < gap_end_ns) & (stalls[:, 0] > gap_start_ns)))
