@@ -353,8 +353,9 @@ def _print_gaps(report: dict, wake: dict, period_s: float, after_ns: int) -> Non
     ]
     worst = max((d[i] / period_ns for i in mine), default=None)
     print(
-        f"machine wake-up latency (a process at the stream's priority that only sleeps 2 ms): p50 "
-        f"{wake['p50_ms']:.3f} ms, p99 {wake['p99_ms']:.3f} ms, max {wake['max_ms']:.1f} ms, "
+        f"machine wake-up latency (per CPU, a process at the stream's priority that only sleeps 2 ms): p50 "
+        f"{wake['p50_ms']:.3f} ms, p99 {wake['p99_ms']:.3f} ms, max {wake['max_ms']:.1f} ms "
+        f"({', '.join(f'CPU {c}: {m:.1f}' for c, m in wake['per_cpu'].items())}), "
         f"{wake['stalls'].shape[0]} stalls over 10 ms"
     )
     print(

@@ -1,15 +1,18 @@
 """The board's own wake-up latency: a process that does nothing but sleep, to tell a late command stream
 from a stalled machine.
 
-    mon = WakeMonitor(period_s=0.002)   # forks a child at the stream's priority (SCHED_RR 10 if permitted)
-    ...                                 # the work under test runs
-    report = mon.stop()                 # {"wakeups", "p50_ms", "p99_ms", "max_ms", "stalls": (k, 2) int64}
+    mon = WakeMonitor(period_s=0.002)   # forks one child per CPU of ours, pinned to it, at the stream's
+    ...                                 #   priority (SCHED_RR 10 if permitted); the work under test runs
+    report = mon.stop()                 # {"wakeups", "p50_ms", "p99_ms", "max_ms", "stalls": (k, 2) int64,
+                                        #  "per_cpu": {cpu: max_ms}}
 
-The child sleeps `period_s` at a time and stamps how late each wake-up is; every wake-up later than
-`stall_ms` is kept as a stall, (wake time, lateness) in monotonic ns. `explained(gap_start_ns, gap_end_ns,
-...)` says whether a gap in some other stream overlaps such a stall: if even this process could not run,
-nothing in that process could. On the 2-core dev VM (a Firecracker microVM) a 3-minute run of exactly
-this loop, machine otherwise idle, saw wake-ups up to 143 ms late (12 over 20 ms).
+Each child sleeps `period_s` at a time and stamps how late each wake-up is; every wake-up later than
+`stall_ms` is kept as a stall, (wake time, lateness) in monotonic ns. One per CPU, as cyclictest does: a
+stalled virtual CPU freezes what runs on it, and a monitor on the other CPU would not see it.
+`explained(gap_start_ns, gap_end_ns, ...)` says whether a gap in some other stream overlaps such a stall:
+if even this process could not run, nothing in that process could. On the 2-core dev VM (a Firecracker
+microVM) a 3-minute run of exactly this loop, machine otherwise idle, saw wake-ups up to 143 ms late
+(12 over 20 ms).
 """
 
 from __future__ import annotations
@@ -23,7 +26,9 @@ import numpy as np
 RT_PRIORITY = 10  # the same as firmware_bridge.host_process.STREAM_RT_PRIORITY
 
 
-def _monitor(conn, period_s: float, stall_ns: int) -> None:
+def _monitor(conn, period_s: float, stall_ns: int, cpu: int | None) -> None:
+    if cpu is not None:
+        os.sched_setaffinity(0, [cpu])
     try:
         os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(RT_PRIORITY))
     except (AttributeError, OSError):
@@ -58,22 +63,42 @@ class WakeMonitor:
     def __init__(self, period_s: float = 0.002, stall_ms: float = 10.0) -> None:
         methods = multiprocessing.get_all_start_methods()
         ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
-        self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(
-            target=_monitor, args=(child, period_s, round(stall_ms * 1e6)), name="sgnav-wake-monitor", daemon=True
-        )
-        self._proc.start()
-        child.close()
+        cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else [None]
+        self._children = []
+        for cpu in cpus:
+            conn, child = ctx.Pipe()
+            proc = ctx.Process(
+                target=_monitor,
+                args=(child, period_s, round(stall_ms * 1e6), cpu),
+                name=f"sgnav-wake-monitor-{cpu}",
+                daemon=True,
+            )
+            proc.start()
+            child.close()
+            self._children.append((cpu, conn, proc))
 
     def stop(self, timeout_s: float = 10.0) -> dict:
-        self._conn.send("stop")
-        report = self._conn.recv() if self._conn.poll(timeout_s) else None
-        self._proc.join(timeout_s)
-        if self._proc.is_alive():
-            self._proc.terminate()
-        if report is None:
-            raise RuntimeError("the wake-up monitor did not report")
-        return report
+        reports = {}
+        for _cpu, conn, _proc in self._children:
+            conn.send("stop")
+        for cpu, conn, proc in self._children:
+            report = conn.recv() if conn.poll(timeout_s) else None
+            proc.join(timeout_s)
+            if proc.is_alive():
+                proc.terminate()
+            if report is None:
+                raise RuntimeError(f"the wake-up monitor on CPU {cpu} did not report")
+            reports[cpu] = report
+        all_ = list(reports.values())
+        stalls = np.concatenate([r["stalls"] for r in all_]) if all_ else np.zeros((0, 2), np.int64)
+        return {
+            "wakeups": sum(r["wakeups"] for r in all_),
+            "p50_ms": max(r["p50_ms"] for r in all_),  # the worse CPU's
+            "p99_ms": max(r["p99_ms"] for r in all_),
+            "max_ms": max(r["max_ms"] for r in all_),
+            "stalls": stalls[np.argsort(stalls[:, 0])] if stalls.size else stalls.reshape(-1, 2),
+            "per_cpu": {cpu: r["max_ms"] for cpu, r in reports.items()},
+        }
 
 
 def explained(gap_start_ns: int, gap_end_ns: int, stalls: np.ndarray, min_stall_ns: int) -> bool:

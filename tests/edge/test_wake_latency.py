@@ -1,5 +1,6 @@
 """edge.wake_latency: the machine-stall monitor the budget bench reads command gaps against."""
 
+import os
 import time
 
 import numpy as np
@@ -21,6 +22,7 @@ def test_the_monitor_reports_its_wakeups():
     mon = WakeMonitor(period_s=0.002, stall_ms=10.0)
     time.sleep(0.3)
     report = mon.stop()
-    assert report["wakeups"] > 20  # ~150 at 2 ms, fewer on a loaded machine
+    assert report["wakeups"] > 20  # ~150 per CPU at 2 ms, fewer on a loaded machine
+    assert set(report["per_cpu"]) == set(os.sched_getaffinity(0))
     assert 0 <= report["p50_ms"] <= report["p99_ms"] <= report["max_ms"]
     assert report["stalls"].ndim == 2 and report["stalls"].shape[1] == 2
