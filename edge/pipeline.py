@@ -485,8 +485,11 @@ class DetectorPerception:
     Groups (`group_source`): "tracks" (default) hands the tracker person detections only and lets
     the grouping stage find groups from the tracks' motion (`TrackGrouper`); "boxes" uses the
     detector's group boxes (the tracker's group tracks). The default is "tracks" because a single
-    frame of people hardly shows who walks with whom: on the held-out test renders even perfect
-    person boxes clustered by true distance reach a group AP@0.5 of only about 0.55 (README).
+    frame of people hardly shows who walks with whom (perfect person boxes clustered by true
+    distance reach a group AP@0.5 of only about 0.55). Measured since (`sgnav eval --detector`,
+    README): the groups this path forms score lower still, 0.36 / 0.33 (float / int8) against 0.53
+    for the group boxes on the same clips, precise but with low recall; the default has not been
+    re-chosen in the closed loop yet.
     """
 
     name = "detector"
