@@ -283,6 +283,7 @@ def test_eval_cli_reports_float_ap_and_says_why_int8_is_missing(tiny_data, tmp_p
             str(ckpt),
             "--model-file",
             str(tmp_path / "absent.sgm"),
+            "--no-tracks",  # that block renders 32 clips (minutes); test_detector_tracks_eval covers it
             "--json",
             str(out),
         ]
