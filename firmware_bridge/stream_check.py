@@ -23,6 +23,27 @@ from firmware_bridge.can_bus import parse_bus_spec
 from firmware_bridge.errors import ConfigError, FrameError
 
 
+class _Column:
+    """A preallocated, pre-touched float64/int64 column: appending never allocates until it is full (a
+    measuring thread that keeps allocating fresh memory measures the allocator as well)."""
+
+    def __init__(self, dtype, capacity: int = 1 << 17) -> None:  # 2**17 commands: 43 min at 50 Hz
+        self._a = np.full(capacity, 0, dtype=dtype)  # full(), not zeros(): every page written now
+        self.n = 0
+
+    def append(self, value) -> None:
+        if self.n == self._a.shape[0]:
+            self._a = np.concatenate([self._a, np.full(self._a.shape[0], 0, dtype=self._a.dtype)])
+        self._a[self.n] = value
+        self.n += 1
+
+    def __len__(self) -> int:
+        return self.n
+
+    def array(self) -> np.ndarray:
+        return self._a[: self.n].copy()
+
+
 class CommandReceiver:
     def __init__(self, bus) -> None:
         from firmware_bridge.firmware_link import FirmwareCanLink
@@ -35,9 +56,9 @@ class CommandReceiver:
         self.link = FirmwareCanLink(bus, self.node)
         self.command_id = BY_TYPE[Command].can_id
         self.estop_id = BY_TYPE[EStop].can_id
-        self.arrivals_ns: list[int] = []
-        self.sent_s: list[float] = []  # send times as the bus stamped them: tells a late sender from a late reader
-        self.speeds_mps: list[float] = []
+        self.arrivals_ns = _Column(np.int64)
+        self.sent_s = _Column(np.float64)  # send times as the bus stamped them: tells a late sender from a late reader
+        self.speeds_mps = _Column(np.float64)
         self.estops = 0
         self.trip_ns: list[int] = []  # when the firmware's failsafe tripped
         self._stop = threading.Event()
@@ -73,9 +94,9 @@ class CommandReceiver:
 
     def report(self) -> dict:
         return {
-            "arrivals_ns": np.asarray(self.arrivals_ns, dtype=np.int64),
-            "sent_s": np.asarray(self.sent_s, dtype=np.float64),
-            "speeds_mps": np.asarray(self.speeds_mps, dtype=np.float64),
+            "arrivals_ns": self.arrivals_ns.array(),
+            "sent_s": self.sent_s.array(),
+            "speeds_mps": self.speeds_mps.array(),
             "estops": self.estops,
             "trips": int(self.node.counters.trips),
             "trip_ns": np.asarray(self.trip_ns, dtype=np.int64),
