@@ -105,14 +105,16 @@ def print_table(rows: list[dict], log=print) -> None:
     for r in rows:
         log(
             f"{r['fault']:<16} {r['episodes']:>8d} {100 * r['success_rate']:>7.1f}% {r['at_fault_collisions']:>8d} "
-            f"{r['at_fault_instantaneous']:>6d} {r['falls']:>5d} {r['failsafe_stops']:>6d} {_fmt(r['fault_to_stop_periods_max'], '>7.2f')} "
+            f"{r['at_fault_instantaneous']:>6d} {r['falls']:>5d} {r['failsafe_stops']:>6d} "
+            f"{_fmt(r['fault_to_stop_periods_max'], '>7.2f')} "
             f"{_fmt(r['max_drive_gap_periods'], '>6.2f')} {_fmt(r['frames_sent'], '>8d')} "
             f"{_fmt(r['frames_logged'], '>8d')} "
             f"{r['frames_refused']:>7d} {r['wall_s']:>7.1f}  {'; '.join(r['broken']) or 'ok'}"
         )
     log(
         "at_fault: robot moving toward the person (base velocity over the last trot cycle); (inst): the same with "
-        "the instantaneous base velocity, trot sway included; to_stop: worst command periods from the last accepted command to the firmware's zero-velocity output; "
+        "the instantaneous base velocity, trot sway included; to_stop: worst command periods from the last accepted "
+        "command to the firmware's zero-velocity output; "
         "gap: longest time driving without a fresh valid command (periods); refused: camera frames the edge refused; "
         "serial rows run over MAVLink (no CAN log: sent/logged '-')"
     )
