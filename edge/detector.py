@@ -41,7 +41,7 @@ from edge.detector_decode import DecodeConfig, decode
 from edge.detector_file import check_meta, file_schema, tensor_layout
 from edge.detector_input import RGB_SCALE, check_frame, depth_scale
 from edge.int8_scheme import QMAX, dequantize_weight, inverse_scale
-from edge.model_file import ModelFile, ModelFileError, decode_model_bytes
+from edge.model_file import ModelFile, ModelFileError, decode_model_bytes, read_model_bytes
 
 TRANSPOSED_IM2COL_MIN_C = 8  # convs with fewer input channels build their im2col matrix transposed
 
@@ -76,13 +76,7 @@ class Detector:
     @classmethod
     def load(cls, path: str | os.PathLike, decode_config: DecodeConfig | None = None) -> Detector:
         """Read, validate (format, layout, meta, exact tensor set and shapes) and prepare a detector file."""
-        path = os.fspath(path)
-        try:
-            with open(path, "rb") as f:
-                blob = f.read()
-        except OSError as e:
-            raise ModelFileError(f"{path}: cannot read the model file ({e.strerror or e})") from e
-        return cls.from_bytes(blob, path, decode_config)
+        return cls.from_bytes(read_model_bytes(path), os.fspath(path), decode_config)
 
     @classmethod
     def from_bytes(cls, blob: bytes, where: str = "<bytes>", decode_config: DecodeConfig | None = None) -> Detector:

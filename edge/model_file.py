@@ -384,15 +384,19 @@ def decode_model_bytes(blob: bytes, where: str = "<bytes>", expect: Schema | Non
                      version=version, path=where)
 
 
-def read_model_file(path: str | os.PathLike, expect: Schema | None = None) -> ModelFile:
-    """Read and validate a model file; any problem (unreadable included) is one ModelFileError."""
+def read_model_bytes(path: str | os.PathLike) -> bytes:
+    """The raw bytes of a model file; an unreadable file is a ModelFileError naming it."""
     path = os.fspath(path)
     try:
         with open(path, "rb") as f:
-            blob = f.read()
+            return f.read()
     except OSError as e:
         raise _fail(path, f"cannot read the model file ({e.strerror or e})") from e
-    return decode_model_bytes(blob, where=path, expect=expect)
+
+
+def read_model_file(path: str | os.PathLike, expect: Schema | None = None) -> ModelFile:
+    """Read and validate a model file; any problem (unreadable included) is one ModelFileError."""
+    return decode_model_bytes(read_model_bytes(path), where=os.fspath(path), expect=expect)
 
 
 # ---------------------------------------------------------------- fuzzing

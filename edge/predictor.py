@@ -55,7 +55,7 @@ import numpy as np
 
 from edge.group_linking import link_groups
 from edge.int8_scheme import MAX_EXACT_K, dequantize_weight, inverse_scale, quantize_activation
-from edge.model_file import ModelFile, ModelFileError, decode_model_bytes
+from edge.model_file import ModelFile, ModelFileError, decode_model_bytes, read_model_bytes
 from edge.predictor_config import (
     ENTITY_MODELS,
     LAYOUT,
@@ -115,13 +115,7 @@ class Predictor:
     @classmethod
     def load(cls, path: str | os.PathLike, max_agents: int = DEFAULT_MAX_AGENTS) -> Predictor:
         """Read, validate (format, meta, exact tensor set and shapes) and prepare a model file."""
-        path = os.fspath(path)
-        try:
-            with open(path, "rb") as f:
-                blob = f.read()
-        except OSError as e:
-            raise ModelFileError(f"{path}: cannot read the model file ({e.strerror or e})") from e
-        return cls.from_bytes(blob, where=path, max_agents=max_agents)
+        return cls.from_bytes(read_model_bytes(path), where=os.fspath(path), max_agents=max_agents)
 
     @classmethod
     def from_bytes(cls, blob: bytes, where: str = "<bytes>", max_agents: int = DEFAULT_MAX_AGENTS) -> Predictor:

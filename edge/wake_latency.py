@@ -17,22 +17,18 @@ microVM) a 3-minute run of exactly this loop, machine otherwise idle, saw wake-u
 
 from __future__ import annotations
 
-import multiprocessing
 import os
 import time
 
 import numpy as np
 
-RT_PRIORITY = 10  # the same as firmware_bridge.host_process.STREAM_RT_PRIORITY
+from firmware_bridge.host_process import child_context, raise_priority
 
 
 def _monitor(conn, period_s: float, stall_ns: int, cpu: int | None) -> None:
     if cpu is not None:
         os.sched_setaffinity(0, [cpu])
-    try:
-        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(RT_PRIORITY))
-    except (AttributeError, OSError):
-        pass
+    raise_priority()  # exactly what the stream process asks for
     period_ns = round(period_s * 1e9)
     late = []  # every wake-up's lateness, ns
     stalls = []
@@ -61,8 +57,7 @@ def _monitor(conn, period_s: float, stall_ns: int, cpu: int | None) -> None:
 
 class WakeMonitor:
     def __init__(self, period_s: float = 0.002, stall_ms: float = 10.0) -> None:
-        methods = multiprocessing.get_all_start_methods()
-        ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
+        ctx = child_context()
         cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else [None]
         self._children = []
         for cpu in cpus:

@@ -99,11 +99,7 @@ class ProcessHost(HostTransport):
         start_method: str | None = None,
     ) -> None:
         self.config = _config_for(can, mavlink, config)
-        methods = multiprocessing.get_all_start_methods()
-        method = start_method or ("fork" if "fork" in methods else "spawn")
-        if method not in methods:
-            raise ConfigError(f"start method {method!r} is not available here (have: {', '.join(methods)})")
-        ctx = multiprocessing.get_context(method)
+        ctx = child_context(start_method)
         self._snap = ctx.RawArray("d", _N_FIELDS)
         self._snap[_COMPATIBLE] = self._snap[_FW_MODE] = -1.0
         self._error = ctx.RawArray("c", ERROR_BYTES + 1)
@@ -245,7 +241,16 @@ def _start_probe(probe: str, host: HostTransport, wire: dict) -> Any:
     return getattr(importlib.import_module(module), name)(host, wire)
 
 
-def _raise_priority() -> str:
+def child_context(start_method: str | None = None):
+    """A multiprocessing context: `start_method`, else fork where the platform has it, else spawn."""
+    methods = multiprocessing.get_all_start_methods()
+    method = start_method or ("fork" if "fork" in methods else "spawn")
+    if method not in methods:
+        raise ConfigError(f"start method {method!r} is not available here (have: {', '.join(methods)})")
+    return multiprocessing.get_context(method)
+
+
+def raise_priority() -> str:
     """Real-time round-robin if permitted, else a negative nice, else nothing; says which."""
     try:
         os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(STREAM_RT_PRIORITY))
@@ -270,7 +275,7 @@ def _child_main(wire: dict, probe: str | None, conn, parent_end, parent_pid: int
     terminated = threading.Event()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C: the parent stops the robot and closes us
     signal.signal(signal.SIGTERM, lambda *_: terminated.set())
-    priority = _raise_priority()  # before the host starts its threads: they inherit it
+    priority = raise_priority()  # before the host starts its threads: they inherit it
     try:
         host = open_host_transport(can=wire["can"], mavlink=wire["mavlink"], config=wire["config"])
     except Exception as exc:  # noqa: BLE001 - any failure to open is reported to the parent, not raised here

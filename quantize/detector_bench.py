@@ -66,7 +66,6 @@ def build_detector_runtimes(
     checkpoint: Path | None, models_root: Path | None, dataset: Path, frames_rgb, frames_depth, which=RUNTIMES
 ):
     """-> (factories {runtime: threads -> callable(rgb, depth) -> Detections}, info dict)."""
-    import onnxruntime as ort
     import torch
 
     from edge.detector import Detector
@@ -84,6 +83,7 @@ def build_detector_runtimes(
         net_bytes,
     )
     from quantize.detector_onnx import build_detector_onnx
+    from quantize.runtimes import ort_session
     from training.models.detector import preprocess_torch
 
     checkpoint = Path(checkpoint or DEFAULT_CHECKPOINT)
@@ -137,12 +137,7 @@ def build_detector_runtimes(
 
         def for_threads(threads: int):
             if threads not in sessions:
-                so = ort.SessionOptions()
-                so.intra_op_num_threads = threads
-                so.inter_op_num_threads = 1
-                so.add_session_config_entry("session.intra_op.allow_spinning", "0")
-                so.log_severity_level = 3
-                sessions[threads] = ort.InferenceSession(graph_bytes, so, providers=["CPUExecutionProvider"])
+                sessions[threads] = ort_session(graph_bytes, threads)
             sess = sessions[threads]
             x = np.empty((1, config.in_channels, config.height_px, config.width_px), np.float32)
 

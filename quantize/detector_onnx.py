@@ -27,37 +27,17 @@ from pathlib import Path
 
 import numpy as np
 import onnx
-from onnx import TensorProto, helper, numpy_helper
+from onnx import TensorProto, helper
 
 from edge.detector_config import OUT_CHANNELS, ConvSpec, DetectorConfig, conv_layout
 from edge.int8_scheme import dequantize_weight
+from quantize.onnx_export import Graph
 
 OPSET = 21
 IR_VERSION = 10
 
 
-class _Graph:
-    def __init__(self):
-        self.nodes: list[onnx.NodeProto] = []
-        self.inits: list[onnx.TensorProto] = []
-        self._count = 0
-
-    def name(self, hint: str) -> str:
-        self._count += 1
-        return f"{hint}_{self._count}"
-
-    def const(self, value, hint: str, dtype=np.float32) -> str:
-        name = self.name(hint)
-        self.inits.append(numpy_helper.from_array(np.asarray(value, dtype=dtype), name))
-        return name
-
-    def op(self, op_type: str, inputs: list[str], hint: str, **attrs) -> str:
-        out = self.name(hint)
-        self.nodes.append(helper.make_node(op_type, inputs, [out], name=out, **attrs))
-        return out
-
-
-def _weight(g: _Graph, spec: ConvSpec, q: np.ndarray, s: np.ndarray, int8: bool) -> str:
+def _weight(g: Graph, spec: ConvSpec, q: np.ndarray, s: np.ndarray, int8: bool) -> str:
     """(C_out, C_in, k, k) conv weight from the file's (C_out, k * k * C_in) im2col matrix."""
     k = spec.kernel
 
@@ -72,7 +52,7 @@ def _weight(g: _Graph, spec: ConvSpec, q: np.ndarray, s: np.ndarray, int8: bool)
     return g.op("DequantizeLinear", [wq, ws, wz], spec.name + "_wdq", axis=0)
 
 
-def _qdq(g: _Graph, x: str, scale: float, hint: str) -> str:
+def _qdq(g: Graph, x: str, scale: float, hint: str) -> str:
     s = g.const(np.float32(scale), hint + "_s")
     z = g.const(np.uint8(0), hint + "_z", np.uint8)
     return g.op("DequantizeLinear", [g.op("QuantizeLinear", [x, s, z], hint + "_q"), s, z], hint + "_dq")
@@ -88,7 +68,7 @@ def build_detector_onnx(
     int8 = act_scales is not None
     if int8 and any(tensors[f"{s.name}.weight_q"].dtype != np.int8 for s in conv_layout(config)):
         raise ValueError("build_detector_onnx: the int8 QDQ graph needs int8 weight tensors (a detector file's)")
-    g = _Graph()
+    g = Graph()
     x = "x"
     specs = conv_layout(config)
     n_back = len(config.widths) + config.extra_convs

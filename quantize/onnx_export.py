@@ -43,7 +43,10 @@ def scene_pair_indices(n: int) -> tuple[np.ndarray, np.ndarray]:
     return i.astype(np.int64), j.astype(np.int64)
 
 
-class _Graph:
+class Graph:
+    """Nodes and initializers of an ONNX graph under construction, with unique generated names (also used
+    by `quantize.detector_onnx`)."""
+
     def __init__(self):
         self.nodes: list[onnx.NodeProto] = []
         self.inits: list[onnx.TensorProto] = []
@@ -60,14 +63,14 @@ class _Graph:
 
     def op(self, op_type: str, inputs: list[str], hint: str | None = None, n_out: int = 1, **attrs):
         outs = [self.name(hint or op_type.lower()) for _ in range(n_out)]
-        self.nodes.append(helper.make_node(op_type, inputs, outs, **attrs))
+        self.nodes.append(helper.make_node(op_type, inputs, outs, name=outs[0], **attrs))
         return outs[0] if n_out == 1 else outs
 
 
 class _Weights:
     """Weight matrices as (in, out) inputs of MatMul: float initialisers or int8 + per-axis DequantizeLinear."""
 
-    def __init__(self, g: _Graph, tensors: dict[str, np.ndarray], int8: bool):
+    def __init__(self, g: Graph, tensors: dict[str, np.ndarray], int8: bool):
         self.g, self.t, self.int8 = g, tensors, int8
 
     def matrix(self, prefix: str, rows: slice | None = None, cols: slice | None = None) -> str:
@@ -125,7 +128,7 @@ def build_onnx(tensors: dict[str, np.ndarray], cfg: NetConfig, obs_len: int, nam
 
     act_scales (int8 QDQ only): per-tensor scales of sites e, a, h, grid_h, grid_m, occ.
     """
-    g = _Graph()
+    g = Graph()
     int8 = act_scales is not None
     W = _Weights(g, tensors, int8)
     E, H, C, L = cfg.embed_dim, cfg.hidden_dim, cfg.n_cells, cfg.pred_len

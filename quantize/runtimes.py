@@ -68,6 +68,19 @@ class ModelRuntimes:
         return ((self.obs_len - 1) * per_step + head) / 1e9
 
 
+def ort_session(graph: bytes, threads: int):
+    """An ONNX Runtime CPU session as every peer comparison runs it: `threads` intra-op threads, one
+    inter-op, no spinning (a spinning pool would steal the other runtimes' cores), errors only."""
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    so.inter_op_num_threads = 1
+    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    so.log_severity_level = 3
+    return ort.InferenceSession(graph, so, providers=["CPUExecutionProvider"])
+
+
 def _members(model: str, cfg: NetConfig, obs_m, labels, dt_s):
     """(agents (n_a, T, 2), ent (n,) or None, offset (n, 2) or None)."""
     if model != "sg-lstm":
@@ -93,7 +106,6 @@ def edge_file_bytes(net, ck_meta: dict, checkpoint_sha256: str, config_sha256: s
 def build_runtimes(model: str, split: str, protocol: str, checkpoint_root: Path | None = None,
                    models_root: Path | None = None, which: tuple[str, ...] = RUNTIMES,
                    calib_windows: int = 500) -> ModelRuntimes:
-    import onnxruntime as ort
     import torch
 
     from quantize.calibrate import calibrate, training_windows
@@ -160,12 +172,7 @@ def build_runtimes(model: str, split: str, protocol: str, checkpoint_root: Path 
 
         def for_threads(threads: int) -> Runtime:
             if threads not in sessions:
-                so = ort.SessionOptions()
-                so.intra_op_num_threads = threads
-                so.inter_op_num_threads = 1
-                so.add_session_config_entry("session.intra_op.allow_spinning", "0")
-                so.log_severity_level = 3
-                sessions[threads] = ort.InferenceSession(blob, so, providers=["CPUExecutionProvider"])
+                sessions[threads] = ort_session(blob, threads)
             sess = sessions[threads]
 
             def run(obs, labels, dt):
