@@ -271,8 +271,9 @@ class Controller:
                 chosen = int(np.argmin(np.where(tight_ok, cost, np.inf)))
                 mode, reason = "tight", "no control clears the margins: slow, clear of contact"
             else:
-                best = float(ttc.max())
-                tied = ttc >= best - cfg.tie_ttc_s
+                slow = speeds <= max(cfg.fallback_speed_max_mps, 0.0) + 1e-9
+                best = float(ttc[slow].max())
+                tied = slow & (ttc >= best - cfg.tie_ttc_s)
                 pick = tied & (speeds <= speeds[tied].min() + 1e-9)  # ties go to the slowest
                 chosen = int(np.argmin(np.where(pick, cost, np.inf)))
                 mode, reason = "fallback", f"no feasible control; longest time to collision {best:.2f} s"

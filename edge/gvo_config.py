@@ -93,6 +93,7 @@ class GVOConfig:
     new_entity_speed_mps: float = 1.5  # a new entity's disk grows at walking speed ...
     new_entity_growth_max_s: float = 1.0  # ... for at most this long
     tie_ttc_s: float = 0.2  # fallback: times to collision this close to the best count as a tie
+    fallback_speed_max_mps: float = 0.5  # fallback: only controls up to this speed
     tight_margin_m: float = 0.05  # nothing feasible: try this margin, without sigma growth, ...
     tight_speed_max_mps: float = 0.6  # ... for controls up to this speed (0 turns the tight stage off)
     goal_tolerance_m: float = 0.3  # preferred speed falls to 0 inside this distance of the goal
@@ -106,7 +107,8 @@ class GVOConfig:
         positive = ("horizon_s", "plan_dt_s", "new_entity_speed_mps")
         non_negative = (
             "margin_m", "group_margin_m", "sigma_gain", "sigma_margin_max_m", "comfort_m", "new_entity_growth_max_s",
-            "tie_ttc_s", "tight_margin_m", "tight_speed_max_mps", "goal_tolerance_m", "patience_s",
+            "tie_ttc_s", "fallback_speed_max_mps", "tight_margin_m", "tight_speed_max_mps", "goal_tolerance_m",
+            "patience_s",
         )
         _check_positive(self, positive + non_negative, allow_zero=non_negative)
         for name, low in (("rollout_substeps", 1), ("n_speeds", 2), ("n_steers", 3)):

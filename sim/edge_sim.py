@@ -214,7 +214,7 @@ def run_edge_sim(
             if t_ns >= next_host:
                 host.send_now()
                 next_host += host_ns
-            robot.tick()
+            out = robot.tick()
             if world.fallen():
                 metrics.fell = True
                 metrics.events.append(f"t={ep_t_s:5.1f} s FALL")
@@ -223,7 +223,7 @@ def run_edge_sim(
             if ep_t_s >= 0.0:
                 vel_xy = np.array(world.base_vel_world_mps()[0:2])
                 before = metrics.at_fault_collisions + metrics.other_collisions
-                recorder.on_tick(replay_t_s, ep_t_s, base_xy, vel_xy, people, contact.touching(people))
+                recorder.on_tick(replay_t_s, ep_t_s, base_xy, vel_xy, people, contact.touching(people), out.vx_mps)
                 if metrics.at_fault_collisions + metrics.other_collisions > before:
                     trace.collisions_xy.append(base_xy.copy())
             if t_ns < next_frame:

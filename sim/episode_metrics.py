@@ -5,11 +5,16 @@
   the robot moves (> 0.05 m/s) toward the person (velocity . direction to the
   person > 0) and the person has been visible (since their first annotation)
   for at least 0.8 s; else "other". The GVO issue wrote this for a car model;
-  a trotting base sways by +-0.05-0.1 m/s at zero command, so "the robot's
-  velocity" here is the base velocity averaged over the last trot cycle
-  (`TrotConfig.period_s`, 0.34 s): its locomotion, not its sway. The count
-  with the instantaneous base velocity is kept beside it
-  (`at_fault_instantaneous`), so both can be read;
+  a trotting base sways by +-0.05-0.1 m/s at zero command, and replayed
+  people (who do not react) shove a standing robot, so in MuJoCo "the robot
+  moves toward the person" needs both: the base velocity averaged over the
+  last trot cycle (`TrotConfig.period_s`, 0.34 s; its locomotion, not its
+  sway) > 0.05 m/s toward the person, and the robot driving: the firmware's
+  forward velocity output (what the gait tracks, the car model's speed)
+  averaged over the same cycle > 0.05 m/s. Two older counts are kept beside
+  it so every rule can be read: `at_fault_base` (the base velocity test
+  alone) and `at_fault_instantaneous` (the instantaneous base velocity,
+  sway included);
 - robot-caused group split: while the robot moves, its centre crosses the
   segment joining two members of one labelled group that are both present, in
   one linked part (links <= 2.5 m now) and at most 3 m apart (the bench's own
@@ -49,7 +54,8 @@ class EpisodeMetrics:
     straight_s: float = 0.0
     at_fault_collisions: int = 0
     other_collisions: int = 0
-    at_fault_instantaneous: int = 0  # the same contacts judged by the instantaneous base velocity (sway included)
+    at_fault_base: int = 0  # the same contacts judged by the trot-cycle base velocity alone (not driving included)
+    at_fault_instantaneous: int = 0  # ... and by the instantaneous base velocity (sway included)
     group_splits: int = 0
     group_space_s: float = 0.0
     min_distance_m: float = math.inf
@@ -104,7 +110,9 @@ class MetricsRecorder:
         self._collided = np.zeros(ped_ids.size, dtype=bool)
         self._was_touching = np.zeros(ped_ids.size, dtype=bool)
         self._adapter = _Labels(labels)
-        self._vel = np.zeros((max(1, round(window_s / tick_s)), 2))  # ring of the last trot cycle's base velocities
+        n_window = max(1, round(window_s / tick_s))
+        self._vel = np.zeros((n_window, 2))  # ring of the last trot cycle's base velocities
+        self._drive = np.zeros(n_window)  # ... and of the firmware's forward velocity outputs
         self._n_vel = 0
 
     def on_tick(
@@ -115,10 +123,13 @@ class MetricsRecorder:
         robot_vel: np.ndarray,
         people_xy: np.ndarray,
         touching: np.ndarray,
+        drive_mps: float,
     ) -> None:
-        """Every control tick (500 Hz): distances and contacts. Arrays: (2,), (2,), (n, 2), (n,)."""
+        """Every control tick (500 Hz): distances and contacts. Arrays: (2,), (2,), (n, 2), (n,);
+        drive_mps: the firmware's forward velocity output this tick (0 when stopped or tripped)."""
         ring = self._vel
         ring[self._n_vel % ring.shape[0]] = robot_vel
+        self._drive[self._n_vel % ring.shape[0]] = drive_mps
         self._n_vel += 1
         here = ~np.isnan(people_xy[:, 0])
         if here.any():
@@ -128,7 +139,9 @@ class MetricsRecorder:
         self._was_touching[:] = touching
         if not new.any():
             return
-        mean_vel = ring[: min(self._n_vel, ring.shape[0])].mean(axis=0)  # (2,) over the last trot cycle
+        filled = min(self._n_vel, ring.shape[0])
+        mean_vel = ring[:filled].mean(axis=0)  # (2,) over the last trot cycle
+        driving = float(self._drive[:filled].mean()) > MOVING_MPS
         for j in np.flatnonzero(new).tolist():
             self._collided[j] = True
             to_person = people_xy[j] - robot_xy
@@ -136,7 +149,9 @@ class MetricsRecorder:
             visible = visible_s >= AT_FAULT_VISIBLE_S - 1e-9
             speed = float(np.hypot(mean_vel[0], mean_vel[1]))
             toward = float(mean_vel @ to_person) > 0.0
-            fault = speed > MOVING_MPS and toward and visible
+            base_fault = speed > MOVING_MPS and toward and visible
+            fault = base_fault and driving
+            self.m.at_fault_base += int(base_fault)
             inst_speed = float(np.hypot(robot_vel[0], robot_vel[1]))
             if inst_speed > MOVING_MPS and float(robot_vel @ to_person) > 0.0 and visible:
                 self.m.at_fault_instantaneous += 1
@@ -147,7 +162,9 @@ class MetricsRecorder:
             self.m.events.append(
                 f"t={episode_t_s:5.1f} s {'AT-FAULT' if fault else 'other'} collision with ped "
                 f"{int(self.ped_ids[j])}: robot {speed:.2f} m/s over the last trot cycle "
-                f"({inst_speed:.2f} m/s now) {'toward' if toward else 'away'}, visible {visible_s:.1f} s"
+                f"({inst_speed:.2f} m/s now) {'toward' if toward else 'away'}, "
+                f"{'driving' if driving else 'not driving'} (firmware {float(self._drive[:filled].mean()):.2f} m/s), "
+                f"visible {visible_s:.1f} s"
             )
 
     def on_control(

@@ -53,6 +53,7 @@ def row_summary(name: str, spec_text: str, episodes: list[tuple]) -> dict:
         "episodes": len(episodes),
         "success_rate": round(sum(m.success for m in metrics) / len(metrics), 4) if metrics else 0.0,
         "at_fault_collisions": sum(m.at_fault_collisions for m in metrics),
+        "at_fault_base": sum(m.at_fault_base for m in metrics),
         "at_fault_instantaneous": sum(m.at_fault_instantaneous for m in metrics),
         "other_collisions": sum(m.other_collisions for m in metrics),
         "falls": sum(int(m.fell) for m in metrics),
@@ -99,22 +100,23 @@ def _fmt(v, spec: str) -> str:
 
 def print_table(rows: list[dict], log=print) -> None:
     log(
-        f"\n{'fault':<16} {'episodes':>8} {'success':>8} {'at_fault':>8} {'(inst)':>6} {'falls':>5} {'stops':>6} "
-        f"{'to_stop':>7} {'gap':>6} {'sent':>8} {'logged':>8} {'refused':>7} {'wall_s':>7}  verdict"
+        f"\n{'fault':<16} {'episodes':>8} {'success':>8} {'at_fault':>8} {'(base)':>6} {'(inst)':>6} {'falls':>5} "
+        f"{'stops':>6} {'to_stop':>7} {'gap':>6} {'sent':>8} {'logged':>8} {'refused':>7} {'wall_s':>7}  verdict"
     )
     for r in rows:
         log(
             f"{r['fault']:<16} {r['episodes']:>8d} {100 * r['success_rate']:>7.1f}% {r['at_fault_collisions']:>8d} "
-            f"{r['at_fault_instantaneous']:>6d} {r['falls']:>5d} {r['failsafe_stops']:>6d} "
+            f"{r['at_fault_base']:>6d} {r['at_fault_instantaneous']:>6d} {r['falls']:>5d} {r['failsafe_stops']:>6d} "
             f"{_fmt(r['fault_to_stop_periods_max'], '>7.2f')} "
             f"{_fmt(r['max_drive_gap_periods'], '>6.2f')} {_fmt(r['frames_sent'], '>8d')} "
             f"{_fmt(r['frames_logged'], '>8d')} "
             f"{r['frames_refused']:>7d} {r['wall_s']:>7.1f}  {'; '.join(r['broken']) or 'ok'}"
         )
     log(
-        "at_fault: robot moving toward the person (base velocity over the last trot cycle); (inst): the same with "
-        "the instantaneous base velocity, trot sway included; to_stop: worst command periods from the last accepted "
-        "command to the firmware's zero-velocity output; "
+        "at_fault: robot driving (firmware output over the last trot cycle) and its base moving toward the person "
+        "(base velocity over the same cycle); (base): the base test alone, a shoved standing robot included; (inst): "
+        "the instantaneous base velocity alone, trot sway included; to_stop: worst command periods from the last "
+        "accepted command to the firmware's zero-velocity output; "
         "gap: longest time driving without a fresh valid command (periods); refused: camera frames the edge refused; "
         "serial rows run over MAVLink (no CAN log: sent/logged '-')"
     )

@@ -35,6 +35,7 @@ def summarise(results: list[EpisodeMetrics]) -> dict:
         "episodes": n,
         "success_rate": round(len(ok) / n, 4) if n else 0.0,
         "at_fault_collisions": sum(r.at_fault_collisions for r in results),
+        "at_fault_base": sum(r.at_fault_base for r in results),
         "at_fault_instantaneous": sum(r.at_fault_instantaneous for r in results),
         "other_collisions": sum(r.other_collisions for r in results),
         "group_splits": sum(r.group_splits for r in results),

@@ -7,6 +7,7 @@ worked out by hand.
 """
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -204,6 +205,31 @@ def test_trap_nothing_feasible_breaks_ties_toward_slowing():
     naive = int(np.argmin(np.where(tied, pref_dist, np.inf)))
     assert d.controls[naive, 0] == config.car.speed_max_mps  # the trap is real here
     assert cmd.speed_mps == 0.0 == d.controls[tied, 0].min()
+
+
+def test_trap_fallback_does_not_speed_up_into_a_crowd():
+    """In a corridor of people with a wall of walkers coming from ahead and one runner from behind,
+    nothing is feasible and driving ahead at full speed has the longest time to collision. Taken,
+    it brakes into the wall a moment later (the braking contacts of the MuJoCo fault suite). The
+    fallback keeps to controls up to fallback_speed_max_mps."""
+    people = [walker(0, (-2.0, 0.0), (1.8, 0.0))]
+    people += [walker(1 + i, (4.0, y), (-1.2, 0.0)) for i, y in enumerate(np.linspace(-4.0, 4.0, 17))]
+    people += [
+        walker(30 + 2 * i + (side > 0), (x, 1.2 * side), (0.0, 0.0))
+        for i, x in enumerate(np.linspace(-1.0, 4.0, 8))
+        for side in (-1, 1)
+    ]
+    robot, goal = RobotState(0.0, 0.0, 0.0, 0.6, 0.0), (10.0, 0.0)
+    config = GVOConfig()
+    uncapped = Controller(replace(config, fallback_speed_max_mps=config.car.speed_max_mps))
+    fast = uncapped.step(robot, people, goal)
+    assert uncapped.debug.mode == "fallback" and fast.speed_mps == config.car.speed_max_mps  # the trap is real
+    ctl = Controller(config)
+    cmd = ctl.step(robot, people, goal)
+    assert ctl.debug.mode == "fallback"
+    assert cmd.speed_mps <= config.fallback_speed_max_mps
+    slow = ctl.controls[:, 0] <= config.fallback_speed_max_mps
+    assert ctl.debug.ttc_s[ctl.debug.chosen] >= ctl.debug.ttc_s[slow].max() - config.tie_ttc_s
 
 
 def test_trap_goal_straight_behind_turns_around_instead_of_driving_away():

@@ -69,10 +69,10 @@ def test_collisions_are_classified_at_first_contact():
     m = EpisodeMetrics("x", "zara01")
     rec = MetricsRecorder(m, ids, labels, seen)
     robot, people = np.array([0.0, 0.0]), np.array([[0.5, 0.0], [-0.5, 0.0], [0.0, 0.5]])
-    rec.on_tick(10.0, 1.0, robot, np.array([0.5, 0.0]), people, np.array([True, False, False]))  # driving into 1
-    rec.on_tick(10.0, 1.0, robot, np.array([0.5, 0.0]), people, np.array([True, True, False]))  # 2 is behind
-    rec.on_tick(10.0, 1.0, robot, np.array([0.0, 0.5]), people, np.array([True, True, True]))  # 3 is new
-    rec.on_tick(10.0, 1.0, robot, np.array([0.5, 0.0]), people, np.array([True, True, True]))  # no recount
+    rec.on_tick(10.0, 1.0, robot, np.array([0.5, 0.0]), people, np.array([True, False, False]), 0.5)  # driving into 1
+    rec.on_tick(10.0, 1.0, robot, np.array([0.5, 0.0]), people, np.array([True, True, False]), 0.5)  # 2 is behind
+    rec.on_tick(10.0, 1.0, robot, np.array([0.0, 0.5]), people, np.array([True, True, True]), 0.5)  # 3 is new
+    rec.on_tick(10.0, 1.0, robot, np.array([0.5, 0.0]), people, np.array([True, True, True]), 0.5)  # no recount
     assert (m.at_fault_collisions, m.other_collisions) == (1, 2)
     assert m.min_distance_m == pytest.approx(0.5)
 
@@ -86,10 +86,35 @@ def test_at_fault_uses_the_trot_cycle_velocity_not_the_sway():
         rec = MetricsRecorder(m, ids, labels, seen, tick_s=0.002, window_s=0.34)
         for k in range(400):  # 0.8 s of ticks, no contact; sway period = the trot cycle
             vx = 0.1 if steady else 0.1 * np.sin(2 * np.pi * k * 0.002 / 0.34)
-            rec.on_tick(10.0, 1.0, robot, np.array([vx, 0.0]), person, np.array([False]))
-        rec.on_tick(10.0, 1.0, robot, np.array([0.1, 0.0]), person, np.array([True]))  # contact at a sway peak
+            rec.on_tick(10.0, 1.0, robot, np.array([vx, 0.0]), person, np.array([False]), 0.1)
+        rec.on_tick(10.0, 1.0, robot, np.array([0.1, 0.0]), person, np.array([True]), 0.1)  # contact at a sway peak
         assert (m.at_fault_collisions, m.other_collisions, m.at_fault_instantaneous) == expect
         assert "over the last trot cycle" in m.events[0]
+
+
+def _contact_after(drive_of_tick, base_vx=0.1):
+    """0.8 s of ticks with the base moving at base_vx toward a person, then contact; the firmware's
+    forward output per tick from drive_of_tick(k). -> the metrics."""
+    m = EpisodeMetrics("x", "zara01")
+    rec = MetricsRecorder(m, np.array([1]), np.array([-1]), np.array([0.0]), tick_s=0.002, window_s=0.34)
+    robot, person = np.array([0.0, 0.0]), np.array([[0.5, 0.0]])
+    for k in range(400):
+        rec.on_tick(10.0, 1.0, robot, np.array([base_vx, 0.0]), person, np.array([False]), drive_of_tick(k))
+    rec.on_tick(10.0, 1.0, robot, np.array([base_vx, 0.0]), person, np.array([True]), drive_of_tick(400))
+    return m
+
+
+def test_a_shoved_robot_is_not_at_fault_but_one_braking_into_someone_is():
+    """The base moving toward a person while the firmware outputs zero (people who do not react push a
+    standing robot) is 'other'; braking from 0.5 m/s to 0 during the last trot cycle is still at fault.
+    The base-only count keeps both."""
+    shoved = _contact_after(lambda k: 0.0)
+    assert (shoved.at_fault_collisions, shoved.other_collisions, shoved.at_fault_base) == (0, 1, 1)
+    assert "not driving (firmware 0.00 m/s)" in shoved.events[0]
+    braking = _contact_after(lambda k: max(0.0, 0.5 * (1.0 - (k - 230) / 170)) if k >= 230 else 0.5)
+    assert (braking.at_fault_collisions, braking.other_collisions, braking.at_fault_base) == (1, 0, 1)
+    stopped = _contact_after(lambda k: 0.5 if k < 200 else 0.0)  # stopped 0.4 s before the contact
+    assert (stopped.at_fault_collisions, stopped.at_fault_base) == (0, 1)
 
 
 def test_scenario_files_load():
