@@ -5,9 +5,10 @@
   the robot moves (> 0.05 m/s) toward the person (velocity . direction to the
   person > 0) and the person has been visible (since their first annotation)
   for at least 0.8 s; else "other". The GVO issue wrote this for a car model;
-  a trotting base sways by +-0.05-0.1 m/s at zero command, and replayed
-  people (who do not react) shove a standing robot, so in MuJoCo "the robot
-  moves toward the person" needs both: the base velocity averaged over the
+  a trotting base sways by +-0.05-0.1 m/s at zero command, and stepping in
+  place drifts it (up to 0.12 m/s over a trot cycle measured in the fault
+  suite with the firmware's output at exactly 0 for 4 s), so in MuJoCo "the
+  robot moves toward the person" needs both: the base velocity averaged over the
   last trot cycle (`TrotConfig.period_s`, 0.34 s; its locomotion, not its
   sway) > 0.05 m/s toward the person, and the robot driving: the firmware's
   forward velocity output (what the gait tracks, the car model's speed)
@@ -54,7 +55,7 @@ class EpisodeMetrics:
     straight_s: float = 0.0
     at_fault_collisions: int = 0
     other_collisions: int = 0
-    at_fault_base: int = 0  # the same contacts judged by the trot-cycle base velocity alone (not driving included)
+    at_fault_base: int = 0  # the same contacts judged by the trot-cycle base velocity alone (drift included)
     at_fault_instantaneous: int = 0  # ... and by the instantaneous base velocity (sway included)
     group_splits: int = 0
     group_space_s: float = 0.0

@@ -114,7 +114,7 @@ def print_table(rows: list[dict], log=print) -> None:
         )
     log(
         "at_fault: robot driving (firmware output over the last trot cycle) and its base moving toward the person "
-        "(base velocity over the same cycle); (base): the base test alone, a shoved standing robot included; (inst): "
+        "(base velocity over the same cycle); (base): the base test alone, a standing robot's drift included; (inst): "
         "the instantaneous base velocity alone, trot sway included; to_stop: worst command periods from the last "
         "accepted command to the firmware's zero-velocity output; "
         "gap: longest time driving without a fresh valid command (periods); refused: camera frames the edge refused; "

@@ -104,13 +104,12 @@ def _contact_after(drive_of_tick, base_vx=0.1):
     return m
 
 
-def test_a_shoved_robot_is_not_at_fault_but_one_braking_into_someone_is():
-    """The base moving toward a person while the firmware outputs zero (people who do not react push a
-    standing robot) is 'other'; braking from 0.5 m/s to 0 during the last trot cycle is still at fault.
-    The base-only count keeps both."""
-    shoved = _contact_after(lambda k: 0.0)
-    assert (shoved.at_fault_collisions, shoved.other_collisions, shoved.at_fault_base) == (0, 1, 1)
-    assert "not driving (firmware 0.00 m/s)" in shoved.events[0]
+def test_a_drifting_standing_robot_is_not_at_fault_but_one_braking_into_someone_is():
+    """The base drifting toward a person while the firmware outputs zero (a trot in place) is 'other';
+    braking from 0.5 m/s to 0 during the last trot cycle is still at fault. The base-only count keeps both."""
+    drifting = _contact_after(lambda k: 0.0)
+    assert (drifting.at_fault_collisions, drifting.other_collisions, drifting.at_fault_base) == (0, 1, 1)
+    assert "not driving (firmware 0.00 m/s)" in drifting.events[0]
     braking = _contact_after(lambda k: max(0.0, 0.5 * (1.0 - (k - 230) / 170)) if k >= 230 else 0.5)
     assert (braking.at_fault_collisions, braking.other_collisions, braking.at_fault_base) == (1, 0, 1)
     stopped = _contact_after(lambda k: 0.5 if k < 200 else 0.0)  # stopped 0.4 s before the contact

@@ -365,3 +365,41 @@ def test_closed_loop_episode_with_faults_keeps_the_contract(tmp_path):
     assert r["max_drive_gap_periods"] <= 3.1 + 1e-6
     assert r["perception"]["dropped"] > 0 and r["frames_refused"] >= r["perception"]["dropped"]
     assert (tmp_path / "ep" / "can.blf").is_file()
+
+
+def _report(**over):
+    r = {
+        "failsafe_stops": 1, "fault_to_stop_periods_max": 3.0, "max_drive_gap_periods": 2.5, "nonfinite_outputs": 0,
+        "stop_reasons": {"command_timeout": 1}, "frames_sent": 100, "frames_logged": 100, "serial": None,
+        "frames_refused": 0, "perception_stops": 0, "counters": {},
+    }
+    r.update(over)
+    return r
+
+
+def test_fault_suite_rows_carry_the_issue_keys_and_the_verdict_names_each_broken_line():
+    from sim.episode_metrics import EpisodeMetrics
+    from sim.fault_suite import row_summary, stop_limit_periods, verdict
+
+    def metrics(at_fault=0, base=0, fell=False):
+        m = EpisodeMetrics("x_00", "x", success=not (at_fault or fell), at_fault_collisions=at_fault)
+        m.at_fault_base, m.fell = base, fell
+        return m
+
+    limit = stop_limit_periods()
+    none = row_summary("none", "", [(metrics(), _report()), (metrics(base=1), _report())])
+    keys = {"fault", "episodes", "at_fault_collisions", "falls", "failsafe_stops", "fault_to_stop_periods_max",
+            "frames_sent", "frames_logged"}
+    assert keys <= set(none) and none["episodes"] == 2 and none["at_fault_base"] == 1
+    assert none["frames_sent"] == none["frames_logged"] == 200 and verdict(none, None, limit) == []
+    bad = row_summary(
+        "loss", "loss=0.1",
+        [(metrics(at_fault=1, fell=True), _report(fault_to_stop_periods_max=3.5, frames_logged=99))],
+    )
+    broken = "; ".join(verdict(bad, none, limit))
+    needles = ("1 fall", "at-fault collisions 1 > fault-free 0", "a stop took 3.50", "frames logged 99 != sent 100")
+    for needle in needles:
+        assert needle in broken
+    serial = row_summary("serial", "garbage=0.05", [(metrics(), _report(serial={}, frames_sent=None,
+                                                                             frames_logged=None))])
+    assert serial["frames_sent"] is None and verdict(serial, none, limit) == []  # MAVLink rows have no CAN log
