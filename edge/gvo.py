@@ -30,10 +30,13 @@ One `Controller.step(robot_state, entities, goal)`:
    inside the full margin: the cheapest of those -> mode "tight" (dense
    crowds leave gaps narrower than the margins; creeping through them slowly
    beats waiting for a non-reactive crowd to part);
-6. if even that is empty, take the longest time to collision; controls
-   within tie_ttc_s of it are ties, broken toward the lowest speed (then the
-   cost), so "nothing is safe" never means "full speed into the crowd"
-   -> mode "fallback";
+6. if even that is empty, take the longest time to collision among the
+   controls up to fallback_speed_max_mps; controls within tie_ttc_s of it
+   are ties, broken toward the lowest speed (then the cost), so "nothing is
+   safe" never means "full speed into the crowd" -> mode "fallback". (The
+   cap: escaping ahead at full speed often has the longest time to
+   collision in a closing crowd, and the next step then brakes into
+   someone; in the MuJoCo fault suite that was the at-fault contact);
 7. if a walking group has walked into the robot (its disk overlaps the
    group's footprint now), brake to a stop whatever was chosen -> mode
    "group_hold": moving then could cut between members.
