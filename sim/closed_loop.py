@@ -215,7 +215,9 @@ def run_episode(
                 vel_xy = np.array(world.base_vel_world_mps()[0:2])
                 touching = contact.touching(people)
                 before = metrics.at_fault_collisions + metrics.other_collisions
-                recorder.on_tick(replay_t_s, ep_t_s, base_xy, vel_xy, people, touching, out.vx_mps)
+                recorder.on_tick(
+                    replay_t_s, ep_t_s, base_xy, vel_xy, people, touching, out.vx_mps, world.base_yaw_rad()
+                )
                 if metrics.at_fault_collisions + metrics.other_collisions > before:
                     trace.collisions_xy.append(base_xy.copy())
             if camera is not None and t_ns >= next_frame:

@@ -223,7 +223,10 @@ def run_edge_sim(
             if ep_t_s >= 0.0:
                 vel_xy = np.array(world.base_vel_world_mps()[0:2])
                 before = metrics.at_fault_collisions + metrics.other_collisions
-                recorder.on_tick(replay_t_s, ep_t_s, base_xy, vel_xy, people, contact.touching(people), out.vx_mps)
+                touching = contact.touching(people)
+                recorder.on_tick(
+                    replay_t_s, ep_t_s, base_xy, vel_xy, people, touching, out.vx_mps, world.base_yaw_rad()
+                )
                 if metrics.at_fault_collisions + metrics.other_collisions > before:
                     trace.collisions_xy.append(base_xy.copy())
             if t_ns < next_frame:

@@ -86,6 +86,11 @@ class EpisodeMetrics:
         return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()}
 
 
+def _bearing(to_xy: np.ndarray, yaw_rad: float) -> float:
+    """Angle of the vector to_xy (2,) from the heading yaw_rad, in (-pi, pi] (left positive)."""
+    return math.remainder(math.atan2(float(to_xy[1]), float(to_xy[0])) - yaw_rad, math.tau)
+
+
 class _Labels:
     """The one attribute `split_crossings` reads from a replay."""
 
@@ -125,9 +130,11 @@ class MetricsRecorder:
         people_xy: np.ndarray,
         touching: np.ndarray,
         drive_mps: float,
+        yaw_rad: float | None = None,
     ) -> None:
         """Every control tick (500 Hz): distances and contacts. Arrays: (2,), (2,), (n, 2), (n,);
-        drive_mps: the firmware's forward velocity output this tick (0 when stopped or tripped)."""
+        drive_mps: the firmware's forward velocity output this tick (0 when stopped or tripped);
+        yaw_rad: the base's heading, for the bearing of each contact in its event line."""
         ring = self._vel
         ring[self._n_vel % ring.shape[0]] = robot_vel
         self._drive[self._n_vel % ring.shape[0]] = drive_mps
@@ -166,6 +173,7 @@ class MetricsRecorder:
                 f"({inst_speed:.2f} m/s now) {'toward' if toward else 'away'}, "
                 f"{'driving' if driving else 'not driving'} (firmware {float(self._drive[:filled].mean()):.2f} m/s), "
                 f"visible {visible_s:.1f} s"
+                + (f", bearing {math.degrees(_bearing(to_person, yaw_rad)):+.0f} deg" if yaw_rad is not None else "")
             )
 
     def on_control(

@@ -1,6 +1,7 @@
 """Crowd replay, ground-truth perception, episode metrics and one closed-loop episode through CAN."""
 
 import json
+import math
 
 import can
 import numpy as np
@@ -156,3 +157,15 @@ def test_ten_second_closed_loop_episode_writes_its_run_folder(tmp_path, zara01):
     assert max(c.speed_mps for c in commands) > 0.5  # the controller drove it
     moved_m = max(np.hypot(p.x_m, p.y_m) for p in poses)
     assert moved_m > 5.0  # the odometry the firmware reported: it walked
+
+
+def test_contact_events_give_the_bearing_from_the_heading():
+    m = EpisodeMetrics("x", "zara01")
+    rec = MetricsRecorder(m, np.array([1]), np.array([-1]), np.array([0.0]))
+    robot, person = np.array([0.0, 0.0]), np.array([[0.0, 0.5]])  # straight to the robot's left ...
+    rec.on_tick(10.0, 1.0, robot, np.array([0.0, 0.0]), person, np.array([True]), 0.0, math.pi / 2)  # ... facing +y
+    assert "bearing +0 deg" in m.events[0]
+    m = EpisodeMetrics("x", "zara01")
+    rec = MetricsRecorder(m, np.array([1]), np.array([-1]), np.array([0.0]))
+    rec.on_tick(10.0, 1.0, robot, np.array([0.0, 0.0]), person, np.array([True]), 0.0, 0.0)  # facing +x: on the left
+    assert "bearing +90 deg" in m.events[0]
