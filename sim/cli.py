@@ -56,6 +56,12 @@ def _parser() -> argparse.ArgumentParser:
         default="",
         help="suite through edge-run's pipeline (30 fps) with these perceptions side by side, e.g. truth,detector",
     )
+    p.add_argument(
+        "--group-source",
+        choices=("tracks", "boxes"),
+        default="tracks",
+        help="with --perception detector: groups from the tracks' motion (edge-run's default) or the detector's boxes",
+    )
     return p
 
 
@@ -68,6 +74,9 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.faults and not (args.suite or args.scenario):
         print("sgnav sim: --faults goes with --suite or --scenario", file=sys.stderr)
+        return 2
+    if args.group_source != "tracks" and "detector" not in args.perception.split(","):
+        print("sgnav sim: --group-source goes with --suite --perception ...,detector", file=sys.stderr)
         return 2
     if args.bench:
         return _bench(args)
@@ -239,10 +248,18 @@ def _edge_suite(args: argparse.Namespace) -> int:
         return 2
     print(
         f"sim suite through the edge pipeline: {len(scenes)} scenes x {args.episodes_per_scene} episodes, "
-        f"perception {', '.join(perceptions)}"
+        f"perception {', '.join(perceptions)}, detector groups from {args.group_source}"
     )
     try:
-        figures = run_edge_suite(scenes, args.episodes_per_scene, args.seed, perceptions, 30.0, args.out / "edge_suite")
+        figures = run_edge_suite(
+            scenes,
+            args.episodes_per_scene,
+            args.seed,
+            perceptions,
+            30.0,
+            args.out / "edge_suite",
+            group_source=args.group_source,
+        )
     except StartupError as exc:
         print(f"sgnav sim: {exc}", file=sys.stderr)
         return 2

@@ -24,15 +24,17 @@ from pathlib import Path
 import numpy as np
 
 from edge.gvo_config import GVOConfig
+from edge.pipeline import DetectorPerception
 from sim.edge_sim import EdgeSimConfig, run_edge_sim
 from sim.episode_metrics import EpisodeMetrics
 from sim.scenario import suite_scenarios
 from sim.suite import _row, summarise
 
 PERCEPTIONS = ("truth", "detector")
+GROUP_SOURCES = DetectorPerception.GROUP_SOURCES
 
 
-def _pipeline_factory(perception: str, scene: str, fps: float):
+def _pipeline_factory(perception: str, scene: str, fps: float, group_source: str = "tracks"):
     from edge.cli import MODELS_DIR, _make_pipeline, load_predictor, make_perception
     from training.bench_gvo import HELD_OUT_SPLIT
 
@@ -41,7 +43,7 @@ def _pipeline_factory(perception: str, scene: str, fps: float):
         perception=perception,
         fps=fps,
         detector_model=MODELS_DIR / "detector.sgm",
-        group_source="tracks",
+        group_source=group_source,
     )
     predictor, _ = load_predictor(args, MODELS_DIR / "standard" / f"sg-lstm_{HELD_OUT_SPLIT[scene]}.sgm")
     percept, _ = make_perception(args, predictor.obs_len, predictor.dt_s, None)
@@ -62,10 +64,14 @@ def run_edge_suite(
     fps: float = 30.0,
     out_root: Path | None = None,
     log=print,
+    group_source: str = "tracks",
 ) -> dict:
+    """group_source: where the detector perception's groups come from (edge-run's --group-source)."""
     bad = [p for p in perceptions if p not in PERCEPTIONS]
     if bad:
         raise ValueError(f"unknown perception(s) {', '.join(bad)}; choose from {', '.join(PERCEPTIONS)}")
+    if group_source not in GROUP_SOURCES:
+        raise ValueError(f"group_source must be one of {', '.join(GROUP_SOURCES)}, got {group_source!r}")
     gvo = GVOConfig()
     scenarios = suite_scenarios(scenes, per_scene, seed, gvo.car.speed_max_mps, 3.0)
     results: dict[str, dict[str, list[EpisodeMetrics]]] = {p: {s: [] for s in scenes} for p in perceptions}
@@ -74,7 +80,7 @@ def run_edge_suite(
     frames = {p: 0 for p in perceptions}
     for k, sc in enumerate(scenarios):
         for perception in perceptions:
-            make, holder = _pipeline_factory(perception, sc.scene, fps)
+            make, holder = _pipeline_factory(perception, sc.scene, fps, group_source)
             cfg = EdgeSimConfig(fps=fps, render=perception == "detector", appearance_seed=seed * 1000 + k)
             log_path = out_root / perception / sc.name / "can.blf" if out_root is not None else None
             if log_path is not None:
@@ -97,7 +103,7 @@ def run_edge_suite(
             if out_root is not None:
                 doc = {"metrics": m.to_json(), "timing": timing, "scenario": sc.to_json()}
                 (out_root / perception / sc.name / "metrics.json").write_text(json.dumps(doc, indent=2) + "\n")
-    out: dict = {"perceptions": {}}
+    out: dict = {"perceptions": {}, "group_source": group_source}
     header = (
         f"{'scene':<11} {'episodes':>8} {'success':>8} {'at_fault':>8} {'other':>6} {'splits':>6} {'falls':>5} "
         f"{'min_dist_m':>10} {'time_ratio':>10} {'grp_sp_s':>8} {'rt':>8}"
