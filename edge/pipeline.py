@@ -488,8 +488,9 @@ class DetectorPerception:
     frame of people hardly shows who walks with whom (perfect person boxes clustered by true
     distance reach a group AP@0.5 of only about 0.55). Measured since (`sgnav eval --detector`,
     README): the groups this path forms score lower still, 0.36 / 0.33 (float / int8) against 0.53
-    for the group boxes on the same clips, precise but with low recall; the default has not been
-    re-chosen in the closed loop yet.
+    for the group boxes on the same clips, precise but with low recall. In the closed loop the default still
+    wins (`sgnav sim --suite --perception detector --group-source ...`, 10 episodes each, README):
+    7 at-fault collisions against 14 with the group boxes, and 1.4 s against 4.5 s in groups' space.
     """
 
     name = "detector"
