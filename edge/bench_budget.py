@@ -338,10 +338,10 @@ def run_budget(args, cpus: list[int], threads: str, models_dir: Path, detector_p
 
 def _print_gaps(report: dict, wake: dict, period_s: float, after_ns: int) -> None:
     """Every command gap over the target, read against the machine's own wake-up stalls."""
-    arrivals = report["arrivals_ns"]
-    arrivals = arrivals[arrivals >= after_ns]
+    from firmware_bridge.stream_check import arrival_gaps_ns
+
+    arrivals, d = arrival_gaps_ns(report, after_ns)
     period_ns = period_s * 1e9
-    d = np.diff(arrivals)
     over = np.flatnonzero(d > TARGET_GAP_PERIODS * period_ns)
     # a gap is the machine's when a process that only sleeps was itself stalled for at least the gap's excess
     mine = [

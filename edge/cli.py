@@ -30,7 +30,6 @@ DEFAULT_OUT = Path("runs") / "edge"
 MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
 DEFAULT_MODEL = MODELS_DIR / "standard" / "sg-lstm_univ.sgm"
 DEFAULT_DETECTOR = MODELS_DIR / "detector.sgm"
-STOP_PERIODS = 3  # zero commands streamed before the EStop
 MAX_FRAME_FAULTS = 30  # frames that raised before edge-run stops the robot and exits
 
 
@@ -481,6 +480,7 @@ def _run_live(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main:
     from edge.run_folder import write_run_folder
     from edge.scheduler import FrameTicker
     from edge.status_line import StatusLine, format_status
+    from firmware_bridge.host import orderly_stop
     from firmware_bridge.messages import EStopReason
 
     reader = None
@@ -575,20 +575,18 @@ def _run_live(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main:
         status.finish()
         pipeline.scheduler.dropped_frames = ticker.dropped + stale
         if stats is not None:  # tell the firmware to stop: zero setpoint, then a latched EStop
-            sink.set_setpoint(0.0, 0.0)
-            time.sleep(STOP_PERIODS / sink.config.rate_hz)
-            sink.estop(EStopReason.OPERATOR)
-            time.sleep(2.0 / sink.config.rate_hz)
+            orderly_stop(sink, EStopReason.OPERATOR, 1.0 / sink.config.rate_hz)
             host_stats = stats()
             sink.close()
         if camera is not None:
             camera.close()
+    in_process = hasattr(sink, "child_pid")  # a ProcessHost: the stream runs in its own process
     extra = {
         "stopped_by": stopped_by,
         "commands_sent": host_stats.commands_sent if stats is not None else getattr(sink, "count", 0),
         "command_stream": (
             {
-                "in": "process" if hasattr(sink, "child_pid") else "thread",
+                "in": "process" if in_process else "thread",
                 "priority": getattr(sink, "priority", "edge-run's own"),
                 "estops_sent": host_stats.estops_sent,
                 "heartbeats_sent": host_stats.heartbeats_sent,
@@ -606,9 +604,7 @@ def _run_live(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main:
         },
         # the forked stream process's peak (pages shared copy-on-write with edge-run count in both)
         "stream_process_peak_rss_mb": (
-            round(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0, 1)
-            if hasattr(sink, "child_pid")
-            else None
+            round(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0, 1) if in_process else None
         ),
         "startup_s": None if startup_s is None else round(startup_s, 3),
         "first_command_planned_s": None if first_command_s is None else round(first_command_s, 3),

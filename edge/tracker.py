@@ -187,7 +187,6 @@ class Tracker:
         self._frames = 0
         self._col = -1
         self._t_s: float | None = None
-        self._n_person_rows = 0
         self._last_person_ids = np.zeros(0, dtype=np.int64)
         self._last_person_ids.flags.writeable = False
         self.stats = TrackerStats()
@@ -201,7 +200,7 @@ class Tracker:
         group_xy_m: np.ndarray | None = None,
         person_group: np.ndarray | None = None,
     ) -> list[Entity]:
-        person_w, group_w, owner_det, person_rows = self._check(t_s, pose, person_xy_m, group_xy_m, person_group)
+        person_w, group_w, owner_det, person_kept = self._check(t_s, pose, person_xy_m, group_xy_m, person_group)
         cfg = self.config
         dt = 0.0 if self._t_s is None else t_s - self._t_s
         self._t_s = float(t_s)
@@ -220,7 +219,7 @@ class Tracker:
         pre_rows, pre_cols = self._match_by_members(members)
         group_slot = self._associate(self._groups, group_w, t_s, pre_rows, pre_cols, members)
         self._update_membership(group_slot, members)
-        self._record_person_ids(person_slot, person_rows)
+        self._record_person_ids(person_slot, person_kept)
         for table in (self._persons, self._groups):
             col = table.ring[:, self._col]
             col[:] = np.nan
@@ -243,14 +242,14 @@ class Tracker:
         track, or no free slot. The tracker's own non-writeable array: the next update replaces it, never edits it."""
         return self._last_person_ids
 
-    def _record_person_ids(self, person_slot: np.ndarray, person_rows: np.ndarray) -> None:
-        """Set last_person_track_ids from the slot of each kept person row (person_slot (k,), person_rows (k,)
-        their rows in the input)."""
+    def _record_person_ids(self, person_slot: np.ndarray, person_kept: np.ndarray) -> None:
+        """Set last_person_track_ids from the slot of each kept person row (person_slot (k,); person_kept (n,)
+        bool over the input rows, k of them True)."""
         persons = self._persons
-        ids = np.full(self._n_person_rows, -1, dtype=np.int64)  # (n,) input rows
+        ids = np.full(person_kept.size, -1, dtype=np.int64)  # (n,) input rows
         ok = person_slot >= 0
         slots = person_slot[ok]
-        ids[person_rows[ok]] = np.where(persons.confirmed[slots], persons.ids[slots], -1)
+        ids[np.flatnonzero(person_kept)[ok]] = np.where(persons.confirmed[slots], persons.ids[slots], -1)
         ids.flags.writeable = False
         self._last_person_ids = ids
 
@@ -490,7 +489,6 @@ class Tracker:
         persons = self._points("person_xy_m", person_xy_m)
         groups = self._points("group_xy_m", np.zeros((0, 2)) if group_xy_m is None else group_xy_m)
         n, g = persons.shape[0], groups.shape[0]
-        self._n_person_rows = n
         if person_group is None:
             owner = np.full(n, -1, dtype=np.int64)
         else:
@@ -513,7 +511,7 @@ class Tracker:
             persons[good_p] @ rot.T + pose_a[:2],
             groups[good_g] @ rot.T + pose_a[:2],
             owner[good_p],
-            np.flatnonzero(good_p),  # (k,) input row of each kept person detection
+            good_p,  # (n,) bool: which input person rows were kept
         )
 
     @staticmethod

@@ -23,6 +23,7 @@ import time
 import numpy as np
 
 from firmware_bridge.host_process import child_context, raise_priority
+from firmware_bridge.stream_check import Column
 
 
 def _monitor(conn, period_s: float, stall_ns: int, cpu: int | None) -> None:
@@ -30,7 +31,7 @@ def _monitor(conn, period_s: float, stall_ns: int, cpu: int | None) -> None:
         os.sched_setaffinity(0, [cpu])
     raise_priority()  # exactly what the stream process asks for
     period_ns = round(period_s * 1e9)
-    late = []  # every wake-up's lateness, ns
+    late = Column(np.int64)  # every wake-up's lateness, ns (preallocated: the loop measures, not the allocator)
     stalls = []
     next_ns = time.monotonic_ns() + period_ns
     while not conn.poll(0):
@@ -43,7 +44,7 @@ def _monitor(conn, period_s: float, stall_ns: int, cpu: int | None) -> None:
         next_ns += period_ns
         if now - next_ns > period_ns:  # fell behind: start again from now, do not count a burst
             next_ns = now + period_ns
-    lat = np.asarray(late, dtype=np.int64)
+    lat = late.array()
     conn.send(
         {
             "wakeups": int(lat.size),

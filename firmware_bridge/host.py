@@ -74,6 +74,18 @@ def check_setpoint(speed_mps: float, steer_rad: float) -> tuple[float, float]:
     return speed_mps, steer_rad
 
 
+STOP_PERIODS = 3  # zero-speed periods streamed before the EStop of an orderly stop
+
+
+def orderly_stop(host: HostTransport, reason: EStopReason, period_s: float) -> None:
+    """Stop the robot in order through a streaming host: zero speed for STOP_PERIODS, then a latched EStop,
+    and two more periods for it to go out (edge-run at exit; the stream process when its parent is gone)."""
+    host.set_setpoint(0.0, 0.0)
+    time.sleep(STOP_PERIODS * period_s)
+    host.estop(reason)
+    time.sleep(2.0 * period_s)
+
+
 class HostTransport(ABC):
     """What `edge-run` talks to."""
 

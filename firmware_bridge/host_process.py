@@ -17,7 +17,8 @@ The child runs the ordinary host (`open_host_transport`: the same wire code, the
 stream=True, so what the thread host guarantees holds here too: a setpoint older than
 `setpoint_timeout_s` is streamed as zero speed, an EStop is latched until cleared. One guarantee is
 added: when the parent dies (killed or crashed: the pipe reads end-of-file) or the child alone gets
-SIGTERM, the child streams zero speed for `STOP_PERIODS`, latches an EStop, closes the log and exits,
+SIGTERM, the child stops the robot as edge-run does at exit (`firmware_bridge.host.orderly_stop`: zero
+speed for `STOP_PERIODS`), latches an EStop, closes the log and exits,
 so the firmware sees an orderly stop rather than a timeout. The child ignores SIGINT: Ctrl-C reaches
 the whole process group, and the parent stops the robot in order itself.
 
@@ -46,10 +47,9 @@ from collections.abc import Mapping
 from typing import Any
 
 from firmware_bridge.errors import BridgeError, ConfigError, TransportError
-from firmware_bridge.host import HostConfig, HostStats, HostTransport, check_setpoint
+from firmware_bridge.host import HostConfig, HostStats, HostTransport, check_setpoint, orderly_stop
 from firmware_bridge.messages import EStopReason, Fault, Mode, State
 
-STOP_PERIODS = 3  # zero-speed periods the child streams before its EStop when nobody tells it to stop
 STREAM_RT_PRIORITY = 10  # SCHED_RR priority the child asks for (low among real-time tasks)
 STREAM_NICE = -10  # the fallback when real-time scheduling is not permitted
 ERROR_BYTES = 240  # the last error message published to the parent, truncated to this
@@ -309,10 +309,7 @@ def _child_main(wire: dict, probe: str | None, conn, parent_end, parent_pid: int
             except BridgeError as exc:  # recorded for the parent; the stream goes on
                 error_buf.value = f"{op}: {exc}".encode("utf-8", "replace")[:ERROR_BYTES]
         if not orderly:  # nobody will tell the robot to stop: do it here
-            host.set_setpoint(0.0, 0.0)
-            time.sleep(STOP_PERIODS * period_s)
-            host.estop(EStopReason.HOST_FAULT)
-            time.sleep(2.0 * period_s)
+            orderly_stop(host, EStopReason.HOST_FAULT, period_s)
         _publish(host, snap, error_buf)
     finally:
         host.close()

@@ -23,9 +23,10 @@ from firmware_bridge.can_bus import parse_bus_spec
 from firmware_bridge.errors import ConfigError, FrameError
 
 
-class _Column:
+class Column:
     """A preallocated, pre-touched float64/int64 column: appending never allocates until it is full (a
-    measuring thread that keeps allocating fresh memory measures the allocator as well)."""
+    measuring loop that keeps allocating fresh memory measures the allocator as well; also used by
+    `edge.wake_latency`'s monitor)."""
 
     def __init__(self, dtype, capacity: int = 1 << 17) -> None:  # 2**17 commands: 43 min at 50 Hz
         self._a = np.full(capacity, 0, dtype=dtype)  # full(), not zeros(): every page written now
@@ -56,9 +57,9 @@ class CommandReceiver:
         self.link = FirmwareCanLink(bus, self.node)
         self.command_id = BY_TYPE[Command].can_id
         self.estop_id = BY_TYPE[EStop].can_id
-        self.arrivals_ns = _Column(np.int64)
-        self.sent_s = _Column(np.float64)  # send times as the bus stamped them: tells a late sender from a late reader
-        self.speeds_mps = _Column(np.float64)
+        self.arrivals_ns = Column(np.int64)
+        self.sent_s = Column(np.float64)  # send times as the bus stamped them: tells a late sender from a late reader
+        self.speeds_mps = Column(np.float64)
         self.estops = 0
         self.trip_ns: list[int] = []  # when the firmware's failsafe tripped
         self._stop = threading.Event()
@@ -103,11 +104,17 @@ class CommandReceiver:
         }
 
 
-def max_gap_periods(report: dict, period_s: float, after_ns: int = 0) -> float:
-    """Largest gap between two command arrivals at or after `after_ns`, in stream periods."""
+def arrival_gaps_ns(report: dict, after_ns: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(arrivals at or after `after_ns` (m,), the gaps between them (m - 1,)), int64 ns."""
     t = report["arrivals_ns"]
     t = t[t >= after_ns]
-    return float(np.diff(t).max() * 1e-9 / period_s) if t.size >= 2 else math.inf
+    return t, np.diff(t)
+
+
+def max_gap_periods(report: dict, period_s: float, after_ns: int = 0) -> float:
+    """Largest gap between two command arrivals at or after `after_ns`, in stream periods."""
+    _, gaps = arrival_gaps_ns(report, after_ns)
+    return float(gaps.max() * 1e-9 / period_s) if gaps.size else math.inf
 
 
 def max_send_gap_periods(report: dict, period_s: float) -> float:

@@ -216,7 +216,8 @@ def run_episode(
                 touching = contact.touching(people)
                 before = metrics.at_fault_collisions + metrics.other_collisions
                 recorder.on_tick(
-                    replay_t_s, ep_t_s, base_xy, vel_xy, people, touching, out.vx_mps, world.base_yaw_rad()
+                    replay_t_s, ep_t_s, base_xy, vel_xy, people, touching, out.vx_mps,
+                    world.base_yaw_rad() if touching.any() else None,  # the heading only for a contact's event
                 )
                 if metrics.at_fault_collisions + metrics.other_collisions > before:
                     trace.collisions_xy.append(base_xy.copy())

@@ -134,7 +134,8 @@ class MetricsRecorder:
     ) -> None:
         """Every control tick (500 Hz): distances and contacts. Arrays: (2,), (2,), (n, 2), (n,);
         drive_mps: the firmware's forward velocity output this tick (0 when stopped or tripped);
-        yaw_rad: the base's heading, for the bearing of each contact in its event line."""
+        yaw_rad: the base's heading, for the bearing of each contact in its event line (only read when some
+        person is touching: callers may pass None otherwise)."""
         ring = self._vel
         ring[self._n_vel % ring.shape[0]] = robot_vel
         self._drive[self._n_vel % ring.shape[0]] = drive_mps
@@ -149,7 +150,8 @@ class MetricsRecorder:
             return
         filled = min(self._n_vel, ring.shape[0])
         mean_vel = ring[:filled].mean(axis=0)  # (2,) over the last trot cycle
-        driving = float(self._drive[:filled].mean()) > MOVING_MPS
+        drive_mean = float(self._drive[:filled].mean())
+        driving = drive_mean > MOVING_MPS
         for j in np.flatnonzero(new).tolist():
             self._collided[j] = True
             to_person = people_xy[j] - robot_xy
@@ -171,7 +173,7 @@ class MetricsRecorder:
                 f"t={episode_t_s:5.1f} s {'AT-FAULT' if fault else 'other'} collision with ped "
                 f"{int(self.ped_ids[j])}: robot {speed:.2f} m/s over the last trot cycle "
                 f"({inst_speed:.2f} m/s now) {'toward' if toward else 'away'}, "
-                f"{'driving' if driving else 'not driving'} (firmware {float(self._drive[:filled].mean()):.2f} m/s), "
+                f"{'driving' if driving else 'not driving'} (firmware {drive_mean:.2f} m/s), "
                 f"visible {visible_s:.1f} s"
                 + (f", bearing {math.degrees(_bearing(to_person, yaw_rad)):+.0f} deg" if yaw_rad is not None else "")
             )

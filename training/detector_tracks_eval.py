@@ -80,11 +80,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from edge.detector_config import CLASSES, Detections
-from edge.detector_decode import DecodeConfig
+from edge.detector_decode import DecodeConfig, decode
+from edge.group_linking import DEFAULT_LINK_M
 from edge.projection import PERSON
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError
-from training.detector_data import CAMERA_CLEAR_M, DatasetConfig, FrameLabels
+from training.detector_data import CAMERA_CLEAR_M, DatasetConfig, FrameLabels, world_to_robot
 from training.detector_eval import EvalConfig, class_ap, evaluate_detections, frame_truths
 
 DetectFn = Callable[[np.ndarray, np.ndarray | None], Detections]  # detect(rgb (H, W, 3) uint8, depth_m (H, W) | None)
@@ -107,7 +108,7 @@ class TracksEvalConfig(FrozenConfig):
     sweep_period_s: tuple[float, float] = (4.0, 9.0)
     yield_m: float = 1.5  # slow down (linearly, to a stop at yield_stop_m) for someone this near the camera, ahead
     yield_stop_m: float = 0.5
-    link_m: float = 2.5  # edge.pipeline.Pipeline's link distance
+    link_m: float = DEFAULT_LINK_M  # edge.pipeline.Pipeline's link distance
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -151,7 +152,6 @@ class ClipFrame:
     clip: int
     scene: str
     t_s: float  # clip time = the odometry clock (0 at the clip's first frame)
-    replay_t_s: float
     rgb: np.ndarray  # (H, W, 3) uint8
     depth_m: np.ndarray  # (H, W) float32 metres along the ray, 0 = no return
     pose: tuple[float, float, float]  # base x_m, y_m, yaw_rad; the scene frame is the odometry frame
@@ -187,8 +187,8 @@ def _clip_plan(cfg: TracksEvalConfig) -> list[tuple[str, int]]:
     return plan
 
 
-def render_clips(cfg: TracksEvalConfig, clip_ids: range | None = None) -> Iterator[list[ClipFrame]]:
-    """Every clip of `cfg` (or those in `clip_ids`), one list of ClipFrame per clip, in order."""
+def render_clips(cfg: TracksEvalConfig) -> Iterator[list[ClipFrame]]:
+    """Every clip of `cfg`, one list of ClipFrame per clip, in order."""
     from sim.camera import RgbdCamera
     from sim.crowd import CrowdReplay, parked
     from sim.go2_world import Go2World
@@ -196,18 +196,15 @@ def render_clips(cfg: TracksEvalConfig, clip_ids: range | None = None) -> Iterat
     from training.replay_crowd import SCENES, load_replay, select_episodes
 
     plan = _clip_plan(cfg)
-    wanted = set(range(len(plan)) if clip_ids is None else clip_ids)
     appearance_cfg = DatasetConfig()
     replays, episodes = {}, {}
     for scene in cfg.scenes:
         n = sum(1 for s, _ in plan if s == scene)
-        if n and any(plan[c][0] == scene for c in wanted):
+        if n:
             replays[scene] = load_replay(scene)
             episodes[scene] = select_episodes(replays[scene], n, cfg.seed, max(cfg.speed_mps[1], 0.5), 1.5)
     n_frames = cfg.frames_per_clip
     for clip, (scene, k) in enumerate(plan):
-        if clip not in wanted:
-            continue
         replay, ep = replays[scene], episodes[scene][k]
         rng = np.random.default_rng([cfg.seed, SCENES.index(scene), k, 7])
         k0 = ep.start_step
@@ -249,7 +246,6 @@ def render_clips(cfg: TracksEvalConfig, clip_ids: range | None = None) -> Iterat
                         clip=clip,
                         scene=scene,
                         t_s=tau,
-                        replay_t_s=t_s,
                         rgb=rendered.rgb.copy(),
                         depth_m=rendered.depth_m.copy(),
                         pose=(float(xy[0]), float(xy[1]), float(yaw)),
@@ -267,9 +263,8 @@ def _yield_factor(xy: np.ndarray, yaw: float, people: np.ndarray, radius: np.nda
     1 from yield_m. people (n, 2) world, radius (n,)."""
     if people.shape[0] == 0:
         return 1.0
-    d = people - xy  # (n, 2)
-    c, s = math.cos(yaw), math.sin(yaw)
-    ahead, side = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
+    rel = world_to_robot(people, xy, yaw)  # (n, 2) in the camera's frame
+    ahead, side = rel[:, 0], rel[:, 1]
     front = (ahead > 0.0) & (np.abs(side) < ahead + radius)  # within the 45 deg cone, a body radius wider
     if not np.any(front):
         return 1.0
@@ -337,6 +332,19 @@ class _FrameDetector:
         return runtime_cut(d, self.runtime)
 
 
+class _RecordingProjector:
+    """The projector DetectorPerception holds: the edge's BoxProjector, keeping its latest projection
+    (`last`: box_index ties each projected row to its detection row)."""
+
+    def __init__(self, inner) -> None:
+        self.inner = inner
+        self.last = None
+
+    def project_detections(self, detections: Detections, depth_m: np.ndarray):
+        self.last = self.inner.project_detections(detections, depth_m)
+        return self.last
+
+
 def tracked_group_boxes(
     track_ids: np.ndarray,
     part: np.ndarray,
@@ -390,29 +398,27 @@ class ClipRun:
     detections: list[Detections] = field(default_factory=list)  # uncut (AP threshold)
     group_boxes: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)  # ((g, 4), (g,)) per frame
     tracks_reported: int = 0  # sum over frames of reported person tracks
-    groups_formed: int = 0  # sum over frames of group boxes formed
 
 
-def run_clip(frames: list[ClipFrame], detect: DetectFn | None, config, runtime: DecodeConfig, cfg: TracksEvalConfig,
-             camera=None) -> ClipRun:
+def run_clip(frames: list[ClipFrame], detect: DetectFn | None, config, runtime: DecodeConfig,
+             cfg: TracksEvalConfig) -> ClipRun:
     """The runtime path over one clip (fresh tracker and grouper); detect=None: ground-truth person boxes.
 
-    config: the detector's config (`in_channels` decides whether depth is passed); camera: the edge-side
-    PinholeCamera (default: the sim camera's, `sim.perception_check.pinhole_camera`).
+    config: the detector's config (`in_channels` decides whether depth is passed); the edge-side camera is
+    the sim camera's (`sim.perception_check.pinhole_camera`).
     """
     from edge.pipeline import DetectorPerception, Frame, TrackGrouper, partition_tracks
     from edge.projection import BoxProjector
     from edge.tracker import Tracker, TrackerConfig
+    from sim.camera_config import CameraConfig
+    from sim.perception_check import pinhole_camera
 
-    if camera is None:
-        from sim.camera_config import CameraConfig
-        from sim.perception_check import pinhole_camera
-
-        camera = pinhole_camera(CameraConfig())
+    camera = pinhole_camera(CameraConfig())
     obs_len, dt_s = 8, 0.4  # the default predictor's (models/standard: observe 8, 0.4 s), as edge-run
     tracker = Tracker(TrackerConfig(dt_s=dt_s, obs_len=obs_len, max_frame_hz=max(60.0, cfg.fps)))
     source = _FrameDetector(detect, config, runtime)
-    perception = DetectorPerception(source, BoxProjector(camera), tracker, "tracks")
+    projector = _RecordingProjector(BoxProjector(camera))
+    perception = DetectorPerception(source, projector, tracker, "tracks")
     grouper = TrackGrouper(obs_len, dt_s)
     out = ClipRun()
     for f in frames:
@@ -420,11 +426,9 @@ def run_clip(frames: list[ClipFrame], detect: DetectFn | None, config, runtime: 
         frame = Frame(f.t_s, f.pose[0], f.pose[1], f.pose[2], f.speed_mps, f.rgb, f.depth_m)
         dets = perception.detect(frame)
         obs = perception.project(frame, dets)
-        proj = perception.projector.project_detections(dets, frame.depth_m)  # the same call, for box_index
+        proj = projector.last  # the projection `project` made, for box_index
         person = proj.classes == PERSON
         person_det = proj.box_index[person]  # (k,) detection row of each person row handed to the tracker
-        if not np.array_equal(obs.xy_m[obs.labels == PERSON], proj.positions_m[person]):
-            raise TracksEvalError(f"clip {f.clip} t {f.t_s:.2f} s: projection is not repeatable")
         tracks = perception.track(frame, obs)
         part = partition_tracks(tracks, cfg.link_m, grouper)
         det_track = tracker.last_person_track_ids  # (k,)
@@ -436,7 +440,6 @@ def run_clip(frames: list[ClipFrame], detect: DetectFn | None, config, runtime: 
         out.detections.append(source.last)
         out.group_boxes.append((boxes, scores))
         out.tracks_reported += int(tracks.ids.size)
-        out.groups_formed += int(scores.size)
     return out
 
 
@@ -468,7 +471,6 @@ def tracks_report(
     cfg: TracksEvalConfig | None = None,
     eval_cfg: EvalConfig | None = None,
     progress: bool = True,
-    clip_ids: range | None = None,
 ) -> dict:
     """Render the clips once and run every detector through the runtime path on them; score everything.
 
@@ -484,7 +486,7 @@ def tracks_report(
     check_cut_is_runtime(runtime, eval_decode_config(eval_cfg))
     t0 = time.perf_counter()
     plan = _clip_plan(cfg)
-    n_clips = len(plan) if clip_ids is None else len(clip_ids)
+    n_clips = len(plan)
     scored, unburnt = SequenceFrames(), SequenceFrames()
     keys = ("boxes", "dets", "boxes_all", "dets_all")  # per scored frame; *_all: with no burn-in
     runs: dict[str, dict[str, list]] = {name: {k: [] for k in keys} for name in detects}
@@ -495,7 +497,7 @@ def tracks_report(
         from tqdm import tqdm
 
         bar = tqdm(total=n_clips, desc="runtime-path group AP", unit="clip")
-    for frames in render_clips(cfg, clip_ids):
+    for frames in render_clips(cfg):
         keep = [f.camera_clear and f.t_s >= cfg.burn_in_s - 1e-9 for f in frames]
         keep_all = [f.camera_clear for f in frames]
         total += len(frames)
@@ -516,7 +518,7 @@ def tracks_report(
                     r["boxes_all"].append(run.group_boxes[i])
                     r["dets_all"].append(run.detections[i])
             counts[name][0] += run.tracks_reported
-            counts[name][1] += run.groups_formed
+            counts[name][1] += sum(sc.size for _, sc in run.group_boxes)
         if bar is not None:
             bar.update(1)
     if bar is not None:
@@ -562,7 +564,6 @@ def detector_tracks_report(
     cfg: TracksEvalConfig | None = None,
     eval_cfg: EvalConfig | None = None,
     progress: bool = True,
-    truth_reference: bool = True,
 ) -> dict:
     """`tracks_report` of the float PyTorch detector (checkpoint folder) and the int8 NumPy runtime
     (`model_file`, when it exists), plus the ground-truth-box reference; the runtime decode is the model
@@ -579,11 +580,11 @@ def detector_tracks_report(
     if model_file is not None and Path(model_file).is_file():
         from edge.detector import Detector
 
-        runtime = Detector.load(Path(model_file)).decode_config  # what edge-run decodes with
-        int8 = Detector.load(Path(model_file), eval_decode_config(eval_cfg))
-        detects["int8"] = (int8.detect, int8.config)
-    if truth_reference:
-        detects[TRUTH_BOXES] = (None, net.config)
+        int8 = Detector.load(Path(model_file))
+        runtime = int8.decode_config  # what edge-run decodes with; AP is scored at the eval decode
+        eval_decode = eval_decode_config(eval_cfg)
+        detects["int8"] = (lambda rgb, depth: decode(int8.forward(rgb, depth), int8.config, eval_decode), int8.config)
+    detects[TRUTH_BOXES] = (None, net.config)
     return tracks_report(detects, runtime, cfg, eval_cfg, progress)
 
 
