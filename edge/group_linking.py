@@ -25,6 +25,12 @@ def link_groups(pos_m: np.ndarray, labels: np.ndarray, link_m: float = DEFAULT_L
     Returns (n,) int64 entity ids 0..n_entities-1, numbered by first member, so a
     pedestrian alone (or with no same-label member within reach) is its own entity.
     """
+    return number_by_first(link_roots(pos_m, labels, link_m, vel_mps, link_dv_mps))
+
+
+def link_roots(pos_m: np.ndarray, labels: np.ndarray, link_m: float = DEFAULT_LINK_M,
+               vel_mps: np.ndarray | None = None, link_dv_mps: float = np.inf) -> np.ndarray:
+    """(n,) int64: each pedestrian's first (lowest-index) member of its linked part (see `link_groups`)."""
     pos_m = np.asarray(pos_m, dtype=np.float64)
     labels = np.asarray(labels)
     n = pos_m.shape[0]
@@ -32,29 +38,45 @@ def link_groups(pos_m: np.ndarray, labels: np.ndarray, link_m: float = DEFAULT_L
         raise ValueError(f"positions must be (n, 2) and labels (n,), got {pos_m.shape} and {labels.shape}")
     if not np.all(np.isfinite(pos_m)):
         raise ValueError("positions must be finite to link groups")
-    parent = np.arange(n)
-    if n > 1:
-        dist = np.linalg.norm(pos_m[:, None, :] - pos_m[None, :, :], axis=-1)  # (n, n)
-        same = (labels[:, None] == labels[None, :]) & (labels[:, None] >= 0)
-        near = dist <= link_m
-        if vel_mps is not None and np.isfinite(link_dv_mps):
-            vel_mps = np.asarray(vel_mps, dtype=np.float64)
-            if vel_mps.shape != (n, 2) or not np.all(np.isfinite(vel_mps)):
-                raise ValueError(f"velocities must be finite and (n, 2), got {vel_mps.shape}")
-            near &= np.linalg.norm(vel_mps[:, None, :] - vel_mps[None, :, :], axis=-1) <= link_dv_mps
-        ii, jj = np.nonzero(np.triu(same & near, k=1))
-        for i, j in zip(ii.tolist(), jj.tolist(), strict=True):
-            ri, rj = i, j
-            while parent[ri] != ri:
-                ri = parent[ri]
-            while parent[rj] != rj:
-                rj = parent[rj]
-            if ri != rj:
-                parent[max(ri, rj)] = min(ri, rj)
-        for i in range(n):  # flatten to roots
-            r = i
-            while parent[r] != r:
-                r = parent[r]
-            parent[i] = r
-    _, entity = np.unique(parent, return_inverse=True)
-    return entity.astype(np.int64)
+    check_vel = vel_mps is not None and np.isfinite(link_dv_mps)
+    if check_vel:
+        vel_mps = np.asarray(vel_mps, dtype=np.float64)
+        if vel_mps.shape != (n, 2) or not np.all(np.isfinite(vel_mps)):
+            raise ValueError(f"velocities must be finite and (n, 2), got {vel_mps.shape}")
+    root = np.arange(n)
+    if n < 2:
+        return root
+    # candidate links: same-label pairs (i < j); then the distance (and velocity) test on those alone
+    ii, jj = np.nonzero((labels[:, None] == labels[None, :]) & (labels[:, None] >= 0))
+    keep = ii < jj
+    ii, jj = ii[keep], jj[keep]
+    keep = _distance(pos_m[ii], pos_m[jj]) <= link_m
+    if check_vel:
+        keep &= _distance(vel_mps[ii], vel_mps[jj]) <= link_dv_mps
+    ii, jj = ii[keep], jj[keep]
+    # single linkage: both ends of every link take the smaller root until nothing changes; after k rounds a
+    # pedestrian holds the lowest index within k links, so this ends at its part's first member (rounds =
+    # the longest chain in a group, 1-3 for real groups; no Python loop over pairs)
+    while ii.size:
+        low = np.minimum(root[ii], root[jj])
+        nxt = root.copy()
+        np.minimum.at(nxt, ii, low)
+        np.minimum.at(nxt, jj, low)
+        if not (nxt < root).any():  # roots only ever decrease
+            break
+        root = nxt
+    return root
+
+
+def number_by_first(root: np.ndarray) -> np.ndarray:
+    """Roots (each index's first member, root[i] <= i) -> ids 0..k-1 numbered by first member."""
+    first = root == np.arange(root.shape[0])
+    rank = np.cumsum(first, dtype=np.int64)
+    rank -= 1
+    return rank[root]
+
+
+def _distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise Euclidean distance of (k, 2) arrays, rounded as np.linalg.norm(a - b, axis=-1)."""
+    d = a - b
+    return np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])

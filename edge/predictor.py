@@ -53,7 +53,7 @@ import os
 
 import numpy as np
 
-from edge.group_linking import link_groups
+from edge.group_linking import link_roots, number_by_first
 from edge.int8_scheme import MAX_EXACT_K, dequantize_weight, inverse_scale, quantize_activation
 from edge.model_file import ModelFile, ModelFileError, decode_model_bytes, read_model_bytes
 from edge.predictor_config import (
@@ -211,7 +211,8 @@ class Predictor:
         }
         if cfg.pooling == "social":
             self._buf["p"] = np.zeros(m * C * A + A, np.float32)  # (n*C + 1, A): h @ W_pool_h + a zero row
-            self._buf["gather"] = np.zeros(m * 8 * A, np.float32)  # (n, K, A); grows with K
+            self._buf["gather"] = np.zeros(m * 8 * A, np.float32)  # (K, n, A); grows with K
+            self._buf["psum"] = np.zeros(m * A, np.float32)  # (n, A) the gathered rows summed
         if self.activations == "int8":
             self._buf["qh"] = np.zeros(H * m, np.float32)  # (H, n) int8 values
             self._buf["qa"] = np.zeros(max(a_dim, 1) * m, np.float32)  # (A, n) int8 values
@@ -333,7 +334,7 @@ class Predictor:
                                cfg.cell_m, cfg.disp_scale_m)
             self._grid_terms(pairs, n, T1)
             if cfg.pooling == "social":
-                index = self._social_index(pairs, n, T1)  # (T1, n, K)
+                index = self._social_index(pairs, n, T1)  # (T1, K, n)
         ah = self._view("ah", (A if pooled else 0) + H, n)
         ah.fill(0.0)
         a = ah[:A] if pooled else None  # (A, n)
@@ -342,9 +343,14 @@ class Predictor:
         c.fill(0.0)
         tmp, gates = self._view("tmp", H, n), self._view("gates", 4 * H, n)
         pool_pre = self._view("pool_pre", T1, A, n) if pooled else None
+        social = cfg.pooling == "social"
+        views = self._social_views(n, index.shape[1]) if social else None
         for t in range(T1):
-            if cfg.pooling == "social":
-                self._social_pool(t, index[t], h, a, pool_pre[t])
+            if social:
+                if t == 0:  # h is zero before the first step: only the motion term and the bias
+                    np.maximum(pool_pre[0], 0.0, out=a)
+                else:
+                    self._social_pool(index[t], h, a, pool_pre[t], views)
             elif cfg.pooling == "occupancy":
                 np.copyto(a, pool_pre[t])
             if int8:
@@ -384,7 +390,7 @@ class Predictor:
         cfg = self.config
         C, A = cfg.n_cells, cfg.pool_embed_dim
         pool_pre = self._view("pool_pre", T1, A, n)
-        t = np.repeat(np.arange(T1), np.diff(pairs.step_start))  # (P,)
+        t = pairs.step  # (P,)
         if cfg.pooling == "occupancy":
             flat = (t * C + pairs.cell) * n + pairs.i  # (P,) into (T1, C, n)
             counts = np.bincount(flat, minlength=T1 * C * n).astype(np.float32).reshape(T1, C, n)
@@ -403,36 +409,42 @@ class Predictor:
         pool_pre += self.b_pool
 
     def _social_index(self, pairs: GridPairs, n: int, T1: int) -> np.ndarray:
-        """(T1, n, K) rows of P (flat (n*C + 1, A)) each agent sums per step: its in-range (neighbour, cell)
-        pairs, padded with row n*C (kept zero) up to K = the largest neighbour count of any agent and step."""
+        """(T1, K, n) rows of P (flat (n*C + 1, A)) each agent sums per step: its in-range (neighbour, cell)
+        pairs, padded with row n*C (kept zero) up to K = the largest neighbour count of any agent and step.
+        Laid out (K, n) so that the sum over an agent's pairs adds K contiguous (n, A) slabs."""
         C = self.config.n_cells
-        key = np.repeat(np.arange(T1) * n, np.diff(pairs.step_start)) + pairs.i  # (P,) sorted: t * n + i
+        key = pairs.step * n + pairs.i  # (P,) sorted: t * n + i
         degree = np.bincount(key, minlength=T1 * n)  # (T1 * n,)
         k_max = int(degree.max()) if key.size else 0
-        index = np.full((T1 * n, max(k_max, 1)), n * C, np.int64)  # (T1 * n, K)
+        index = np.full((T1, max(k_max, 1), n), n * C, np.int64)  # (T1, K, n)
         if key.size:
             start = np.cumsum(degree) - degree  # (T1 * n,) first pair of each agent and step
-            index[key, np.arange(key.size) - start[key]] = pairs.j * C + pairs.cell
-        return index.reshape(T1, n, -1)
+            index[pairs.step, np.arange(key.size) - start[key], pairs.i] = pairs.j * C + pairs.cell
+        return index
 
-    def _social_pool(self, t: int, index: np.ndarray, h: np.ndarray, a: np.ndarray, pool_pre: np.ndarray) -> None:
-        """a (A, n) <- relu(sum over in-range neighbours j of W_pool_h[cell] h_j + motion term + b)."""
-        A, C = self.config.pool_embed_dim, self.config.n_cells
-        n = h.shape[1]
-        if t == 0:  # h is zero before the first step: only the motion term and the bias
-            np.maximum(pool_pre, 0.0, out=a)
-            return
-        p_flat = self._view("p", n * C + 1, A)  # row n*C is the zero pad row
+    def _social_views(self, n: int, k: int) -> tuple[np.ndarray, ...]:
+        """The social pool's buffers for n agents with up to k pairs each, viewed once per call:
+        p_flat (n*C + 1, A) = h @ W_pool_h per (neighbour, cell) and a zero pad row, p_rows its (n, C*A)
+        view, gathered (k, n, A), psum (n, A), qh (H, n) the quantised h (int8 activations only)."""
+        A, C, H = self.config.pool_embed_dim, self.config.n_cells, self.config.hidden_dim
+        p_flat = self._view("p", n * C + 1, A)
         p_flat[n * C] = 0.0
-        hq = quantize_activation(h, self.inv_h, out=self._view("qh", h.shape[0], n)) if self.activations == "int8" \
-            else h
-        np.matmul(hq.T, self.w_pool_h, out=p_flat[: n * C].reshape(n, C * A))  # (n, C*A)
-        gathered = self._view("gather", n, index.shape[1], A)  # (n, K, A)
-        np.take(p_flat, index, axis=0, out=gathered)
-        np.sum(gathered, axis=1, out=a.T)
-        if self.activations == "int8":
-            a *= self.r_pool[:, None]
-        a += pool_pre
+        qh = self._view("qh", H, n) if self.activations == "int8" else None
+        return p_flat, p_flat[: n * C].reshape(n, C * A), self._view("gather", k, n, A), self._view("psum", n, A), qh
+
+    def _social_pool(self, index: np.ndarray, h: np.ndarray, a: np.ndarray, pool_pre: np.ndarray,
+                     views: tuple[np.ndarray, ...]) -> None:
+        """a (A, n) <- relu(sum over in-range neighbours j of W_pool_h[cell] h_j + motion term + b).
+
+        index (K, n): one step of `_social_index`; views: `_social_views`."""
+        p_flat, p_rows, gathered, psum, qh = views
+        hq = quantize_activation(h, self.inv_h, out=qh) if qh is not None else h
+        np.matmul(hq.T, self.w_pool_h, out=p_rows)  # (n, C*A): every agent's term for every cell it could occupy
+        np.take(p_flat, index, axis=0, out=gathered)  # (K, n, A) each agent's pairs, padded with the zero row
+        np.sum(gathered, axis=0, out=psum)  # K contiguous (n, A) slabs
+        if qh is not None:
+            psum *= self.r_pool
+        np.add(psum.T, pool_pre, out=a)
         np.maximum(a, 0.0, out=a)
 
     def _gates_int8(self, a: np.ndarray | None, h: np.ndarray, gates: np.ndarray) -> None:
@@ -460,18 +472,17 @@ def form_entities(obs_m: np.ndarray, labels: np.ndarray, dt_s: float, link_m: fl
     if grouped.size < 2:
         return np.arange(n, dtype=np.int64), None, None
     vel = (obs_m[grouped, -1] - obs_m[grouped, -2]) / dt_s  # (m, 2) m/s at the last observed step
-    sub = link_groups(obs_m[grouped, -1], labels[grouped], link_m, vel, link_dv_mps)  # (m,)
-    first = np.full(int(sub.max()) + 1, n, np.int64)
-    np.minimum.at(first, sub, grouped)  # first member (scene index) of each linked part
+    root = link_roots(obs_m[grouped, -1], labels[grouped], link_m, vel, link_dv_mps)  # (m,) into grouped
     representative = np.arange(n)
-    representative[grouped] = first[sub]
-    _, ent = np.unique(representative, return_inverse=True)
+    representative[grouped] = grouped[root]  # the first member (scene index) of each linked part
+    ent = number_by_first(representative)
     n_ent = int(ent.max()) + 1
     if n_ent == n:
         return ent.astype(np.int64), None, None
     counts = np.bincount(ent, minlength=n_ent)  # (n_ent,)
-    centroid = np.zeros((n_ent,) + obs_m.shape[1:])
-    np.add.at(centroid, ent, obs_m)
+    k = obs_m.shape[1] * 2  # members summed in scene order per entity, as np.add.at does
+    flat = (ent[:, None] * k + np.arange(k)).ravel()
+    centroid = np.bincount(flat, weights=obs_m.reshape(n * k), minlength=n_ent * k).reshape((n_ent,) + obs_m.shape[1:])
     centroid /= counts[:, None, None]  # (n_ent, T, 2)
     return ent.astype(np.int64), centroid, obs_m[:, -1] - centroid[ent, -1]
 

@@ -48,6 +48,7 @@ class GridPairs:
     """In-range (step, i, j, cell) triples of one scene, sorted by (step, i)."""
 
     step_start: np.ndarray  # (n_steps + 1,) int64: triples of step t are [step_start[t], step_start[t+1])
+    step: np.ndarray  # (P,) int64 the step of each triple
     i: np.ndarray  # (P,) int64 the agent whose grid it is
     j: np.ndarray  # (P,) int64 the neighbour
     cell: np.ndarray  # (P,) int64 row-major (local x bin, local y bin)
@@ -99,7 +100,7 @@ def grid_pairs(pos_m: np.ndarray, vel_m: np.ndarray, rot: np.ndarray, grid_size:
     motion[:, 3] = (-sin * vx + cos * vy) / disp_scale_m
     motion[:, 4] = 1.0
     step_start = np.searchsorted(t, np.arange(n_steps + 1)).astype(np.int64)
-    return GridPairs(step_start, i.astype(np.int64), j.astype(np.int64), cell, motion)
+    return GridPairs(step_start, t.astype(np.int64), i.astype(np.int64), j.astype(np.int64), cell, motion)
 
 
 def dense_grid(pairs: GridPairs, h_steps: np.ndarray, grid_size: int) -> np.ndarray:

@@ -170,10 +170,11 @@ def test_sparse_pooling_equals_dense_grid(predictors, seed):
     p._grid_terms(pairs, n, T1)
     index = p._social_index(pairs, n, T1)
     pool_pre = p._view("pool_pre", T1, A, n)
+    views = p._social_views(n, index.shape[1])
     for t in range(1, T1):
         a = np.zeros((A, n), np.float32)
         hT = np.ascontiguousarray(h_steps[t].T)
-        p._social_pool(t, index[t], hT, a, pool_pre[t])
+        p._social_pool(index[t], hT, a, pool_pre[t], views)
         np.testing.assert_allclose(a, dense[t], atol=2e-5)
 
 
