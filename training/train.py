@@ -28,6 +28,10 @@ from training.protocols import WindowSet, get_protocol, sample_windows
 
 ROOT = Path(__file__).resolve().parent.parent
 CHECKPOINTS = ROOT / "checkpoints"
+# SG-LSTM: members of a *detected* group form one entity only when their velocities at the last observed
+# step differ by at most this (annotated groups link by distance alone). Chosen per protocol on validation
+# ADE over three seeds (README, "SG-LSTM entities"): standard prefers the loose rule, paper the strict one.
+SG_LINK_DV_MPS = {"standard": 0.5, "paper": 0.15}
 
 
 @dataclass(frozen=True)
@@ -48,6 +52,7 @@ class TrainConfig:
     train_min_peds: int = 1  # every training window, single pedestrians included
     loss: str = "nll+ade"  # "nll": bivariate-Gaussian NLL; "nll+ade": NLL plus ade_weight * ADE of the mean
     ade_weight: float = 1.0
+    group_link_dv_mps: float | None = None  # None: SG_LINK_DV_MPS of the protocol
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
 
     def to_dict(self) -> dict:
@@ -203,7 +208,10 @@ def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True)
     proto = get_protocol(cfg.protocol)
     train_ws = sample_windows(load_split_tables(cfg.split, "train"), proto, min_peds=cfg.train_min_peds)
     val_ws = sample_windows(load_split_tables(cfg.split, "val"), proto)
-    backbone = cfg.backbone.replace(pred_len=proto.pred_len)
+    dv_mps = cfg.group_link_dv_mps
+    if dv_mps is None:
+        dv_mps = SG_LINK_DV_MPS.get(proto.name, cfg.backbone.group_link_dv_mps)
+    backbone = cfg.backbone.replace(pred_len=proto.pred_len, group_link_dv_mps=float(dv_mps))
     train_b = WindowBatches(train_ws, build_agents(cfg.model, train_ws, backbone))
     val_b = WindowBatches(val_ws, build_agents(cfg.model, val_ws, backbone))
     model = build_model(cfg.model, backbone)

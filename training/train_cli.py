@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -24,6 +25,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--epochs", type=int, help="override the number of epochs")
     p.add_argument("--max-steps", type=int, default=0, help="stop after this many optimiser steps (smoke runs)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--link-dv", type=float, metavar="M/S",
+                   help="sg-lstm: detected group members form one entity only when their velocities differ by at "
+                        "most this (default: the protocol's validated value, standard 0.5, paper 0.15)")
     p.add_argument("--out", type=Path, help="checkpoint folder (default: checkpoints/)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--jobs", type=int, default=1,
@@ -95,6 +99,9 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"sgnav train: {exc}", file=sys.stderr)
         return 2
+    if args.link_dv is not None and not (math.isfinite(args.link_dv) and args.link_dv > 0):
+        print(f"sgnav train: --link-dv must be a finite speed > 0 m/s, got {args.link_dv}", file=sys.stderr)
+        return 2
     if args.jobs < 1:
         print("sgnav train: --jobs must be at least 1", file=sys.stderr)
         return 2
@@ -109,6 +116,8 @@ def main(argv: list[str] | None = None) -> int:
                       "max_steps": args.max_steps}
                 if args.epochs:
                     kw["epochs"] = args.epochs
+                if args.link_dv is not None:
+                    kw["group_link_dv_mps"] = args.link_dv
                 runs.append(kw)
     summary = []
     t0 = time.perf_counter()

@@ -1,5 +1,6 @@
 """Learned predictors: shapes, the pooling grid by hand, SG-LSTM vs S-LSTM, NLL closed form, training."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -142,3 +143,18 @@ def test_twenty_training_steps_lower_the_loss(name, tmp_path):
     assert len(steps) == 20
     assert np.mean(steps[-5:]) < np.mean(steps[:5])
     assert (tmp_path / "paper" / f"{name}_zara1.pt").is_file()
+    saved = json.loads(open(res["paths"]["config"]).read())
+    assert saved["backbone"]["group_link_dv_mps"] == 0.15  # the paper protocol's validated rule
+
+
+def test_group_link_rule_per_protocol_and_override(tmp_path):
+    from training.train import SG_LINK_DV_MPS, TrainConfig, train
+
+    assert SG_LINK_DV_MPS == {"standard": 0.5, "paper": 0.15}
+    cfg = TrainConfig(model="sg-lstm", split="zara1", protocol="standard", epochs=1, max_steps=2, batch_agents=256)
+    import json
+
+    res = train(cfg, out_root=tmp_path / "default", progress=False)
+    assert json.loads(open(res["paths"]["config"]).read())["backbone"]["group_link_dv_mps"] == 0.5
+    res = train(dataclasses.replace(cfg, group_link_dv_mps=0.3), out_root=tmp_path / "set", progress=False)
+    assert json.loads(open(res["paths"]["config"]).read())["backbone"]["group_link_dv_mps"] == 0.3

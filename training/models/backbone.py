@@ -48,7 +48,7 @@ class BackboneConfig:
     pred_len: int = 12  # used by the direct decoder only
     # SG-LSTM entity formation at the last observed step (edge.group_linking.link_groups)
     group_link_m: float = 2.5
-    group_link_dv_mps: float = 0.15  # detected labels only; annotated groups link by distance alone
+    group_link_dv_mps: float = 0.15  # detected labels only (annotated link by distance); training sets it per protocol
 
     def __post_init__(self):
         if self.pooling not in POOLINGS:
