@@ -211,7 +211,9 @@ def run_bench(models: list[str], protocol: str, split: str, threads_list: list[i
 
 def _entity_study(built: dict, scenes: list, reps: int) -> dict | None:
     """univ-dense: entities per pedestrian and the edge SG / S time ratio under the model's linking rule
-    (detected labels must also move together, group_link_dv_mps) and under distance-only linking."""
+    (detected labels must also move together, group_link_dv_mps) and under distance-only linking; plus each
+    model's per-call floor (two people of a dense window, one label: every stage runs on almost no work)
+    and the SG / S ratio of the time above it."""
     from threadpoolctl import threadpool_limits
 
     from edge.predictor import form_entities
@@ -229,15 +231,24 @@ def _entity_study(built: dict, scenes: list, reps: int) -> dict | None:
     def all_windows(p, annotated):
         return lambda _o, _l, _dt: [p.predict(o, lab, 0.4, annotated=annotated) for o, lab in dense]
 
+    pair, one_label = dense[0][0][:2], np.zeros(2, np.int64)
+
+    def floor(p):
+        return lambda _o, _l, _dt: [p.predict(pair, one_label, 0.4) for _ in dense]
+
     fns = {"s": all_windows(s, False), "sg_model_rule": all_windows(sg, False),
-           "sg_distance_only": all_windows(sg, True)}
+           "sg_distance_only": all_windows(sg, True), "s_floor": floor(s), "sg_floor": floor(sg)}
     with threadpool_limits(limits=1, user_api="blas"):
         times = _time_group(fns, None, None, 0.4, max(reps // 4, 5))
     med = {k: float(np.median(v)) for k, v in times.items()}
+    per_window = {k: v / len(dense) for k, v in med.items()}
     return {"windows": len(dense), "pedestrians": peds, "entities_model_rule": count["model"],
             "entities_distance_only": count["distance_only"], "link_dv_mps": cfg.group_link_dv_mps,
             "sg_over_s_model_rule": med["sg_model_rule"] / med["s"],
-            "sg_over_s_distance_only": med["sg_distance_only"] / med["s"]}
+            "sg_over_s_distance_only": med["sg_distance_only"] / med["s"],
+            "floor_ms": {"s-lstm": per_window["s_floor"], "sg-lstm": per_window["sg_floor"]},
+            "window_ms": {"s-lstm": per_window["s"], "sg-lstm": per_window["sg_model_rule"]},
+            "sg_over_s_above_floor": (med["sg_model_rule"] - med["sg_floor"]) / (med["s"] - med["s_floor"])}
 
 
 def _add_ratios(rows: list[dict]) -> None:
@@ -288,6 +299,10 @@ def format_report(doc: dict) -> str:
                      f"{es['entities_model_rule']} with the model's rule (detected labels within "
                      f"{es['link_dv_mps']} m/s), {es['entities_distance_only']} linked by distance only; edge "
                      f"SG / S time {es['sg_over_s_model_rule']:.2f} and {es['sg_over_s_distance_only']:.2f} (1 thread)")
+        lines.append(f"per-call floor (2 people, 1 thread): S-LSTM {es['floor_ms']['s-lstm']:.2f} ms, SG-LSTM "
+                     f"{es['floor_ms']['sg-lstm']:.2f} ms, against {es['window_ms']['s-lstm']:.2f} / "
+                     f"{es['window_ms']['sg-lstm']:.2f} ms per dense window; SG / S of the time above the floor "
+                     f"{es['sg_over_s_above_floor']:.2f}")
     lines += ["", "matmul path for int8 x int8 data (LSTM gate product, 1 thread):"]
     for m in doc["matmul_paths"]:
         exact = "" if m["exact"] is None else ("  exact" if m["exact"] else "  NOT exact")

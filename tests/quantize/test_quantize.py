@@ -3,6 +3,7 @@ small trained model, the ONNX graphs, `sgnav eval --runtime edge`'s hook, the CL
 the shipped models/."""
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -229,7 +230,12 @@ def test_bench_runtime_json(ck_root, models_root, tmp_path):
         assert keys <= set(row) and row["runtime"] in RUNTIMES and row["scene"] in ("univ-dense", "synthetic")
         assert row["p50_ms"] > 0 and row["p99_ms"] >= row["p50_ms"]
     json.dumps(doc)
-    assert "SG-LSTM / S-LSTM" in format_report(doc)
+    report = format_report(doc)
+    assert "SG-LSTM / S-LSTM" in report and "per-call floor" in report
+    es = doc["entity_study"]
+    assert set(es["floor_ms"]) == set(es["window_ms"]) == {"s-lstm", "sg-lstm"}
+    assert all(v > 0 for v in [*es["floor_ms"].values(), *es["window_ms"].values()])
+    assert math.isfinite(es["sg_over_s_above_floor"])
 
 
 # ---------------------------------------------------------------- what is shipped
