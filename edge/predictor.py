@@ -465,7 +465,7 @@ def form_entities(obs_m: np.ndarray, labels: np.ndarray, dt_s: float, link_m: fl
     obs_m (n, T, 2) float64, labels (n,) ints (-1 = no group). Returns ent (n,) entity ids numbered
     by first member, centroid (n_entities, T, 2) and offset (n, 2) = member - centroid at the last
     step; centroid and offset are None when nobody links (every pedestrian is its own entity).
-    Only labelled pedestrians can link, so `link_groups` (quadratic) runs on them alone.
+    Only labelled pedestrians can link, so the linking (`link_roots`, quadratic in them) runs on them alone.
     """
     n = obs_m.shape[0]
     grouped = np.flatnonzero(labels >= 0)  # (m,)
