@@ -5,11 +5,11 @@
     head = det.forward(rgb, depth_m)     # (10, Hg, Wg) float32 raw head output (what decode reads)
 
 How a frame runs (activations channels-last, (rows, cols, channels), every buffer allocated at load):
-  - the input is written straight into the stem's zero-padded buffer (RGB * 1/255, depth / scale,
-    edge.detector_input's rule, so it equals the training tensor bit for bit);
+  - the input is written into the stem's zero-padded buffer, which alone is planar (C, H + 2, W + 2)
+    (RGB * 1/255, depth / scale, edge.detector_input's rule, so it equals the training tensor bit for bit);
   - each 3x3 conv: im2col as ONE copy from a strided view of the padded input (for a fixed kernel
     row ky, the kx * C_in values of an output pixel are contiguous in the padded buffer; the stem,
-    with 3-4 channels, builds the matrix transposed, see `_im2col`), then one
+    with 3-4 channels, builds the matrix transposed from its planes, see `_im2col_planar`), then one
     float32 BLAS sgemm (rows = output pixels, K = 9 * C_in + 1) with the dequantised (scale * Wq)
     weights and the bias as their last row (the im2col buffer's last column is a constant 1), then
     ReLU written into the interior of the next conv's padded buffer (whose border stays zero);
@@ -120,7 +120,10 @@ class Detector:
             ho, wo = h // spec.stride, w // spec.stride
             pad = None
             im2col = None
-            if spec.kernel == 3:
+            if spec.kernel == 3 and not self._plan:  # the stem: its input is written planar (see _write_input)
+                pad = np.zeros((spec.in_channels, h + 2, w + 2), np.float32)  # (C_in, H + 2, W + 2)
+                im2col = self._im2col_planar(pad, spec, conv.w.shape[0])
+            elif spec.kernel == 3:
                 pad = np.zeros((h + 2, w + 2, spec.in_channels), np.float32)  # (H + 2, W + 2, C_in)
                 im2col = self._im2col(pad, spec, conv.w.shape[0])
             out = np.empty((ho * wo, spec.out_channels), np.float32)  # (Ho * Wo, C_out)
@@ -135,6 +138,7 @@ class Detector:
         self._pool_rows = np.empty((hg, wg + 2 * r_max, cb), np.float32)
         self._pool_scratch = [np.empty(self._pool_pad.size, np.float32) for _ in range(2)]
         self._head = np.empty((OUT_CHANNELS, hg, wg), np.float32)  # (10, Hg, Wg)
+        self._rgb_f = np.empty((c.height_px, c.width_px, 3), np.float32)  # the frame's RGB as float32
         self._n_back = n_back
 
     def _pool_steps(self) -> list[tuple[int, int]]:
@@ -173,6 +177,20 @@ class Detector:
             writeable=False,
         )
         return cols_t[:k].reshape(3, 3, ch, ho, wo), src, cols_t.T
+
+    @staticmethod
+    def _im2col_planar(pad: np.ndarray, spec: ConvSpec, k_rows: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The stem's im2col from its planar padded input pad (C, H + 2, W + 2): the same A as `_im2col`
+        (transposed form: a (k_rows, Ho * Wo) buffer filled from a (3, 3, C, Ho, Wo) view, long inner runs
+        over x), read from planes. The input is written planar because filling 3-4 interleaved channels
+        from the camera's (H, W, 3) bytes was the slowest step of a frame (measured 0.44 vs 0.15 ms)."""
+        ch, hp, wp = pad.shape
+        s, e = spec.stride, pad.itemsize
+        ho, wo = (hp - 2) // s, (wp - 2) // s
+        cols_t = np.ones((k_rows, ho * wo), np.float32)  # (9 * C [+ 1], Ho * Wo)
+        src = as_strided(pad, shape=(3, 3, ch, ho, wo), strides=(wp * e, e, hp * wp * e, s * wp * e, s * e),
+                         writeable=False)
+        return cols_t[: spec.k_in].reshape(3, 3, ch, ho, wo), src, cols_t.T
 
     # ---------------------------------------------------------------- running
 
@@ -225,11 +243,12 @@ class Detector:
             np.maximum(part(cur, 0, n), part(cur, k - span, k - span + n), out=out)
 
     def _write_input(self, rgb: np.ndarray, depth_m: np.ndarray | None) -> None:
-        pad = self._plan[0][1]
-        interior = pad[1:-1, 1:-1]
-        np.multiply(rgb, RGB_SCALE, out=interior[:, :, :3], dtype=np.float32)
+        interior = self._plan[0][1][:, 1:-1, 1:-1]  # (C, H, W) planes of the stem's padded input
+        rgb_f = self._rgb_f
+        np.multiply(rgb, RGB_SCALE, out=rgb_f, dtype=np.float32)  # contiguous, then one plane-wise copy
+        np.copyto(interior[:3], rgb_f.transpose(2, 0, 1))
         if self.config.in_channels == 4:
-            d = interior[:, :, 3]
+            d = interior[3]
             np.multiply(depth_m, depth_scale(self.config), out=d)
             d[~(np.isfinite(depth_m) & (depth_m > 0))] = 0.0
 
