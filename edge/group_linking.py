@@ -30,7 +30,10 @@ def link_groups(pos_m: np.ndarray, labels: np.ndarray, link_m: float = DEFAULT_L
 
 def link_roots(pos_m: np.ndarray, labels: np.ndarray, link_m: float = DEFAULT_LINK_M,
                vel_mps: np.ndarray | None = None, link_dv_mps: float = np.inf) -> np.ndarray:
-    """(n,) int64: each pedestrian's first (lowest-index) member of its linked part (see `link_groups`)."""
+    """(n,) int64: each pedestrian's first (lowest-index) member of its linked part (see `link_groups`).
+
+    Positions, and velocities when the velocity test is on, are checked whatever n (a malformed input is
+    refused even when there is nobody to link)."""
     pos_m = np.asarray(pos_m, dtype=np.float64)
     labels = np.asarray(labels)
     n = pos_m.shape[0]
@@ -43,7 +46,7 @@ def link_roots(pos_m: np.ndarray, labels: np.ndarray, link_m: float = DEFAULT_LI
         vel_mps = np.asarray(vel_mps, dtype=np.float64)
         if vel_mps.shape != (n, 2) or not np.all(np.isfinite(vel_mps)):
             raise ValueError(f"velocities must be finite and (n, 2), got {vel_mps.shape}")
-    root = np.arange(n)
+    root = np.arange(n, dtype=np.int64)
     if n < 2:
         return root
     # candidate links: same-label pairs (i < j); then the distance (and velocity) test on those alone

@@ -198,8 +198,8 @@ def run_bench(models: list[str], protocol: str, split: str, threads_list: list[i
                                                 "runtime": name, "p50_ms": float(np.median(t)),
                                                 "p99_ms": float(np.percentile(t, 99))})
     _add_ratios(rows)
-    entity_study = _entity_study(built, scenes, reps) if {"sg-lstm", "s-lstm"} <= set(built) and \
-        "edge-int8" in runtimes else None
+    entity_study = _entity_study(built, scenes, reps, _plain_lstm(split, protocol, models_root)) \
+        if {"sg-lstm", "s-lstm"} <= set(built) and "edge-int8" in runtimes else None
     return {"entity_study": entity_study,"rows": rows, "sgemm_peak_gflops": peaks[threads_list[0]],
             "sgemm_peak_gflops_by_threads": {str(t): v for t, v in peaks.items()},
             "protocol": protocol, "split": split, "sources": sources, "matmul_paths": matmul_paths(),
@@ -209,7 +209,16 @@ def run_bench(models: list[str], protocol: str, split: str, threads_list: list[i
                      "fastest peer's p50 (peers: torch-fp32, torch-dynamic-int8, ort-fp32, ort-int8)"}
 
 
-def _entity_study(built: dict, scenes: list, reps: int) -> dict | None:
+def _plain_lstm(split: str, protocol: str, models_root: Path | None):
+    """The shipped plain LSTM (no pooling) edge file of this split, for its per-call floor; None if absent."""
+    from edge.predictor import Predictor
+    from quantize.convert import MODELS_DIR, model_path
+
+    path = model_path("lstm", split, protocol, Path(models_root or MODELS_DIR))
+    return Predictor.load(path) if path.is_file() else None
+
+
+def _entity_study(built: dict, scenes: list, reps: int, plain=None) -> dict | None:
     """univ-dense: entities per pedestrian and the edge SG / S time ratio under the model's linking rule
     (detected labels must also move together, group_link_dv_mps) and under distance-only linking; plus each
     model's per-call floor (two people of a dense window, one label: every stage runs on almost no work)
@@ -238,6 +247,8 @@ def _entity_study(built: dict, scenes: list, reps: int) -> dict | None:
 
     fns = {"s": all_windows(s, False), "sg_model_rule": all_windows(sg, False),
            "sg_distance_only": all_windows(sg, True), "s_floor": floor(s), "sg_floor": floor(sg)}
+    if plain is not None:  # the LSTM steps alone: no grid, no pooling
+        fns["lstm_floor"] = floor(plain)
     with threadpool_limits(limits=1, user_api="blas"):
         times = _time_group(fns, None, None, 0.4, max(reps // 4, 5))
     med = {k: float(np.median(v)) for k, v in times.items()}
@@ -246,7 +257,8 @@ def _entity_study(built: dict, scenes: list, reps: int) -> dict | None:
             "entities_distance_only": count["distance_only"], "link_dv_mps": cfg.group_link_dv_mps,
             "sg_over_s_model_rule": med["sg_model_rule"] / med["s"],
             "sg_over_s_distance_only": med["sg_distance_only"] / med["s"],
-            "floor_ms": {"s-lstm": per_window["s_floor"], "sg-lstm": per_window["sg_floor"]},
+            "floor_ms": {"s-lstm": per_window["s_floor"], "sg-lstm": per_window["sg_floor"],
+                         **({"lstm": per_window["lstm_floor"]} if plain is not None else {})},
             "window_ms": {"s-lstm": per_window["s"], "sg-lstm": per_window["sg_model_rule"]},
             "sg_over_s_above_floor": (med["sg_model_rule"] - med["sg_floor"]) / (med["s"] - med["s_floor"])}
 
@@ -303,6 +315,12 @@ def format_report(doc: dict) -> str:
                      f"{es['floor_ms']['sg-lstm']:.2f} ms, against {es['window_ms']['s-lstm']:.2f} / "
                      f"{es['window_ms']['sg-lstm']:.2f} ms per dense window; SG / S of the time above the floor "
                      f"{es['sg_over_s_above_floor']:.2f}")
+        if "lstm" in es["floor_ms"]:
+            above_s = es["window_ms"]["s-lstm"] - es["floor_ms"]["s-lstm"]
+            above_sg = es["window_ms"]["sg-lstm"] - es["floor_ms"]["sg-lstm"]
+            need = (0.6 * above_s - above_sg) / 0.4  # the common floor f with (above_sg + f) / (above_s + f) = 0.6
+            lines.append(f"plain LSTM floor (no grid, no pooling): {es['floor_ms']['lstm']:.2f} ms; SG / S = 0.6 "
+                         f"would need a common floor of {need:.2f} ms")
     lines += ["", "matmul path for int8 x int8 data (LSTM gate product, 1 thread):"]
     for m in doc["matmul_paths"]:
         exact = "" if m["exact"] is None else ("  exact" if m["exact"] else "  NOT exact")

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import os
 import time
 from dataclasses import dataclass, field
@@ -209,8 +210,13 @@ def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True)
     train_ws = sample_windows(load_split_tables(cfg.split, "train"), proto, min_peds=cfg.train_min_peds)
     val_ws = sample_windows(load_split_tables(cfg.split, "val"), proto)
     dv_mps = cfg.group_link_dv_mps
+    if cfg.backbone.group_link_dv_mps != BackboneConfig().group_link_dv_mps:
+        raise ValueError("set TrainConfig.group_link_dv_mps (sgnav train --link-dv), not "
+                         "backbone.group_link_dv_mps: training sets the backbone's value from it")
     if dv_mps is None:
         dv_mps = SG_LINK_DV_MPS.get(proto.name, cfg.backbone.group_link_dv_mps)
+    if not (math.isfinite(dv_mps) and dv_mps > 0):
+        raise ValueError(f"group_link_dv_mps must be a finite speed > 0 m/s, got {dv_mps}")
     backbone = cfg.backbone.replace(pred_len=proto.pred_len, group_link_dv_mps=float(dv_mps))
     train_b = WindowBatches(train_ws, build_agents(cfg.model, train_ws, backbone))
     val_b = WindowBatches(val_ws, build_agents(cfg.model, val_ws, backbone))
@@ -288,6 +294,7 @@ def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True)
         return result
     paths["log"].parent.mkdir(parents=True, exist_ok=True)
     torch.save(best["state"], paths["weights"])
+    # "train" is the config as given (group_link_dv_mps None = the protocol's); "backbone" is what ran
     meta = {"model": cfg.model, "split": cfg.split, "protocol": cfg.protocol,
             "obs_len": proto.obs_len, "pred_len": proto.pred_len, "backbone": model.config.to_dict(),
             "train": cfg.to_dict(), "best_epoch": best["epoch"], "best_val_ade": best["val_ade"],

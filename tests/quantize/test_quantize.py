@@ -233,7 +233,7 @@ def test_bench_runtime_json(ck_root, models_root, tmp_path):
     report = format_report(doc)
     assert "SG-LSTM / S-LSTM" in report and "per-call floor" in report
     es = doc["entity_study"]
-    assert set(es["floor_ms"]) == set(es["window_ms"]) == {"s-lstm", "sg-lstm"}
+    assert {"s-lstm", "sg-lstm"} <= set(es["floor_ms"]) and set(es["window_ms"]) == {"s-lstm", "sg-lstm"}
     assert all(v > 0 for v in [*es["floor_ms"].values(), *es["window_ms"].values()])
     assert math.isfinite(es["sg_over_s_above_floor"])
 

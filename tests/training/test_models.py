@@ -158,3 +158,7 @@ def test_group_link_rule_per_protocol_and_override(tmp_path):
     assert json.loads(open(res["paths"]["config"]).read())["backbone"]["group_link_dv_mps"] == 0.5
     res = train(dataclasses.replace(cfg, group_link_dv_mps=0.3), out_root=tmp_path / "set", progress=False)
     assert json.loads(open(res["paths"]["config"]).read())["backbone"]["group_link_dv_mps"] == 0.3
+    with pytest.raises(ValueError, match="TrainConfig.group_link_dv_mps"):  # never silently overridden
+        train(dataclasses.replace(cfg, backbone=BackboneConfig(group_link_dv_mps=0.3)), out_root=tmp_path / "x")
+    with pytest.raises(ValueError, match="finite speed"):
+        train(dataclasses.replace(cfg, group_link_dv_mps=float("inf")), out_root=tmp_path / "y")
