@@ -58,6 +58,8 @@ class TrainConfig:
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
+        if d["group_link_dv_mps"] is None:  # the protocol's rule: left out, so configs written before the
+            del d["group_link_dv_mps"]      # field existed are reproduced byte for byte
         d["backbone"] = self.backbone.to_dict()
         d["speed_aug"] = list(self.speed_aug)
         return d
@@ -213,7 +215,11 @@ def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True)
     if cfg.backbone.group_link_dv_mps != BackboneConfig().group_link_dv_mps:
         raise ValueError("set TrainConfig.group_link_dv_mps (sgnav train --link-dv), not "
                          "backbone.group_link_dv_mps: training sets the backbone's value from it")
-    if dv_mps is None:
+    if cfg.model != "sg-lstm":  # the rule only forms SG-LSTM's entities; the others keep the default
+        if dv_mps is not None:
+            raise ValueError(f"group_link_dv_mps applies to sg-lstm only, not {cfg.model}")
+        dv_mps = cfg.backbone.group_link_dv_mps
+    elif dv_mps is None:
         dv_mps = SG_LINK_DV_MPS.get(proto.name, cfg.backbone.group_link_dv_mps)
     if not (math.isfinite(dv_mps) and dv_mps > 0):
         raise ValueError(f"group_link_dv_mps must be a finite speed > 0 m/s, got {dv_mps}")

@@ -116,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
                       "max_steps": args.max_steps}
                 if args.epochs:
                     kw["epochs"] = args.epochs
-                if args.link_dv is not None:
+                if args.link_dv is not None and model == "sg-lstm":  # the others do not form entities
                     kw["group_link_dv_mps"] = args.link_dv
                 runs.append(kw)
     summary = []

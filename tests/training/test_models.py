@@ -162,3 +162,8 @@ def test_group_link_rule_per_protocol_and_override(tmp_path):
         train(dataclasses.replace(cfg, backbone=BackboneConfig(group_link_dv_mps=0.3)), out_root=tmp_path / "x")
     with pytest.raises(ValueError, match="finite speed"):
         train(dataclasses.replace(cfg, group_link_dv_mps=float("inf")), out_root=tmp_path / "y")
+    # the other models keep the backbone default, so their shipped files do not change with the rule
+    res = train(dataclasses.replace(cfg, model="lstm"), out_root=tmp_path / "lstm", progress=False)
+    assert json.loads(open(res["paths"]["config"]).read())["backbone"]["group_link_dv_mps"] == 0.15
+    with pytest.raises(ValueError, match="sg-lstm only"):
+        train(dataclasses.replace(cfg, model="lstm", group_link_dv_mps=0.3), out_root=tmp_path / "z")
