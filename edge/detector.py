@@ -9,7 +9,7 @@ How a frame runs (activations channels-last, (rows, cols, channels), every buffe
     (RGB * 1/255, depth / scale, edge.detector_input's rule, so it equals the training tensor bit for bit);
   - each 3x3 conv: im2col as ONE copy from a strided view of the padded input (for a fixed kernel
     row ky, the kx * C_in values of an output pixel are contiguous in the padded buffer; the stem,
-    with 3-4 channels, builds the matrix transposed from its planes, see `_im2col_planar`), then one
+    with 3-4 channels, builds the matrix transposed from its planes, see `_im2col`), then one
     float32 BLAS sgemm (rows = output pixels, K = 9 * C_in + 1) with the dequantised (scale * Wq)
     weights and the bias as their last row (the im2col buffer's last column is a constant 1), then
     ReLU written into the interior of the next conv's padded buffer (whose border stays zero);
@@ -122,7 +122,7 @@ class Detector:
             im2col = None
             if spec.kernel == 3 and not self._plan:  # the stem: its input is written planar (see _write_input)
                 pad = np.zeros((spec.in_channels, h + 2, w + 2), np.float32)  # (C_in, H + 2, W + 2)
-                im2col = self._im2col_planar(pad, spec, conv.w.shape[0])
+                im2col = self._im2col(pad, spec, conv.w.shape[0], planar=True)
             elif spec.kernel == 3:
                 pad = np.zeros((h + 2, w + 2, spec.in_channels), np.float32)  # (H + 2, W + 2, C_in)
                 im2col = self._im2col(pad, spec, conv.w.shape[0])
@@ -151,46 +151,37 @@ class Detector:
         return steps
 
     @staticmethod
-    def _im2col(pad: np.ndarray, spec: ConvSpec, k_rows: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _im2col(pad: np.ndarray, spec: ConvSpec, k_rows: int,
+                planar: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(destination, source view, A) of one conv's im2col: np.copyto(destination, source), then
         out = A @ w with A (Ho * Wo, k_rows) holding row (y, x) = pad[s*y + ky, s*x + kx, c] at column
         (ky * 3 + kx) * C + c, and a constant 1 in column 9 * C (the bias row of w) when k_rows = 9 * C + 1.
 
-        C >= TRANSPOSED_IM2COL_MIN_C: A is a row-major buffer filled from a (Ho, Wo, 3, 3 * C) view (for a
-        fixed ky the 3 * C values of an output pixel are contiguous in pad). Fewer channels (the stem):
-        a (k_rows, Ho * Wo) buffer filled from a (3, 3, C, Ho, Wo) view (long inner runs over x), used
-        transposed (BLAS takes it as is); measured 1.7x faster for C = 3."""
-        hp, wp, ch = pad.shape
+        pad is (H + 2, W + 2, C), or (C, H + 2, W + 2) when planar (the stem, whose input is written planar
+        because filling 3-4 interleaved channels from the camera's (H, W, 3) bytes was the slowest step of
+        a frame: measured 0.44 vs 0.15 ms).
+        Channels-last with C >= TRANSPOSED_IM2COL_MIN_C: A is a row-major buffer filled from a
+        (Ho, Wo, 3, 3 * C) view (for a fixed ky the 3 * C values of an output pixel are contiguous in pad).
+        Otherwise a (k_rows, Ho * Wo) buffer filled from a (3, 3, C, Ho, Wo) view (long inner runs over x),
+        used transposed (BLAS takes it as is); measured 1.7x faster for C = 3."""
+        if planar:
+            ch, hp, wp = pad.shape
+            row, col, chan = wp, 1, hp * wp  # element strides of y, x, c in pad
+        else:
+            hp, wp, ch = pad.shape
+            row, col, chan = wp * ch, ch, 1
         s, e, k = spec.stride, pad.itemsize, spec.k_in
         ho, wo = (hp - 2) // s, (wp - 2) // s
-        if ch >= TRANSPOSED_IM2COL_MIN_C:
+        if not planar and ch >= TRANSPOSED_IM2COL_MIN_C:
             cols = np.ones((ho * wo, k_rows), np.float32)  # (Ho * Wo, 9 * C [+ 1])
             src = as_strided(
-                pad, shape=(ho, wo, 3, 3 * ch), strides=(s * wp * ch * e, s * ch * e, wp * ch * e, e), writeable=False
+                pad, shape=(ho, wo, 3, 3 * ch), strides=(s * row * e, s * col * e, row * e, e), writeable=False
             )
             return cols[:, :k].reshape(ho, wo, 3, 3 * ch), src, cols
         cols_t = np.ones((k_rows, ho * wo), np.float32)  # (9 * C [+ 1], Ho * Wo)
-        src = as_strided(
-            pad,
-            shape=(3, 3, ch, ho, wo),
-            strides=(wp * ch * e, ch * e, e, s * wp * ch * e, s * ch * e),
-            writeable=False,
-        )
+        strides = tuple(v * e for v in (row, col, chan, s * row, s * col))
+        src = as_strided(pad, shape=(3, 3, ch, ho, wo), strides=strides, writeable=False)
         return cols_t[:k].reshape(3, 3, ch, ho, wo), src, cols_t.T
-
-    @staticmethod
-    def _im2col_planar(pad: np.ndarray, spec: ConvSpec, k_rows: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The stem's im2col from its planar padded input pad (C, H + 2, W + 2): the same A as `_im2col`
-        (transposed form: a (k_rows, Ho * Wo) buffer filled from a (3, 3, C, Ho, Wo) view, long inner runs
-        over x), read from planes. The input is written planar because filling 3-4 interleaved channels
-        from the camera's (H, W, 3) bytes was the slowest step of a frame (measured 0.44 vs 0.15 ms)."""
-        ch, hp, wp = pad.shape
-        s, e = spec.stride, pad.itemsize
-        ho, wo = (hp - 2) // s, (wp - 2) // s
-        cols_t = np.ones((k_rows, ho * wo), np.float32)  # (9 * C [+ 1], Ho * Wo)
-        src = as_strided(pad, shape=(3, 3, ch, ho, wo), strides=(wp * e, e, hp * wp * e, s * wp * e, s * e),
-                         writeable=False)
-        return cols_t[: spec.k_in].reshape(3, 3, ch, ho, wo), src, cols_t.T
 
     # ---------------------------------------------------------------- running
 

@@ -478,13 +478,13 @@ def form_entities(obs_m: np.ndarray, labels: np.ndarray, dt_s: float, link_m: fl
     ent = number_by_first(representative)
     n_ent = int(ent.max()) + 1
     if n_ent == n:
-        return ent.astype(np.int64), None, None
+        return ent, None, None
     counts = np.bincount(ent, minlength=n_ent)  # (n_ent,)
     k = obs_m.shape[1] * 2  # members summed in scene order per entity, as np.add.at does
     flat = (ent[:, None] * k + np.arange(k)).ravel()
     centroid = np.bincount(flat, weights=obs_m.reshape(n * k), minlength=n_ent * k).reshape((n_ent,) + obs_m.shape[1:])
     centroid /= counts[:, None, None]  # (n_ent, T, 2)
-    return ent.astype(np.int64), centroid, obs_m[:, -1] - centroid[ent, -1]
+    return ent, centroid, obs_m[:, -1] - centroid[ent, -1]
 
 
 def _to_world(last_m: np.ndarray, rot: np.ndarray, mu: np.ndarray, sigma: np.ndarray,

@@ -198,6 +198,28 @@ def _distributed() -> tuple[int, int]:
     return dist.get_rank(), world
 
 
+def check_link_dv(dv_mps: float) -> float:
+    """A velocity-rule value, refused unless it is a finite speed > 0 m/s."""
+    if not (math.isfinite(dv_mps) and dv_mps > 0):
+        raise ValueError(f"group_link_dv_mps must be a finite speed > 0 m/s, got {dv_mps}")
+    return float(dv_mps)
+
+
+def link_dv_mps(cfg: TrainConfig) -> float:
+    """The backbone's group_link_dv_mps for this run: TrainConfig's when set (sg-lstm only), else the
+    protocol's validated rule for sg-lstm, else the backbone default (the other models form no entities)."""
+    if cfg.backbone.group_link_dv_mps != BackboneConfig().group_link_dv_mps:
+        raise ValueError("set TrainConfig.group_link_dv_mps (sgnav train --link-dv), not "
+                         "backbone.group_link_dv_mps: training sets the backbone's value from it")
+    if cfg.model != "sg-lstm":
+        if cfg.group_link_dv_mps is not None:
+            raise ValueError(f"group_link_dv_mps applies to sg-lstm only, not {cfg.model}")
+        return cfg.backbone.group_link_dv_mps
+    if cfg.group_link_dv_mps is None:
+        return SG_LINK_DV_MPS.get(cfg.protocol, cfg.backbone.group_link_dv_mps)
+    return check_link_dv(cfg.group_link_dv_mps)
+
+
 def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True) -> dict:
     """Train one model on one split. Under torchrun (WORLD_SIZE > 1) every rank takes every
     world-th batch of the same seeded epoch plan and gradients are averaged (DDP, gloo);
@@ -209,21 +231,10 @@ def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     proto = get_protocol(cfg.protocol)
+    link_dv_mps(cfg)  # refuse a bad rule before loading any data
     train_ws = sample_windows(load_split_tables(cfg.split, "train"), proto, min_peds=cfg.train_min_peds)
     val_ws = sample_windows(load_split_tables(cfg.split, "val"), proto)
-    dv_mps = cfg.group_link_dv_mps
-    if cfg.backbone.group_link_dv_mps != BackboneConfig().group_link_dv_mps:
-        raise ValueError("set TrainConfig.group_link_dv_mps (sgnav train --link-dv), not "
-                         "backbone.group_link_dv_mps: training sets the backbone's value from it")
-    if cfg.model != "sg-lstm":  # the rule only forms SG-LSTM's entities; the others keep the default
-        if dv_mps is not None:
-            raise ValueError(f"group_link_dv_mps applies to sg-lstm only, not {cfg.model}")
-        dv_mps = cfg.backbone.group_link_dv_mps
-    elif dv_mps is None:
-        dv_mps = SG_LINK_DV_MPS.get(proto.name, cfg.backbone.group_link_dv_mps)
-    if not (math.isfinite(dv_mps) and dv_mps > 0):
-        raise ValueError(f"group_link_dv_mps must be a finite speed > 0 m/s, got {dv_mps}")
-    backbone = cfg.backbone.replace(pred_len=proto.pred_len, group_link_dv_mps=float(dv_mps))
+    backbone = cfg.backbone.replace(pred_len=proto.pred_len, group_link_dv_mps=link_dv_mps(cfg))
     train_b = WindowBatches(train_ws, build_agents(cfg.model, train_ws, backbone))
     val_b = WindowBatches(val_ws, build_agents(cfg.model, val_ws, backbone))
     model = build_model(cfg.model, backbone)

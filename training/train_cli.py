@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -99,9 +98,14 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"sgnav train: {exc}", file=sys.stderr)
         return 2
-    if args.link_dv is not None and not (math.isfinite(args.link_dv) and args.link_dv > 0):
-        print(f"sgnav train: --link-dv must be a finite speed > 0 m/s, got {args.link_dv}", file=sys.stderr)
-        return 2
+    if args.link_dv is not None:
+        from training.train import check_link_dv
+
+        try:
+            check_link_dv(args.link_dv)
+        except ValueError as exc:
+            print(f"sgnav train: --link-dv: {exc}", file=sys.stderr)
+            return 2
     if args.jobs < 1:
         print("sgnav train: --jobs must be at least 1", file=sys.stderr)
         return 2
