@@ -88,6 +88,29 @@ def time_prediction(net, name: str, ws, reps: int) -> np.ndarray:
     return times
 
 
+def floor_study(nets: dict, dense: list, reps: int) -> dict:
+    """Round-robin, 1 thread: S-LSTM and SG-LSTM on the dense windows, and each model's per-call floor (the
+    first two people of the densest window under one label, so every stage runs on almost no work; the plain
+    LSTM's floor has no grid at all). Returns per-window p50 ms, SG / S of the time above the floor and the
+    common floor at which SG / S would be 0.6."""
+    import torch
+
+    pair = one_window_set(dense[0].obs_m[:2], np.zeros(2, np.int64), dense[0].protocol.pred_len)
+    jobs = {"s-lstm": ("s-lstm", dense), "sg-lstm": ("sg-lstm", dense),
+            "s-lstm floor": ("s-lstm", [pair]), "sg-lstm floor": ("sg-lstm", [pair]), "lstm floor": ("lstm", [pair])}
+    times: dict[str, list[float]] = {k: [] for k in jobs}
+    torch.set_num_threads(1)
+    for _ in range(reps):
+        for key, (model, sets) in jobs.items():
+            # one timed prediction per window, the window set's median: comparable per window
+            times[key].append(float(np.median([time_prediction(nets[model][0], model, ws, 1)[0] for ws in sets])))
+    med = {k: float(np.median(v)) for k, v in times.items()}
+    above_s, above_sg = med["s-lstm"] - med["s-lstm floor"], med["sg-lstm"] - med["sg-lstm floor"]
+    return {"threads": 1, "reps": reps, "p50_ms": med, "sg_over_s": med["sg-lstm"] / med["s-lstm"],
+            "sg_over_s_above_floor": above_sg / above_s,
+            "common_floor_for_0.6_ms": (0.6 * above_s - above_sg) / 0.4}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="sgnav bench predictors", description=__doc__)
     p.add_argument("--protocol", default="standard", choices=["standard", "paper"])
@@ -95,6 +118,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", default="1,2", help="comma-separated torch thread counts")
     p.add_argument("--reps", type=int, default=50, help="timed predictions per scene")
     p.add_argument("--dense-windows", type=int, default=10, help="how many of the densest univ windows")
+    p.add_argument("--floor-reps", type=int, default=30, help="round-robin rounds of the floor study (0: skip)")
     p.add_argument("--json", type=Path)
     args = p.parse_args(argv)
     import torch
@@ -139,9 +163,20 @@ def main(argv: list[str] | None = None) -> int:
             sel = {r["model"]: r for r in rows if r["threads"] == threads and r["scene"] == scene and r["n"] == n}
             ratio = sel["sg-lstm"]["p50_ms"] / sel["s-lstm"]["p50_ms"]
             print(f"SG-LSTM / S-LSTM median time, {scene} n={n}, {threads} thread(s): {ratio:.2f}")
+    doc = {"rows": rows}
+    if args.floor_reps > 0:
+        study = floor_study(nets, [ws for name, ws in scenes if name == "univ-dense"], args.floor_reps)
+        doc["floor_study"] = study
+        m = study["p50_ms"]
+        print(f"floor study, 1 thread, round-robin ({study['reps']} rounds, p50 per window): S-LSTM "
+              f"{m['s-lstm']:.2f} ms, SG-LSTM {m['sg-lstm']:.2f} ms (SG / S {study['sg_over_s']:.2f}); per-call "
+              f"floor (2 people) S-LSTM {m['s-lstm floor']:.2f}, SG-LSTM {m['sg-lstm floor']:.2f}, plain LSTM "
+              f"{m['lstm floor']:.2f} ms")
+        print(f"SG / S of the time above the floor: {study['sg_over_s_above_floor']:.2f}; SG / S = 0.6 would need "
+              f"a common floor of {study['common_floor_for_0.6_ms']:.2f} ms (negative: not even at zero)")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"rows": rows}, indent=2) + "\n")
+        args.json.write_text(json.dumps(doc, indent=2) + "\n")
     return 0
 
 

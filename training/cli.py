@@ -16,6 +16,7 @@ COMMANDS: dict[str, str] = {
     "eval": "training.eval_cli:main",
     "groups": "training.groups_cli:main",
     "train": "training.train_cli:main",
+    "ceiling": "training.eth_ceiling:main",
     "quantize": "quantize.cli:main",
     "sim": "sim.cli:main",
 }
@@ -37,6 +38,7 @@ commands:
   eval       ADE/FDE of named predictors on the leave-one-out splits
   groups     score the trajectory group detector (leave-one-scene-out)
   train      train a learned predictor or the detector
+  ceiling    how far below constant velocity eth allows (in-domain training, linear oracle)
   quantize   float checkpoint -> int8 edge model file (and ONNX)
   sim        MuJoCo hardware-in-the-loop scenarios, suites and benches
   bench      benchmarks: {benches}

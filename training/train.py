@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from training.agents import Agents, build_agents
-from training.data import load_split_tables, split_files
+from training.data import TrackTable, load_split_tables, split_files
 from training.models import BackboneConfig, build_model
 from training.models.backbone import bivariate_nll
 from training.protocols import WindowSet, get_protocol, sample_windows
@@ -179,6 +179,16 @@ def data_sha256(split: str, part: str = "train") -> str:
     return h.hexdigest()
 
 
+def tables_sha256(tables: list[TrackTable]) -> str:
+    """Digest of in-memory tables (names, frames, ids, positions), for checkpoints trained on `tables`."""
+    h = hashlib.sha256()
+    for t in tables:
+        h.update(t.name.encode())
+        for a in (t.frames, t.ped_ids, t.positions_m):
+            h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
 def checkpoint_paths(model: str, split: str, protocol: str, root: Path = CHECKPOINTS) -> dict[str, Path]:
     base = root / protocol / f"{model}_{split}"
     return {"weights": base.with_suffix(".pt"), "config": base.with_suffix(".json"),
@@ -220,10 +230,14 @@ def link_dv_mps(cfg: TrainConfig) -> float:
     return check_link_dv(cfg.group_link_dv_mps)
 
 
-def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True) -> dict:
+def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True,
+          tables: dict[str, list[TrackTable]] | None = None) -> dict:
     """Train one model on one split. Under torchrun (WORLD_SIZE > 1) every rank takes every
     world-th batch of the same seeded epoch plan and gradients are averaged (DDP, gloo);
-    rank 0 alone writes the checkpoint."""
+    rank 0 alone writes the checkpoint.
+
+    `tables` ({"train": [...], "val": [...]}) replaces the split's files, for studies (`sgnav ceiling`);
+    the checkpoint's config then records the tables' digest instead of the split files'."""
     if cfg.loss not in ("nll", "nll+ade"):
         raise ValueError(f"loss must be 'nll' or 'nll+ade', got {cfg.loss!r}")
     rank, world = _distributed()
@@ -232,8 +246,12 @@ def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True)
     rng = np.random.default_rng(cfg.seed)
     proto = get_protocol(cfg.protocol)
     link_dv_mps(cfg)  # refuse a bad rule before loading any data
-    train_ws = sample_windows(load_split_tables(cfg.split, "train"), proto, min_peds=cfg.train_min_peds)
-    val_ws = sample_windows(load_split_tables(cfg.split, "val"), proto)
+    if tables is not None and set(tables) != {"train", "val"}:
+        raise ValueError(f"tables must have exactly the keys 'train' and 'val', got {sorted(tables)}")
+    train_tables = tables["train"] if tables else load_split_tables(cfg.split, "train")
+    val_tables = tables["val"] if tables else load_split_tables(cfg.split, "val")
+    train_ws = sample_windows(train_tables, proto, min_peds=cfg.train_min_peds)
+    val_ws = sample_windows(val_tables, proto)
     backbone = cfg.backbone.replace(pred_len=proto.pred_len, group_link_dv_mps=link_dv_mps(cfg))
     train_b = WindowBatches(train_ws, build_agents(cfg.model, train_ws, backbone))
     val_b = WindowBatches(val_ws, build_agents(cfg.model, val_ws, backbone))
@@ -315,7 +333,7 @@ def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True)
     meta = {"model": cfg.model, "split": cfg.split, "protocol": cfg.protocol,
             "obs_len": proto.obs_len, "pred_len": proto.pred_len, "backbone": model.config.to_dict(),
             "train": cfg.to_dict(), "best_epoch": best["epoch"], "best_val_ade": best["val_ade"],
-            "train_data_sha256": data_sha256(cfg.split)}
+            "train_data_sha256": data_sha256(cfg.split) if tables is None else tables_sha256(train_tables + val_tables)}
     paths["config"].write_text(json.dumps(meta, indent=2) + "\n")
     paths["log"].write_text(json.dumps(log, indent=2) + "\n")
     plot_log(log, paths["plot"])

@@ -167,3 +167,58 @@ def test_group_link_rule_per_protocol_and_override(tmp_path):
     assert json.loads(open(res["paths"]["config"]).read())["backbone"]["group_link_dv_mps"] == 0.15
     with pytest.raises(ValueError, match="sg-lstm only"):
         train(dataclasses.replace(cfg, model="lstm", group_link_dv_mps=0.3), out_root=tmp_path / "z")
+
+
+def _masked_grid(model, h, pos, rot, pi, pj, vel):
+    """The grid as the pooling was written before PoolPlan: mask the pairs step by step."""
+    c = model.config
+    cell, inside, local = grid_cells(pos, rot, pi, pj, c.grid_size, c.cell_m)
+    pi_in, pj_in = pi[inside], pj[inside]
+    index = pi_in * c.n_cells + cell[inside]
+    if c.pooling == "occupancy":
+        return torch.zeros(h.shape[0] * c.n_cells).index_add_(0, index, torch.ones(index.shape[0]))
+    feats = h[pj_in]
+    if c.pool_motion:
+        rel_vel = torch.einsum("pab,pb->pa", rot[pi_in], vel[pj_in]) / c.disp_scale_m
+        feats = torch.cat([feats, local[inside] / c.cell_m, rel_vel, torch.ones(index.shape[0], 1)], dim=-1)
+    return torch.zeros(h.shape[0] * c.n_cells, model.cell_features).index_add_(0, index, feats)
+
+
+@pytest.mark.parametrize("pooling,motion", [("social", True), ("social", False), ("occupancy", False)])
+def test_pool_plan_of_all_steps_is_bit_identical_to_masking_each_step(pooling, motion):
+    obs = toy_scene(n=9, obs_len=8, seed=3) * 0.5  # dense enough that pairs fall in and out of the grid
+    scene = torch.tensor([0, 0, 0, 0, 0, 1, 1, 1, 2])
+    model = build_model("s-lstm", BackboneConfig(pooling=pooling, pool_motion=motion, grid_size=4, cell_m=0.5))
+    rot = heading_frames(obs, 0.05)
+    pi, pj = scene_pairs(scene)
+    vel = obs[:, 1:] - obs[:, :-1]
+    plan = model.pool_plan(obs[:, 1:], rot, pi, pj, vel)
+    counts = []
+    for t in range(vel.shape[1]):
+        h = torch.randn(9, model.config.hidden_dim, requires_grad=True)
+        new = model._grid(h, plan, t).reshape(-1)
+        old = _masked_grid(model, h, obs[:, t + 1], rot, pi, pj, vel[:, t]).reshape(-1)
+        assert torch.equal(new, old)
+        counts.append(plan.index[t].shape[0])
+        if pooling == "social":
+            w = torch.randn(new.shape[0])
+            g_new, = torch.autograd.grad((new * w).sum(), h)
+            g_old, = torch.autograd.grad((old * w).sum(), h)
+            assert torch.equal(g_new, g_old)  # training reproduces checkpoints made before the plan
+    assert 0 < max(counts) < pi.shape[0]  # some pairs inside the grid, some outside (steps with none too)
+
+
+def test_training_on_given_tables_records_their_digest(tmp_path):
+    import json
+
+    from training.data import load_split_tables
+    from training.train import TrainConfig, data_sha256, tables_sha256, train
+
+    tables = {"train": load_split_tables("zara1", "val"), "val": load_split_tables("zara1", "val")}
+    cfg = TrainConfig(model="lstm", split="zara1", protocol="paper", epochs=1, max_steps=2, batch_agents=256)
+    res = train(cfg, out_root=tmp_path, progress=False, tables=tables)
+    saved = json.loads(open(res["paths"]["config"]).read())
+    assert saved["train_data_sha256"] == tables_sha256(tables["train"] + tables["val"])
+    assert saved["train_data_sha256"] != data_sha256("zara1")
+    with pytest.raises(ValueError, match="'train' and 'val'"):
+        train(cfg, out_root=tmp_path, progress=False, tables={"train": tables["train"]})

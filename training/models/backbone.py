@@ -125,22 +125,39 @@ def scene_pairs(scene: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def grid_cells(pos: torch.Tensor, rot: torch.Tensor, pi: torch.Tensor, pj: torch.Tensor,
-               grid_size: int, cell_m: float) -> tuple[torch.Tensor, torch.Tensor]:
+               grid_size: int, cell_m: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Cell of neighbour j in i's grid for every pair.
 
     Returns cell (P,) long, inside (P,) bool, and the offset of j in i's frame (P, 2) metres.
 
     pos: (n, 2) world positions at this step; rot: (n, 2, 2) world -> agent frame.
     Cells are numbered row-major over (local x bin, local y bin), bins from -G/2 to G/2 cells.
+    Many steps at once: pos (n, T, 2) gives cell and inside (P, T) and offsets (P, T, 2).
     """
-    off = pos[pj] - pos[pi]  # (P, 2)
-    local = torch.einsum("pab,pb->pa", rot[pi], off)
+    off = pos[pj] - pos[pi]  # (P, [T,] 2)
+    local = torch.einsum("pab,p...b->p...a", rot[pi], off)
     half = grid_size / 2.0
-    bx = torch.floor(local[:, 0] / cell_m + half)
-    by = torch.floor(local[:, 1] / cell_m + half)
+    bx = torch.floor(local[..., 0] / cell_m + half)
+    by = torch.floor(local[..., 1] / cell_m + half)
     inside = (bx >= 0) & (bx < grid_size) & (by >= 0) & (by < grid_size)
     cell = (bx.clamp(0, grid_size - 1) * grid_size + by.clamp(0, grid_size - 1)).long()
     return cell, inside, local
+
+
+@dataclass(frozen=True)
+class PoolPlan:
+    """What T steps of grid pooling need that does not depend on the hidden state, computed in one pass.
+
+    Per step t, the pairs inside i's grid in pair order: neighbour pj[t], flat grid row index[t]
+    (i * n_cells + cell) and, for social pooling with pool_motion, motion[t] (rel x, rel y, rel vx,
+    rel vy, 1). The same terms in the same order as masking the pairs step by step, so the sums
+    and their gradients are bit-identical to that.
+    """
+
+    n: int
+    pj: tuple[torch.Tensor, ...]
+    index: tuple[torch.Tensor, ...]
+    motion: tuple[torch.Tensor, ...] | None
 
 
 class TrajectoryLSTM(nn.Module):
@@ -167,36 +184,54 @@ class TrajectoryLSTM(nn.Module):
         """Features per social cell: hidden sum, plus (rel x, rel y, rel vx, rel vy, count) with pool_motion."""
         return self.config.hidden_dim + (5 if self.config.pool_motion else 0)
 
-    def pool_grid(self, h: torch.Tensor, pos: torch.Tensor, rot: torch.Tensor,
-                  pi: torch.Tensor, pj: torch.Tensor, vel: torch.Tensor) -> torch.Tensor:
-        """The grid each agent pools: (n, n_cells) counts (occupancy) or (n, n_cells, cell_features) (social)."""
+    def pool_plan(self, pos: torch.Tensor, rot: torch.Tensor, pi: torch.Tensor, pj: torch.Tensor,
+                  vel: torch.Tensor | None) -> PoolPlan:
+        """The plan of T steps. pos, vel: (n, T, 2) world positions and this step's world displacements."""
         c = self.config
-        n = h.shape[0]
-        cell, inside, local = grid_cells(pos, rot, pi, pj, c.grid_size, c.cell_m)
-        pi_in, pj_in, cell_in = pi[inside], pj[inside], cell[inside]
-        index = pi_in * c.n_cells + cell_in
+        n = pos.shape[0]
+        cell, inside, local = grid_cells(pos, rot, pi, pj, c.grid_size, c.cell_m)  # (P, T), (P, T, 2)
+        inside_t = inside.T.contiguous()  # (T, P): nonzero walks step-major, pairs in order
+        kept = inside_t.reshape(-1).nonzero()[:, 0]
+        n_pairs = max(pi.shape[0], 1)
+        step, pair = kept // n_pairs, kept % n_pairs
+        counts = inside_t.sum(1).tolist()
+        index = (pi[pair] * c.n_cells + cell.T.reshape(-1)[kept]).split(counts)
+        pj_kept = pj[pair]
+        motion = None
+        if c.pooling == "social" and c.pool_motion:
+            rel_pos = local.transpose(0, 1).reshape(-1, 2)[kept] / c.cell_m
+            # gather the kept pairs' velocities before rotating them (gradients then sum as masking would)
+            vel_kept = vel.transpose(0, 1).reshape(-1, 2)[step * n + pj_kept]
+            rel_vel = torch.einsum("pab,pb->pa", rot[pi[pair]], vel_kept) / c.disp_scale_m
+            motion = torch.cat([rel_pos, rel_vel, torch.ones_like(rel_pos[:, :1])], dim=-1).split(counts)
+        return PoolPlan(n, pj_kept.split(counts), index, motion)
+
+    def pool_grid(self, h: torch.Tensor, pos: torch.Tensor, rot: torch.Tensor,
+                  pi: torch.Tensor, pj: torch.Tensor, vel: torch.Tensor | None) -> torch.Tensor:
+        """The grid each agent pools at one step: (n, n_cells) counts (occupancy) or (n, n_cells, cell_features)."""
+        plan = self.pool_plan(pos[:, None], rot, pi, pj, None if vel is None else vel[:, None])
+        return self._grid(h, plan, 0)
+
+    def _grid(self, h: torch.Tensor, plan: PoolPlan, t: int) -> torch.Tensor:
+        c = self.config
+        n, index = plan.n, plan.index[t]
         if c.pooling == "occupancy":
             grid = torch.zeros(n * c.n_cells, dtype=h.dtype)
-            grid.index_add_(0, index, torch.ones_like(cell_in, dtype=h.dtype))
+            grid.index_add_(0, index, torch.ones(index.shape[0], dtype=h.dtype))
             return grid.view(n, c.n_cells)
-        feats = h[pj_in]
-        if c.pool_motion:
-            rel_pos = local[inside] / c.cell_m
-            rel_vel = torch.einsum("pab,pb->pa", rot[pi_in], vel[pj_in]) / c.disp_scale_m
-            feats = torch.cat([feats, rel_pos, rel_vel, torch.ones_like(rel_pos[:, :1])], dim=-1)
+        feats = h[plan.pj[t]]
+        if plan.motion is not None:
+            feats = torch.cat([feats, plan.motion[t]], dim=-1)
         grid = torch.zeros(n * c.n_cells, self.cell_features, dtype=h.dtype)
         grid.index_add_(0, index, feats)
         return grid.view(n, c.n_cells, self.cell_features)
 
-    def _pool(self, h, pos, rot, pi, pj, vel) -> torch.Tensor:
-        grid = self.pool_grid(h, pos, rot, pi, pj, vel)
-        return torch.relu(self.pool_embed(grid.reshape(h.shape[0], -1)))
-
-    def _step(self, x, h, cstate, pos, rot, pi, pj, vel):
-        """x: (n, 2) own normalised displacement in own frame; vel: (n, 2) world displacement this step."""
+    def _step(self, x, h, cstate, plan: PoolPlan | None, t: int):
+        """x: (n, 2) own normalised displacement in own frame; plan: pooling of this step (t of the plan)."""
         e = torch.relu(self.embed(x))
-        if self.config.pooling != "none":
-            e = torch.cat([e, self._pool(h, pos, rot, pi, pj, vel)], dim=-1)
+        if plan is not None:
+            grid = self._grid(h, plan, t)
+            e = torch.cat([e, torch.relu(self.pool_embed(grid.reshape(h.shape[0], -1)))], dim=-1)
         return self.cell(e, (h, cstate))
 
     def forward(self, obs: torch.Tensor, scene: torch.Tensor, pred_len: int) -> dict[str, torch.Tensor]:
@@ -214,10 +249,11 @@ class TrajectoryLSTM(nn.Module):
         pi, pj = scene_pairs(scene) if c.pooling != "none" else (None, None)
         disp = obs[:, 1:] - obs[:, :-1]  # (n, obs_len-1, 2) world
         disp_local = torch.einsum("nab,ntb->nta", rot, disp) / c.disp_scale_m
+        plan = self.pool_plan(obs[:, 1:], rot, pi, pj, disp) if pi is not None else None
         h = obs.new_zeros(n, c.hidden_dim)
         cs = obs.new_zeros(n, c.hidden_dim)
         for t in range(obs_len - 1):
-            h, cs = self._step(disp_local[:, t], h, cs, obs[:, t + 1], rot, pi, pj, disp[:, t])
+            h, cs = self._step(disp_local[:, t], h, cs, plan, t)
         base = disp_local[:, -1] if c.residual_cv else torch.zeros_like(disp_local[:, -1])
         if c.decoder == "direct":
             return self._direct(h, base, obs[:, -1], rot, pred_len)
@@ -235,7 +271,9 @@ class TrajectoryLSTM(nn.Module):
             pos_world = pos_world + step_world
             preds.append(pos_world)
             if k + 1 < pred_len:
-                h, cs = self._step(step_local, h, cs, pos_world, rot, pi, pj, step_world)
+                plan = (self.pool_plan(pos_world[:, None], rot, pi, pj, step_world[:, None])
+                        if pi is not None else None)
+                h, cs = self._step(step_local, h, cs, plan, 0)
         return {
             "mu": torch.stack(mus, 1),
             "sigma": torch.stack(sigmas, 1),

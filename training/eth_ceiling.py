@@ -1,0 +1,168 @@
+"""`sgnav ceiling`: how far below constant velocity can a predictor get on the eth test file?
+
+The paper claims SG-LSTM ADE/FDE 0.35 / 0.68 on eth under its 5 / 5 protocol; constant velocity (CV)
+scores 0.411 / 0.736 there, so the claim is 15 % below CV. This study asks what the data allows,
+with every advantage given to the learned model:
+
+1. **In-domain training, oracle stopping.** biwi_eth is cut at its middle frame into two halves
+   (windows that cross the cut are dropped). For each half as the test set the model is trained on
+   - `others`: the eth split's usual training files (the other scenes),
+   - `others+eth`: those plus the other eth half (10 copies, so eth is not swamped),
+   - `eth`: the other eth half alone (batches of 64, up to 40 epochs),
+   and the epoch kept is the one with the best ADE on the *test half itself* (optimistic on purpose).
+   ADE/FDE and CV's on the same samples are pooled over the two halves.
+2. **In-sample linear oracle.** A least-squares map from the observed displacements (in each
+   pedestrian's heading frame) to the future positions, fitted on every eth test sample and scored
+   on the same samples: no linear predictor of the observed track can do better on this test set.
+
+Prints a table and the ratio to CV of each line; `--json` writes it all. A few minutes on 2 cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from edge.classical import predict_cv
+from edge.metrics import displacement_errors
+from edge.predictor_grid import heading_rotations
+from training.data import TrackTable, load_split_tables
+from training.protocols import WindowSet, get_protocol, sample_windows
+
+PAPER_CLAIM = {"paper": (0.35, 0.68)}  # SG-LSTM on eth, the paper's table
+VARIANTS = ("others", "others+eth", "eth")
+ETH_COPIES = 10
+
+
+def eth_halves() -> list[TrackTable]:
+    """biwi_eth (the eth split's test file) cut at its middle frame: [first half, second half]."""
+    (eth,) = load_split_tables("eth", "test")
+    mid = eth.frames.size // 2
+    return [dataclasses.replace(eth, name=f"{eth.name}_{tag}", frames=eth.frames[sl], positions_m=eth.positions_m[sl])
+            for tag, sl in (("a", slice(0, mid)), ("b", slice(mid, None)))]
+
+
+def train_tables(variant: str, other_half: TrackTable) -> list[TrackTable]:
+    if variant == "others":
+        return load_split_tables("eth", "train")
+    if variant == "others+eth":
+        return load_split_tables("eth", "train") + [other_half] * ETH_COPIES
+    if variant == "eth":
+        return [other_half]
+    raise ValueError(f"unknown variant {variant!r}; choose from {', '.join(VARIANTS)}")
+
+
+def in_domain(model: str, protocol: str, variant: str, seed: int, max_steps: int = 0) -> dict:
+    """Both folds of one variant: pooled ADE/FDE of the model and of CV on the same test samples."""
+    from training.train import TrainConfig, load_checkpoint, predict_windows, train
+
+    halves = eth_halves()
+    proto = get_protocol(protocol)
+    ade, fde, cv_ade, cv_fde, folds = [], [], [], [], []
+    for k in (0, 1):
+        test_half, other_half = halves[k], halves[1 - k]
+        extra = {"batch_agents": 64, "epochs": 40, "patience": 10} if variant == "eth" else {}
+        cfg = TrainConfig(model=model, split="eth", protocol=protocol, seed=seed, max_steps=max_steps, **extra)
+        with tempfile.TemporaryDirectory() as tmp:
+            res = train(cfg, Path(tmp), progress=False,
+                        tables={"train": train_tables(variant, other_half), "val": [test_half]})
+            net, _ = load_checkpoint(model, "eth", protocol, root=Path(tmp))
+        ws = sample_windows([test_half], proto)
+        a, f = displacement_errors(predict_windows(net, ws, model), ws.fut_m)
+        ca, cf = displacement_errors(predict_cv(ws.obs_m, proto.pred_len), ws.fut_m)
+        ade.append(a), fde.append(f), cv_ade.append(ca), cv_fde.append(cf)
+        folds.append({"test": test_half.name, "samples": int(ws.n_samples), "ade": float(a.mean()),
+                      "fde": float(f.mean()), "cv_ade": float(ca.mean()), "cv_fde": float(cf.mean()),
+                      "best_epoch": res["best_epoch"], "seconds": res["seconds"]})
+    return {"kind": "in-domain", "model": model, "variant": variant, "folds": folds,
+            **_pooled(np.concatenate(ade), np.concatenate(fde), np.concatenate(cv_ade), np.concatenate(cv_fde))}
+
+
+def linear_oracle(ws: WindowSet, min_heading_disp_m: float = 0.05) -> np.ndarray:
+    """Least squares from observed displacements to future positions in each heading frame, fitted on `ws`
+    itself (in-sample); returns its world-frame predictions (n, pred_len, 2)."""
+    rot = heading_rotations(ws.obs_m, min_heading_disp_m)  # (n, 2, 2) world -> heading frame
+    disp = np.einsum("nab,ntb->nta", rot, np.diff(ws.obs_m, axis=1))
+    fut = np.einsum("nab,ntb->nta", rot, ws.fut_m - ws.obs_m[:, -1:])
+    x = np.concatenate([disp.reshape(ws.n_samples, -1), np.ones((ws.n_samples, 1))], axis=1)
+    coef, *_ = np.linalg.lstsq(x, fut.reshape(ws.n_samples, -1), rcond=None)
+    local = (x @ coef).reshape(fut.shape)
+    return ws.obs_m[:, -1:] + np.einsum("nba,ntb->nta", rot, local)
+
+
+def _pooled(ade, fde, cv_ade, cv_fde) -> dict:
+    return {"samples": int(ade.size), "ade": float(ade.mean()), "fde": float(fde.mean()),
+            "cv_ade": float(cv_ade.mean()), "cv_fde": float(cv_fde.mean()),
+            "ade_over_cv": float(ade.mean() / cv_ade.mean()), "fde_over_cv": float(fde.mean() / cv_fde.mean())}
+
+
+def study(models: list[str], protocol: str, variants: list[str], seed: int = 0, max_steps: int = 0,
+          log=print) -> dict:
+    proto = get_protocol(protocol)
+    ws = sample_windows(load_split_tables("eth", "test"), proto)
+    cv_a, cv_f = displacement_errors(predict_cv(ws.obs_m, proto.pred_len), ws.fut_m)
+    lin_a, lin_f = displacement_errors(linear_oracle(ws), ws.fut_m)
+    rows = [{"kind": "linear oracle (in-sample)", "model": "linear", "variant": "all eth test samples",
+             **_pooled(lin_a, lin_f, cv_a, cv_f)}]
+    log(f"linear oracle: ADE {lin_a.mean():.3f} FDE {lin_f.mean():.3f} (CV {cv_a.mean():.3f} / {cv_f.mean():.3f})")
+    for model in models:
+        for variant in variants:
+            rows.append(in_domain(model, protocol, variant, seed, max_steps))
+            r = rows[-1]
+            log(f"{model} {variant}: ADE {r['ade']:.3f} FDE {r['fde']:.3f} (CV {r['cv_ade']:.3f} / {r['cv_fde']:.3f})")
+    claim = PAPER_CLAIM.get(protocol)
+    doc = {"protocol": protocol, "seed": seed, "max_steps": max_steps, "eth_test_samples": int(ws.n_samples),
+           "cv": {"ade": float(cv_a.mean()), "fde": float(cv_f.mean())}, "rows": rows}
+    if claim:
+        doc["paper_claim"] = {"ade": claim[0], "fde": claim[1], "ade_over_cv": claim[0] / float(cv_a.mean()),
+                              "fde_over_cv": claim[1] / float(cv_f.mean())}
+    return doc
+
+
+def format_report(doc: dict) -> str:
+    lines = [f"eth test, protocol {doc['protocol']} ({doc['eth_test_samples']} samples); CV "
+             f"{doc['cv']['ade']:.3f} / {doc['cv']['fde']:.3f}. In-domain rows: two time halves of biwi_eth, each "
+             "tested after training with the other (epoch chosen on the test half itself); CV on the same samples.",
+             "", f"{'line':28s} {'model':8s} {'trained on':22s} {'samples':>7s} {'ADE':>6s} {'FDE':>6s} "
+             f"{'CV ADE':>6s} {'CV FDE':>6s} {'ADE/CV':>6s} {'FDE/CV':>6s}"]
+    for r in doc["rows"]:
+        lines.append(f"{r['kind']:28s} {r['model']:8s} {r['variant']:22s} {r['samples']:7d} {r['ade']:6.3f} "
+                     f"{r['fde']:6.3f} {r['cv_ade']:6.3f} {r['cv_fde']:6.3f} {r['ade_over_cv']:6.3f} "
+                     f"{r['fde_over_cv']:6.3f}")
+    if "paper_claim" in doc:
+        c = doc["paper_claim"]
+        lines.append(f"{'paper claim (SG-LSTM)':28s} {'':8s} {'':22s} {'':7s} {c['ade']:6.3f} {c['fde']:6.3f} "
+                     f"{doc['cv']['ade']:6.3f} {doc['cv']['fde']:6.3f} {c['ade_over_cv']:6.3f} {c['fde_over_cv']:6.3f}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="sgnav ceiling", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--protocol", default="paper", choices=["standard", "paper"])
+    p.add_argument("--models", default="sg-lstm", help="comma-separated learned models")
+    p.add_argument("--variants", default=",".join(VARIANTS), help=f"comma-separated, from {', '.join(VARIANTS)}")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-steps", type=int, default=0, help="> 0: stop each training after this many steps (tests)")
+    p.add_argument("--json", type=Path)
+    args = p.parse_args(argv)
+    from training.evaluate import LEARNED, parse_names
+
+    models = parse_names(args.models, LEARNED, "model")
+    variants = parse_names(args.variants, VARIANTS, "variant")
+    doc = study(models, args.protocol, variants, args.seed, args.max_steps)
+    print(format_report(doc))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(doc, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
