@@ -172,8 +172,10 @@ def main(argv: list[str] | None = None) -> int:
               f"{m['s-lstm']:.2f} ms, SG-LSTM {m['sg-lstm']:.2f} ms (SG / S {study['sg_over_s']:.2f}); per-call "
               f"floor (2 people) S-LSTM {m['s-lstm floor']:.2f}, SG-LSTM {m['sg-lstm floor']:.2f}, plain LSTM "
               f"{m['lstm floor']:.2f} ms")
+        need = study["common_floor_for_0.6_ms"]
         print(f"SG / S of the time above the floor: {study['sg_over_s_above_floor']:.2f}; SG / S = 0.6 would need "
-              f"a common floor of {study['common_floor_for_0.6_ms']:.2f} ms (negative: not even at zero)")
+              f"a common floor of {need:.2f} ms" + (" (negative: not even with no floor)" if need < 0 else
+                                                     f" (the plain LSTM's alone is {m['lstm floor']:.2f} ms)"))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(doc, indent=2) + "\n")
