@@ -3,7 +3,7 @@
 lstm / o-lstm / s-lstm: one agent per pedestrian sample.
 sg-lstm: one agent per entity: the pedestrians of a window that share a group
 label and are linked within 2.5 m at the last observed step
-(`edge.group_linking.link_groups`), or a pedestrian alone. Members of a
+(`edge.predictor.form_entities`), or a pedestrian alone. Members of a
 *detected* group must also move together at that step (velocities within
 `group_link_dv_mps`, set per protocol by `training.train.SG_LINK_DV_MPS`): the group-as-one-entity assumption
 only holds for them, and detected labels are noisier than annotated ones.
@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from edge.group_linking import DEFAULT_LINK_M, link_groups
+from edge.group_linking import DEFAULT_LINK_M
 from training.protocols import WindowSet
 
 
@@ -71,6 +71,8 @@ def entity_agents(ws: WindowSet, labels: np.ndarray | None = None, link_m: float
 
     `annotated_dv_mps`, when given, replaces `link_dv_mps` for files whose labels are annotated (groups.txt).
     """
+    from edge.predictor import form_entities  # the edge runtime's own entity formation, shared
+
     labels = window_labels(ws) if labels is None else labels
     obs_parts, scene_parts, members_parts = [], [], []
     sample_agent = np.zeros(ws.n_samples, np.int64)
@@ -78,20 +80,18 @@ def entity_agents(ws: WindowSet, labels: np.ndarray | None = None, link_m: float
     n_agents = 0
     for w, sl in ws.windows():
         obs = ws.obs_m[sl]  # (n, obs_len, 2)
-        vel = (obs[:, -1] - obs[:, -2]) / ws.window_dt_s[w]  # (n, 2) m/s at the last observed step
         annotated = ws.has_groups[ws.window_table[w]]
         dv = annotated_dv_mps if (annotated and annotated_dv_mps is not None) else link_dv_mps
-        ent = link_groups(obs[:, -1], labels[sl], link_m, vel, dv)  # (n,)
-        n_ent = int(ent.max()) + 1 if ent.size else 0
-        counts = np.bincount(ent, minlength=n_ent)
-        centroid = np.zeros((n_ent,) + obs.shape[1:])
-        np.add.at(centroid, ent, obs)
-        centroid /= counts[:, None, None]
+        ent, centroid, member_offset = form_entities(obs, labels[sl], float(ws.window_dt_s[w]), link_m, dv)
+        if centroid is None:  # nobody linked: every pedestrian is its own entity
+            centroid = obs
+        else:
+            offset[sl] = member_offset
+        n_ent = centroid.shape[0]
         obs_parts.append(centroid)
         scene_parts.append(np.full(n_ent, w))
-        members_parts.append(counts)
+        members_parts.append(np.bincount(ent, minlength=n_ent))
         sample_agent[sl] = ent + n_agents
-        offset[sl] = obs[:, -1] - centroid[ent, -1]
         n_agents += n_ent
     obs_len = ws.protocol.obs_len
     return Agents(
