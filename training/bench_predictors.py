@@ -89,10 +89,12 @@ def time_prediction(net, name: str, ws, reps: int) -> np.ndarray:
 
 
 def floor_study(nets: dict, dense: list, reps: int) -> dict:
-    """Round-robin, 1 thread: S-LSTM and SG-LSTM on the dense windows, and each model's per-call floor (the
-    first two people of the densest window under one label, so every stage runs on almost no work; the plain
-    LSTM's floor has no grid at all). Returns per-window p50 ms, SG / S of the time above the floor and the
-    common floor at which SG / S would be 0.6."""
+    """Round-robin, 1 thread: S-LSTM and SG-LSTM on the dense windows, and each model's per-call floor: the
+    first two people of `dense[0]` (the densest window, as `densest_univ_windows` orders them) under one
+    label, so every stage runs on almost no work. SG-LSTM merges that pair into one entity when it links,
+    so its floor is one entity's cost and S-LSTM's two agents'; the plain LSTM's floor has no grid at all.
+    Returns per-window p50 ms, SG / S of the time above the floor and the common per-call overhead at or
+    below which SG / S would be 0.6 (negative: not even with none)."""
     import torch
 
     pair = one_window_set(dense[0].obs_m[:2], np.zeros(2, np.int64), dense[0].protocol.pred_len)

@@ -1,19 +1,20 @@
 """`sgnav ceiling`: how far below constant velocity can a predictor get on the eth test file?
 
 The paper claims SG-LSTM ADE/FDE 0.35 / 0.68 on eth under its 5 / 5 protocol; constant velocity (CV)
-scores 0.411 / 0.736 there, so the claim is 15 % below CV. This study asks what the data allows,
-with every advantage given to the learned model:
+scores 0.411 / 0.736 there, so the claim is 15 % below CV. This study measures how far below CV what
+we can try gets, with every advantage given to it (no line is a bound on every possible model):
 
-1. **In-domain training, oracle stopping.** biwi_eth is cut at its middle frame into two halves
+1. **Held-out eth half, oracle stopping.** biwi_eth is cut at its middle frame into two halves
    (windows that cross the cut are dropped). For each half as the test set the model is trained on
    - `others`: the eth split's usual training files (the other scenes),
    - `others+eth`: those plus the other eth half (10 copies, so eth is not swamped),
    - `eth`: the other eth half alone (batches of 64, up to 40 epochs),
    and the epoch kept is the one with the best ADE on the *test half itself* (optimistic on purpose).
    ADE/FDE and CV's on the same samples are pooled over the two halves.
-2. **In-sample linear oracle.** A least-squares map from the observed displacements (in each
-   pedestrian's heading frame) to the future positions, fitted on every eth test sample and scored
-   on the same samples: no linear predictor of the observed track can do better on this test set.
+2. **In-sample linear fits.** The best map linear in the observed displacements (in each pedestrian's
+   heading frame, plus a constant) to the future positions, fitted on every eth test sample and scored
+   on the same samples: by least squares, and by least ADE (iteratively reweighted least squares). No
+   predictor of that linear form does better than the least-ADE fit on this test set.
 
 Prints a table and the ratio to CV of each line; `--json` writes it all. A few minutes on 2 cores.
 """
@@ -80,19 +81,33 @@ def in_domain(model: str, protocol: str, variant: str, seed: int, max_steps: int
         folds.append({"test": test_half.name, "samples": int(ws.n_samples), "ade": float(a.mean()),
                       "fde": float(f.mean()), "cv_ade": float(ca.mean()), "cv_fde": float(cf.mean()),
                       "best_epoch": res["best_epoch"], "seconds": res["seconds"]})
-    return {"kind": "in-domain", "model": model, "variant": variant, "folds": folds,
+    return {"kind": "held-out eth half", "model": model, "variant": variant, "folds": folds,
             **_pooled(np.concatenate(ade), np.concatenate(fde), np.concatenate(cv_ade), np.concatenate(cv_fde))}
 
 
-def linear_oracle(ws: WindowSet, min_heading_disp_m: float = 0.05) -> np.ndarray:
-    """Least squares from observed displacements to future positions in each heading frame, fitted on `ws`
-    itself (in-sample); returns its world-frame predictions (n, pred_len, 2)."""
+def linear_oracle(ws: WindowSet, objective: str = "ade", min_heading_disp_m: float = 0.05,
+                  iterations: int = 100) -> np.ndarray:
+    """The best map linear in the observed displacements (each pedestrian's heading frame, plus a constant)
+    to the future positions in that frame, fitted on `ws` itself (in-sample). objective "mse": least
+    squares; "ade": the sum of per-step Euclidean errors (what ADE averages), one map per future step,
+    by iteratively reweighted least squares started from least squares. Returns world-frame predictions
+    (n, pred_len, 2)."""
+    if objective not in ("ade", "mse"):
+        raise ValueError(f"objective must be 'ade' or 'mse', got {objective!r}")
     rot = heading_rotations(ws.obs_m, min_heading_disp_m)  # (n, 2, 2) world -> heading frame
     disp = np.einsum("nab,ntb->nta", rot, np.diff(ws.obs_m, axis=1))
-    fut = np.einsum("nab,ntb->nta", rot, ws.fut_m - ws.obs_m[:, -1:])
+    fut = np.einsum("nab,ntb->nta", rot, ws.fut_m - ws.obs_m[:, -1:])  # (n, pred_len, 2)
     x = np.concatenate([disp.reshape(ws.n_samples, -1), np.ones((ws.n_samples, 1))], axis=1)
     coef, *_ = np.linalg.lstsq(x, fut.reshape(ws.n_samples, -1), rcond=None)
     local = (x @ coef).reshape(fut.shape)
+    if objective == "ade":
+        for k in range(fut.shape[1]):
+            y, c = fut[:, k], coef.reshape(x.shape[1], fut.shape[1], 2)[:, k]
+            for _ in range(iterations):  # Weiszfeld-style: weight each sample by 1 / its current error
+                w = 1.0 / np.maximum(np.linalg.norm(x @ c - y, axis=1), 1e-6)
+                sw = np.sqrt(w)[:, None]
+                c, *_ = np.linalg.lstsq(x * sw, y * sw, rcond=None)
+            local[:, k] = x @ c
     return ws.obs_m[:, -1:] + np.einsum("nba,ntb->nta", rot, local)
 
 
@@ -107,10 +122,12 @@ def study(models: list[str], protocol: str, variants: list[str], seed: int = 0, 
     proto = get_protocol(protocol)
     ws = sample_windows(load_split_tables("eth", "test"), proto)
     cv_a, cv_f = displacement_errors(predict_cv(ws.obs_m, proto.pred_len), ws.fut_m)
-    lin_a, lin_f = displacement_errors(linear_oracle(ws), ws.fut_m)
-    rows = [{"kind": "linear oracle (in-sample)", "model": "linear", "variant": "all eth test samples",
-             **_pooled(lin_a, lin_f, cv_a, cv_f)}]
-    log(f"linear oracle: ADE {lin_a.mean():.3f} FDE {lin_f.mean():.3f} (CV {cv_a.mean():.3f} / {cv_f.mean():.3f})")
+    rows = []
+    for objective, kind in (("mse", "linear fit, least squares"), ("ade", "linear fit, least ADE")):
+        lin_a, lin_f = displacement_errors(linear_oracle(ws, objective), ws.fut_m)
+        rows.append({"kind": kind, "model": "linear", "variant": "all eth test (in-sample)",
+                     **_pooled(lin_a, lin_f, cv_a, cv_f)})
+        log(f"{kind}: ADE {lin_a.mean():.3f} FDE {lin_f.mean():.3f} (CV {cv_a.mean():.3f} / {cv_f.mean():.3f})")
     for model in models:
         for variant in variants:
             rows.append(in_domain(model, protocol, variant, seed, max_steps))
@@ -127,17 +144,18 @@ def study(models: list[str], protocol: str, variants: list[str], seed: int = 0, 
 
 def format_report(doc: dict) -> str:
     lines = [f"eth test, protocol {doc['protocol']} ({doc['eth_test_samples']} samples); CV "
-             f"{doc['cv']['ade']:.3f} / {doc['cv']['fde']:.3f}. In-domain rows: two time halves of biwi_eth, each "
-             "tested after training with the other (epoch chosen on the test half itself); CV on the same samples.",
-             "", f"{'line':28s} {'model':8s} {'trained on':22s} {'samples':>7s} {'ADE':>6s} {'FDE':>6s} "
+             f"{doc['cv']['ade']:.3f} / {doc['cv']['fde']:.3f}. Held-out rows: two time halves of biwi_eth (windows "
+             "across the cut dropped), each tested after training on the named data, epoch chosen on the test half "
+             "itself; CV on the same samples.",
+             "", f"{'line':28s} {'model':8s} {'trained on':24s} {'samples':>7s} {'ADE':>6s} {'FDE':>6s} "
              f"{'CV ADE':>6s} {'CV FDE':>6s} {'ADE/CV':>6s} {'FDE/CV':>6s}"]
     for r in doc["rows"]:
-        lines.append(f"{r['kind']:28s} {r['model']:8s} {r['variant']:22s} {r['samples']:7d} {r['ade']:6.3f} "
+        lines.append(f"{r['kind']:28s} {r['model']:8s} {r['variant']:24s} {r['samples']:7d} {r['ade']:6.3f} "
                      f"{r['fde']:6.3f} {r['cv_ade']:6.3f} {r['cv_fde']:6.3f} {r['ade_over_cv']:6.3f} "
                      f"{r['fde_over_cv']:6.3f}")
     if "paper_claim" in doc:
         c = doc["paper_claim"]
-        lines.append(f"{'paper claim (SG-LSTM)':28s} {'':8s} {'':22s} {'':7s} {c['ade']:6.3f} {c['fde']:6.3f} "
+        lines.append(f"{'paper claim (SG-LSTM)':28s} {'':8s} {'':24s} {'':7s} {c['ade']:6.3f} {c['fde']:6.3f} "
                      f"{doc['cv']['ade']:6.3f} {doc['cv']['fde']:6.3f} {c['ade_over_cv']:6.3f} {c['fde_over_cv']:6.3f}")
     return "\n".join(lines)
 

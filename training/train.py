@@ -179,13 +179,18 @@ def data_sha256(split: str, part: str = "train") -> str:
     return h.hexdigest()
 
 
-def tables_sha256(tables: list[TrackTable]) -> str:
-    """Digest of in-memory tables (names, frames, ids, positions), for checkpoints trained on `tables`."""
+def tables_sha256(tables: dict[str, list[TrackTable]]) -> str:
+    """Digest of in-memory tables by part (name, step, shapes and contents of frames, ids, positions, and
+    the groups), for checkpoints trained on `tables`: moving a table between parts changes it."""
     h = hashlib.sha256()
-    for t in tables:
-        h.update(t.name.encode())
-        for a in (t.frames, t.ped_ids, t.positions_m):
-            h.update(np.ascontiguousarray(a).tobytes())
+    for part in sorted(tables):
+        h.update(f"part {part} {len(tables[part])}\n".encode())
+        for t in tables[part]:
+            h.update(f"table {t.name} dt {t.dt_s!r}\n".encode())
+            for a in (t.frames, t.ped_ids, t.positions_m):
+                h.update(f"{a.dtype} {a.shape}\n".encode())
+                h.update(np.ascontiguousarray(a).tobytes())
+            h.update(repr(sorted(sorted(int(i) for i in g) for g in t.groups)).encode())
     return h.hexdigest()
 
 
@@ -333,7 +338,7 @@ def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True,
     meta = {"model": cfg.model, "split": cfg.split, "protocol": cfg.protocol,
             "obs_len": proto.obs_len, "pred_len": proto.pred_len, "backbone": model.config.to_dict(),
             "train": cfg.to_dict(), "best_epoch": best["epoch"], "best_val_ade": best["val_ade"],
-            "train_data_sha256": data_sha256(cfg.split) if tables is None else tables_sha256(train_tables + val_tables)}
+            "train_data_sha256": data_sha256(cfg.split) if tables is None else tables_sha256(tables)}
     paths["config"].write_text(json.dumps(meta, indent=2) + "\n")
     paths["log"].write_text(json.dumps(log, indent=2) + "\n")
     plot_log(log, paths["plot"])

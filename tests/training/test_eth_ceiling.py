@@ -12,23 +12,32 @@ from training.protocols import get_protocol, sample_windows
 from training.scenes_synthetic import synthetic_scene
 
 
-def test_linear_oracle_is_exact_on_constant_acceleration_and_no_worse_than_cv_in_sample():
+def test_linear_oracle_works_in_the_heading_frame_and_least_ade_beats_least_squares_in_sample():
     rng = np.random.default_rng(0)
-    n, obs_len, pred_len = 40, 5, 5
-    t = np.arange(obs_len + pred_len, dtype=float)[None, :, None]
-    p0, v0 = rng.normal(size=(n, 1, 2)) * 5, rng.normal(size=(n, 1, 2))
-    acc = 0.05 * v0  # speeding up along each heading: a linear function of the observed steps in that frame
-    track = p0 + v0 * t + 0.5 * acc * t * t
-    ws = one_window_set(track[:, :obs_len], np.full(n, -1), pred_len)
-    ws = dataclasses.replace(ws, fut_m=track[:, obs_len:])
-    oracle = linear_oracle(ws)
-    np.testing.assert_allclose(oracle, ws.fut_m, atol=1e-6)
-    assert np.abs(predict_cv(ws.obs_m, pred_len) - ws.fut_m).max() > 0.1
-    # on real eth windows the in-sample least-squares fit can only lower the squared error below CV's
+    n, obs_len, pred_len = 60, 5, 5
+    heading = rng.uniform(-np.pi, np.pi, n)
+    speed = rng.uniform(0.2, 1.5, n)  # metres per step
+    fwd = np.stack([np.cos(heading), np.sin(heading)], -1)[:, None, :]
+    left = np.stack([-np.sin(heading), np.cos(heading)], -1)[:, None, :]
+    t_obs, k = np.arange(obs_len, dtype=float)[None, :, None], np.arange(1, pred_len + 1, dtype=float)[None, :, None]
+    obs = rng.normal(size=(n, 1, 2)) * 5 + speed[:, None, None] * t_obs * fwd
+    # after the window everyone drifts 0.1 m per step to their left whatever their speed: linear (with a
+    # constant) in the heading frame, not in the world frame
+    fut = obs[:, -1:] + speed[:, None, None] * k * fwd + 0.1 * k * left
+    ws = dataclasses.replace(one_window_set(obs, np.full(n, -1), pred_len), fut_m=fut)
+    for objective in ("mse", "ade"):
+        np.testing.assert_allclose(linear_oracle(ws, objective), fut, atol=1e-4)
+    assert np.abs(predict_cv(obs, pred_len) - fut).max() > 0.4
+    with pytest.raises(ValueError, match="objective"):
+        linear_oracle(ws, "l1")
+    # real eth windows, in-sample: least squares is the squared-error optimum, least ADE the ADE optimum
     (half, _) = eth_halves()
     real = sample_windows([half], get_protocol("paper"))
     mse = lambda p: float(np.square(p - real.fut_m).sum(-1).mean())  # noqa: E731
-    assert mse(linear_oracle(real)) <= mse(predict_cv(real.obs_m, 5))
+    ade = lambda p: float(np.linalg.norm(p - real.fut_m, axis=-1).mean())  # noqa: E731
+    lsq, lade, cv = linear_oracle(real, "mse"), linear_oracle(real, "ade"), predict_cv(real.obs_m, 5)
+    assert mse(lsq) <= mse(cv) and mse(lsq) <= mse(lade)
+    assert ade(lade) < ade(lsq) < ade(cv)
 
 
 def test_eth_halves_split_the_test_file_at_its_middle_frame():
@@ -39,7 +48,8 @@ def test_eth_halves_split_the_test_file_at_its_middle_frame():
 
 def test_study_pools_both_folds_with_cv_on_the_same_samples(capsys):
     doc = study(["lstm"], "paper", ["eth"], max_steps=2, log=lambda *_: None)
-    lin, row = doc["rows"]
+    lsq, lin, row = doc["rows"]
+    assert lin["ade"] < lsq["ade"] and lsq["kind"] == "linear fit, least squares"
     assert lin["samples"] == doc["eth_test_samples"] and lin["cv_ade"] == pytest.approx(doc["cv"]["ade"])
     assert doc["cv"]["ade"] == pytest.approx(0.411, abs=5e-4)  # the README's CV on eth, paper protocol
     folds = row["folds"]

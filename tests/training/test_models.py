@@ -208,6 +208,44 @@ def test_pool_plan_of_all_steps_is_bit_identical_to_masking_each_step(pooling, m
     assert 0 < max(counts) < pi.shape[0]  # some pairs inside the grid, some outside (steps with none too)
 
 
+class _MaskedEachStep(type(build_model("s-lstm"))):
+    """The model as it pooled before PoolPlan: every step masks its own pairs."""
+
+    def pool_plan(self, pos, rot, pi, pj, vel):
+        return pos, rot, pi, pj, vel
+
+    def _grid(self, h, plan, t):
+        pos, rot, pi, pj, vel = plan
+        grid = _masked_grid(self, h, pos[:, t], rot, pi, pj, None if vel is None else vel[:, t])
+        return grid.view(h.shape[0], self.config.n_cells, *(() if self.config.pooling == "occupancy" else (-1,)))
+
+
+@pytest.mark.parametrize("pooling,motion", [("social", True), ("social", False), ("occupancy", False)])
+def test_model_outputs_and_parameter_gradients_equal_the_masked_model(pooling, motion):
+    # scenes: dense, two singletons (no pairs), one far-apart pair (no pair inside the grid)
+    obs = torch.cat([toy_scene(n=40, seed=5) * 0.5, toy_scene(n=2, seed=6) + 40.0,
+                     torch.stack([toy_scene(n=1, seed=7)[0], toy_scene(n=1, seed=8)[0] + 30.0])])
+    scene = torch.tensor([0] * 40 + [1, 2] + [3, 3])
+    cfg = BackboneConfig(pooling=pooling, pool_motion=motion, decoder="direct", pred_len=12)
+    torch.manual_seed(0)
+    new = build_model("o-lstm" if pooling == "occupancy" else "s-lstm", cfg)
+    ref = _MaskedEachStep(new.config)
+    ref.load_state_dict(new.state_dict())
+    grads = []
+    for m in (new, ref):
+        out = m(obs, scene, 12)
+        loss = bivariate_nll(obs[:, -1:, :] + 0.3, out["mu"], out["sigma"], out["rho"]).mean() + out["pred"].sum()
+        grads.append((out, torch.autograd.grad(loss, list(m.parameters()))))
+    (out_new, g_new), (out_ref, g_ref) = grads
+    for k in out_new:
+        assert torch.equal(out_new[k], out_ref[k])
+    assert all(torch.equal(a, b) for a, b in zip(g_new, g_ref, strict=True))
+    assert any(a.abs().sum() > 0 for a in g_new[2:4])  # the pooling weights do receive gradient
+    # the same model on the singletons alone: nobody has a neighbour, and nothing breaks
+    alone = new(obs[40:42], torch.tensor([0, 1]), 12)
+    assert torch.isfinite(alone["pred"]).all()
+
+
 def test_training_on_given_tables_records_their_digest(tmp_path):
     import json
 
@@ -218,7 +256,11 @@ def test_training_on_given_tables_records_their_digest(tmp_path):
     cfg = TrainConfig(model="lstm", split="zara1", protocol="paper", epochs=1, max_steps=2, batch_agents=256)
     res = train(cfg, out_root=tmp_path, progress=False, tables=tables)
     saved = json.loads(open(res["paths"]["config"]).read())
-    assert saved["train_data_sha256"] == tables_sha256(tables["train"] + tables["val"])
+    assert saved["train_data_sha256"] == tables_sha256(tables)
     assert saved["train_data_sha256"] != data_sha256("zara1")
+    t = tables["val"][0]
+    swapped = {"train": [], "val": [t, t]}  # the same tables in other parts, another step, no groups
+    assert len({tables_sha256(d) for d in (tables, swapped, {"train": [dataclasses.replace(t, dt_s=0.5)],
+                "val": [t]}, {"train": [dataclasses.replace(t, groups=[])], "val": [t]})}) == 4
     with pytest.raises(ValueError, match="'train' and 'val'"):
         train(cfg, out_root=tmp_path, progress=False, tables={"train": tables["train"]})
