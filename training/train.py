@@ -33,6 +33,9 @@ CHECKPOINTS = ROOT / "checkpoints"
 # step differ by at most this (annotated groups link by distance alone). Chosen per protocol on validation
 # ADE over three seeds (README, "SG-LSTM entities"): standard prefers the loose rule, paper the strict one.
 SG_LINK_DV_MPS = {"standard": 0.5, "paper": 0.15}
+# After training, the mean residual over constant velocity is multiplied by the one of these with the best
+# validation ADE (`calibrate_residual`, folded into the head weights).
+RESIDUAL_SCALES = (0.0, 0.25, 0.5, 0.75, 1.0)
 
 
 @dataclass(frozen=True)
@@ -147,6 +150,50 @@ def batch_loss(model, batch: dict, pred_len: int) -> tuple[torch.Tensor, torch.T
     pred = out["pred"][sa] + batch["offset"][:, None, :]
     ade = (pred - batch["fut"]).norm(dim=-1).mean(dim=1)
     return nll.mean(), ade.mean(), ade.sum().detach()
+
+
+def validate(model, val_b: WindowBatches, pred_len: int) -> tuple[float, float]:
+    """Mean NLL and mean ADE (metres) over every validation sample, in eval mode without gradients."""
+    model.eval()
+    v_nll, v_ade, n = 0.0, 0.0, 0
+    with torch.no_grad():
+        for batch in val_b.batches(np.arange(val_b.ws.n_windows), 4096):
+            nll, _, ade_sum = batch_loss(model, batch, pred_len)
+            k = batch["fut"].shape[0]
+            v_nll += float(nll) * k
+            v_ade += float(ade_sum)
+            n += k
+    return v_nll / max(n, 1), v_ade / max(n, 1)
+
+
+def scale_residual(model, scale: float) -> None:
+    """Multiply the direct head's mean residual (dmu_x, dmu_y of every future step) by `scale`, in place."""
+    if model.config.decoder != "direct":
+        raise ValueError("the residual scale applies to the direct decoder only")
+    rows = torch.arange(model.config.pred_len * 5).view(-1, 5)[:, :2].reshape(-1)
+    with torch.no_grad():
+        model.head.weight[rows] *= scale
+        model.head.bias[rows] *= scale
+
+
+def calibrate_residual(model, val_b: WindowBatches, pred_len: int) -> dict:
+    """Shrink the learned residual over constant velocity by the factor of RESIDUAL_SCALES with the best
+    validation ADE, folded into the head's weights (the edge runtime needs nothing new). The epoch was chosen
+    at scale 1; validation then prefers a smaller one on every split (README). Rollout models are left as is.
+    Returns {"scale": chosen, "val_ade": {scale: ADE}}."""
+    if model.config.decoder != "direct":
+        return {"scale": 1.0, "val_ade": {}}
+    state = {k: v.clone() for k, v in model.state_dict().items()}
+    ades = {}
+    for scale in RESIDUAL_SCALES:
+        model.load_state_dict(state)
+        scale_residual(model, scale)
+        ades[scale] = validate(model, val_b, pred_len)[1]
+    chosen = min(RESIDUAL_SCALES, key=lambda k: (ades[k], -k))  # ties: the larger scale (less shrinkage)
+    model.load_state_dict(state)
+    if chosen != 1.0:
+        scale_residual(model, chosen)
+    return {"scale": chosen, "val_ade": {str(k): v for k, v in ades.items()}}
 
 
 def predict_windows(model, ws: WindowSet, model_name: str, max_agents: int = 4096) -> np.ndarray:
@@ -297,18 +344,9 @@ def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True,
             if cfg.max_steps and steps >= cfg.max_steps:
                 break
         sched.step()
-        model.eval()
-        with torch.no_grad():
-            v_nll, v_ade, n = 0.0, 0.0, 0
-            for batch in val_b.batches(np.arange(val_ws.n_windows), 4096):
-                nll, _, ade_sum = batch_loss(model, batch, proto.pred_len)
-                k = batch["fut"].shape[0]
-                v_nll += float(nll) * k
-                v_ade += float(ade_sum)
-                n += k
+        val_nll, val_ade = validate(model, val_b, proto.pred_len)
         entry = {"epoch": epoch, "train_nll": float(np.mean(losses)) if losses else float("nan"),
-                 "val_nll": v_nll / max(n, 1), "val_ade": v_ade / max(n, 1), "steps": steps,
-                 "elapsed_s": time.perf_counter() - t0}
+                 "val_nll": val_nll, "val_ade": val_ade, "steps": steps, "elapsed_s": time.perf_counter() - t0}
         log["epochs"].append(entry)
         if entry["val_ade"] < best["val_ade"] - 1e-5:
             best = {"val_ade": entry["val_ade"], "epoch": epoch,
@@ -332,17 +370,44 @@ def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True,
               "best_epoch": best["epoch"], "seconds": log["train_seconds"], "rank": rank}
     if rank != 0:
         return result
+    model.load_state_dict(best["state"])
+    calibration = calibrate_residual(model, val_b, proto.pred_len)
+    log["residual_calibration"] = calibration
+    result["residual_scale"] = calibration["scale"]
     paths["log"].parent.mkdir(parents=True, exist_ok=True)
-    torch.save(best["state"], paths["weights"])
+    torch.save(model.state_dict(), paths["weights"])
     # "train" is the config as given (group_link_dv_mps None = the protocol's); "backbone" is what ran
     meta = {"model": cfg.model, "split": cfg.split, "protocol": cfg.protocol,
             "obs_len": proto.obs_len, "pred_len": proto.pred_len, "backbone": model.config.to_dict(),
             "train": cfg.to_dict(), "best_epoch": best["epoch"], "best_val_ade": best["val_ade"],
+            "residual_calibration": calibration,
             "train_data_sha256": data_sha256(cfg.split) if tables is None else tables_sha256(tables)}
     paths["config"].write_text(json.dumps(meta, indent=2) + "\n")
     paths["log"].write_text(json.dumps(log, indent=2) + "\n")
     plot_log(log, paths["plot"])
     return result
+
+
+def calibrate_existing(model: str, split: str, protocol: str, root: Path = CHECKPOINTS) -> dict:
+    """`calibrate_residual` for a checkpoint trained before training did it: the same validation windows and
+    agents as its training run, weights and config rewritten in place. Refuses one already calibrated."""
+    paths = checkpoint_paths(model, split, protocol, root)
+    net, meta = load_checkpoint(model, split, protocol, root)
+    if "residual_calibration" in meta:
+        raise ValueError(f"{paths['config']}: already calibrated (residual scale "
+                         f"{meta['residual_calibration']['scale']}); retrain to calibrate again")
+    proto = get_protocol(protocol)
+    val_ws = sample_windows(load_split_tables(split, "val"), proto)
+    calibration = calibrate_residual(net, WindowBatches(val_ws, build_agents(model, val_ws, net.config)),
+                                     proto.pred_len)
+    torch.save(net.state_dict(), paths["weights"])
+    meta["residual_calibration"] = calibration
+    paths["config"].write_text(json.dumps(meta, indent=2) + "\n")
+    if paths["log"].is_file():
+        log = json.loads(paths["log"].read_text())
+        log["residual_calibration"] = calibration
+        paths["log"].write_text(json.dumps(log, indent=2) + "\n")
+    return calibration
 
 
 def plot_log(log: dict, path: Path) -> None:

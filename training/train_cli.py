@@ -32,6 +32,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=int, default=1,
                    help="train this many runs side by side, one process and one thread each (2 on a 2-core machine)")
     p.add_argument("--json", type=Path, help="write a summary of the runs as JSON")
+    p.add_argument("--calibrate-existing", action="store_true",
+                   help="do not train: choose the residual scale on validation for existing checkpoints trained "
+                        "before training did so (rewrites them; refuses calibrated ones)")
     d = p.add_argument_group("detector (--model detector)")
     d.add_argument("--data", type=Path, help="rendered dataset folder (default: runs/detector_data)")
     d.add_argument("--channels", type=int, choices=[3, 4], default=3,
@@ -112,6 +115,21 @@ def main(argv: list[str] | None = None) -> int:
     from training.train import CHECKPOINTS
 
     out = args.out or CHECKPOINTS
+    if args.calibrate_existing:
+        from training.train import calibrate_existing
+
+        for protocol in protocols:
+            for model in models:
+                for split in splits:
+                    try:
+                        cal = calibrate_existing(model, split, protocol, Path(out))
+                    except (ValueError, FileNotFoundError) as exc:
+                        print(f"sgnav train: {exc}", file=sys.stderr)
+                        return 1
+                    ades = ", ".join(f"{k}: {v:.4f}" for k, v in cal["val_ade"].items())
+                    print(f"{protocol:8s} {model:8s} {split:6s} residual scale {cal['scale']} (val ADE {ades})",
+                          flush=True)
+        return 0
     runs = []
     for protocol in protocols:
         for model in models:
@@ -128,7 +146,8 @@ def main(argv: list[str] | None = None) -> int:
 
     def report(kw, res):
         print(f"{kw['protocol']:8s} {kw['model']:8s} {kw['split']:6s} best val ADE {res['best_val_ade']:.4f} "
-              f"(epoch {res['best_epoch']}) in {res['seconds']:.0f} s -> {res['paths']['weights']}", flush=True)
+              f"(epoch {res['best_epoch']}; residual scale {res.get('residual_scale', 1.0)}) in "
+              f"{res['seconds']:.0f} s -> {res['paths']['weights']}", flush=True)
         summary.append({"protocol": kw["protocol"], "model": kw["model"], "split": kw["split"], **res})
 
     if args.jobs == 1 or len(runs) == 1:

@@ -264,3 +264,60 @@ def test_training_on_given_tables_records_their_digest(tmp_path):
                 "val": [t]}, {"train": [dataclasses.replace(t, groups=[])], "val": [t]})}) == 4
     with pytest.raises(ValueError, match="'train' and 'val'"):
         train(cfg, out_root=tmp_path, progress=False, tables={"train": tables["train"]})
+
+
+def test_residual_scale_shrinks_the_mean_toward_constant_velocity_only():
+    from training.train import scale_residual
+
+    obs, scene = toy_scene(n=6, obs_len=8, seed=9), torch.tensor([0, 0, 0, 1, 1, 1])
+    torch.manual_seed(2)
+    net = build_model("s-lstm", BackboneConfig(pred_len=12))
+    with torch.no_grad():
+        full = net(obs, scene, 12)
+        scale_residual(net, 0.0)
+        cv = net(obs, scene, 12)
+        scale_residual(build_model("lstm", BackboneConfig(pred_len=12)), 0.5)  # another model: untouched here
+    k = torch.arange(1, 13, dtype=torch.float32)[None, :, None]
+    last = obs[:, -1] - obs[:, -2]
+    torch.testing.assert_close(cv["pred"], obs[:, -1:, :] + k * last[:, None, :], atol=1e-5, rtol=0)
+    assert torch.equal(cv["sigma"], full["sigma"]) and torch.equal(cv["rho"], full["rho"])
+    assert (full["pred"] - cv["pred"]).abs().max() > 1e-3  # the residual was there before
+    with pytest.raises(ValueError, match="direct decoder"):
+        scale_residual(build_model("lstm", BackboneConfig(decoder="rollout")), 0.5)
+
+
+def test_training_picks_the_residual_scale_with_the_best_validation_ade(tmp_path):
+    import json
+
+    from training.train import RESIDUAL_SCALES, TrainConfig, calibrate_existing, train
+
+    cfg = TrainConfig(model="lstm", split="zara1", protocol="paper", epochs=1, max_steps=20, batch_agents=256)
+    res = train(cfg, out_root=tmp_path, progress=False)
+    cal = json.loads(open(res["paths"]["config"]).read())["residual_calibration"]
+    ades = {float(k): v for k, v in cal["val_ade"].items()}
+    assert set(ades) == set(RESIDUAL_SCALES) and res["residual_scale"] == cal["scale"]
+    assert ades[cal["scale"]] == min(ades.values())
+    with pytest.raises(ValueError, match="already calibrated"):  # never folded in twice
+        calibrate_existing("lstm", "zara1", "paper", tmp_path)
+
+
+def test_calibrating_an_older_checkpoint_folds_the_chosen_scale_into_its_head(tmp_path, monkeypatch):
+    import json
+
+    import training.train as tr
+
+    monkeypatch.setattr(tr, "RESIDUAL_SCALES", (1.0,))  # train as before calibration existed
+    cfg = tr.TrainConfig(model="lstm", split="zara1", protocol="paper", epochs=1, max_steps=20, batch_agents=256)
+    res = tr.train(cfg, out_root=tmp_path, progress=False)
+    meta_path = res["paths"]["config"]
+    meta = json.loads(open(meta_path).read())
+    del meta["residual_calibration"]
+    open(meta_path, "w").write(json.dumps(meta))
+    before, _ = tr.load_checkpoint("lstm", "zara1", "paper", tmp_path)
+    monkeypatch.setattr(tr, "RESIDUAL_SCALES", (0.0, 0.5, 1.0))
+    cal = tr.calibrate_existing("lstm", "zara1", "paper", tmp_path)
+    after, meta = tr.load_checkpoint("lstm", "zara1", "paper", tmp_path)
+    assert meta["residual_calibration"] == cal and cal["scale"] in (0.0, 0.5, 1.0)
+    tr.scale_residual(before, cal["scale"])
+    for (k, a), b in zip(before.state_dict().items(), after.state_dict().values(), strict=True):
+        assert torch.equal(a, b), k
