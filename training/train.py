@@ -370,6 +370,9 @@ def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True,
               "best_epoch": best["epoch"], "seconds": log["train_seconds"], "rank": rank}
     if rank != 0:
         return result
+    if best["state"] is None:
+        raise RuntimeError(f"{cfg.model} {cfg.split} {cfg.protocol}: no epoch gave a finite validation ADE "
+                           "(diverged?); nothing to save")
     model.load_state_dict(best["state"])
     calibration = calibrate_residual(model, val_b, proto.pred_len)
     log["residual_calibration"] = calibration
@@ -396,12 +399,17 @@ def calibrate_existing(model: str, split: str, protocol: str, root: Path = CHECK
     if "residual_calibration" in meta:
         raise ValueError(f"{paths['config']}: already calibrated (residual scale "
                          f"{meta['residual_calibration']['scale']}); retrain to calibrate again")
+    if meta.get("train_data_sha256") != data_sha256(split):
+        raise ValueError(f"{paths['config']}: not trained on the {split} split's files (train_data_sha256 "
+                         "differs), so its validation windows are unknown; retrain it instead")
     proto = get_protocol(protocol)
     val_ws = sample_windows(load_split_tables(split, "val"), proto)
     calibration = calibrate_residual(net, WindowBatches(val_ws, build_agents(model, val_ws, net.config)),
                                      proto.pred_len)
     torch.save(net.state_dict(), paths["weights"])
-    meta["residual_calibration"] = calibration
+    # the key where train() writes it, so both paths give the same layout
+    meta = {**{k: v for k, v in meta.items() if k != "train_data_sha256"}, "residual_calibration": calibration,
+            "train_data_sha256": meta["train_data_sha256"]}
     paths["config"].write_text(json.dumps(meta, indent=2) + "\n")
     if paths["log"].is_file():
         log = json.loads(paths["log"].read_text())

@@ -92,6 +92,14 @@ def train_detector_cli(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.calibrate_existing:
+        given = [flag for flag, on in (("--model detector", args.model == "detector"), ("--epochs", args.epochs),
+                                       ("--max-steps", args.max_steps), ("--link-dv", args.link_dv is not None),
+                                       ("--seed", args.seed != 0), ("--jobs", args.jobs != 1)) if on]
+        if given:
+            print(f"sgnav train: --calibrate-existing trains nothing; it does not take {', '.join(given)}",
+                  file=sys.stderr)
+            return 2
     if args.model == "detector":
         return train_detector_cli(args)
     try:
@@ -116,11 +124,17 @@ def main(argv: list[str] | None = None) -> int:
 
     out = args.out or CHECKPOINTS
     if args.calibrate_existing:
-        from training.train import calibrate_existing
+        import json as _json
+
+        from training.train import calibrate_existing, checkpoint_paths
 
         for protocol in protocols:
             for model in models:
                 for split in splits:
+                    cfg_path = checkpoint_paths(model, split, protocol, Path(out))["config"]
+                    if cfg_path.is_file() and "residual_calibration" in _json.loads(cfg_path.read_text()):
+                        print(f"{protocol:8s} {model:8s} {split:6s} already calibrated: skipped", flush=True)
+                        continue
                     try:
                         cal = calibrate_existing(model, split, protocol, Path(out))
                     except (ValueError, FileNotFoundError) as exc:

@@ -311,6 +311,7 @@ def test_calibrating_an_older_checkpoint_folds_the_chosen_scale_into_its_head(tm
     res = tr.train(cfg, out_root=tmp_path, progress=False)
     meta_path = res["paths"]["config"]
     meta = json.loads(open(meta_path).read())
+    trained_order = list(meta)
     del meta["residual_calibration"]
     open(meta_path, "w").write(json.dumps(meta))
     before, _ = tr.load_checkpoint("lstm", "zara1", "paper", tmp_path)
@@ -318,6 +319,33 @@ def test_calibrating_an_older_checkpoint_folds_the_chosen_scale_into_its_head(tm
     cal = tr.calibrate_existing("lstm", "zara1", "paper", tmp_path)
     after, meta = tr.load_checkpoint("lstm", "zara1", "paper", tmp_path)
     assert meta["residual_calibration"] == cal and cal["scale"] in (0.0, 0.5, 1.0)
+    assert list(meta) == trained_order  # the same config layout as a checkpoint calibrated by train()
     tr.scale_residual(before, cal["scale"])
     for (k, a), b in zip(before.state_dict().items(), after.state_dict().values(), strict=True):
         assert torch.equal(a, b), k
+
+
+def test_calibrate_existing_cli_refuses_training_flags_and_skips_calibrated(tmp_path, capsys):
+    from training.train import TrainConfig, train
+    from training.train_cli import main
+
+    assert main(["--model", "detector", "--calibrate-existing"]) == 2
+    assert main(["--model", "lstm", "--epochs", "3", "--calibrate-existing"]) == 2
+    assert "trains nothing" in capsys.readouterr().err
+    cfg = TrainConfig(model="lstm", split="zara1", protocol="paper", epochs=1, max_steps=2, batch_agents=256)
+    train(cfg, out_root=tmp_path, progress=False)
+    assert main(["--model", "lstm", "--split", "zara1", "--protocol", "paper", "--out", str(tmp_path),
+                 "--calibrate-existing"]) == 0
+    assert "already calibrated: skipped" in capsys.readouterr().out
+    # a checkpoint trained on other tables: its validation windows are unknown
+    import json
+
+    import training.train as tr
+
+    tables = {"train": tr.load_split_tables("zara1", "val"), "val": tr.load_split_tables("zara1", "val")}
+    res = train(cfg, out_root=tmp_path / "t", progress=False, tables=tables)
+    meta = json.loads(open(res["paths"]["config"]).read())
+    del meta["residual_calibration"]
+    open(res["paths"]["config"], "w").write(json.dumps(meta))
+    with pytest.raises(ValueError, match="not trained on the zara1 split"):
+        tr.calibrate_existing("lstm", "zara1", "paper", tmp_path / "t")
