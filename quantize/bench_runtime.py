@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from quantize.runtimes import EDGE_RUNTIMES, RUNTIMES
+from training.bench_predictors import above_floor
 
 SYNTHETIC_N = (10, 50, 100, 200)
 WARMUP = 3
@@ -260,7 +261,7 @@ def _entity_study(built: dict, scenes: list, reps: int, plain=None) -> dict | No
             "floor_ms": {"s-lstm": per_window["s_floor"], "sg-lstm": per_window["sg_floor"],
                          **({"lstm": per_window["lstm_floor"]} if plain is not None else {})},
             "window_ms": {"s-lstm": per_window["s"], "sg-lstm": per_window["sg_model_rule"]},
-            "sg_over_s_above_floor": (med["sg_model_rule"] - med["sg_floor"]) / (med["s"] - med["s_floor"])}
+            "sg_over_s_above_floor": above_floor(med["s"], med["sg_model_rule"], med["s_floor"], med["sg_floor"])[0]}
 
 
 def _add_ratios(rows: list[dict]) -> None:
@@ -316,9 +317,8 @@ def format_report(doc: dict) -> str:
                      f"{es['window_ms']['sg-lstm']:.2f} ms per dense window; SG / S of the time above the floor "
                      f"{es['sg_over_s_above_floor']:.2f}")
         if "lstm" in es["floor_ms"]:
-            above_s = es["window_ms"]["s-lstm"] - es["floor_ms"]["s-lstm"]
-            above_sg = es["window_ms"]["sg-lstm"] - es["floor_ms"]["sg-lstm"]
-            need = (0.6 * above_s - above_sg) / 0.4  # the common floor f with (above_sg + f) / (above_s + f) = 0.6
+            _, need = above_floor(es["window_ms"]["s-lstm"], es["window_ms"]["sg-lstm"], es["floor_ms"]["s-lstm"],
+                                  es["floor_ms"]["sg-lstm"])
             lines.append(f"plain LSTM floor (no grid, no pooling): {es['floor_ms']['lstm']:.2f} ms; SG / S = 0.6 "
                          f"would need a common floor of {need:.2f} ms")
     lines += ["", "matmul path for int8 x int8 data (LSTM gate product, 1 thread):"]

@@ -68,14 +68,14 @@ def load_or_init(name: str, protocol: str, split: str):
         return build_model(name, BackboneConfig(decoder="direct", pred_len=proto.pred_len)).eval(), "untrained"
 
 
-def time_prediction(net, name: str, ws, reps: int) -> np.ndarray:
+def time_prediction(net, name: str, ws, reps: int, warmup: int = 3) -> np.ndarray:
     import torch
 
     from training.agents import build_agents
 
     times = np.zeros(reps)
     with torch.no_grad():
-        for r in range(reps + 3):
+        for r in range(reps + warmup):
             t0 = time.perf_counter_ns()
             agents = build_agents(name, ws, net.config)
             out = net(torch.from_numpy(agents.obs_m.astype(np.float32)), torch.from_numpy(agents.scene),
@@ -83,9 +83,17 @@ def time_prediction(net, name: str, ws, reps: int) -> np.ndarray:
             pred = out["pred"][torch.from_numpy(agents.sample_agent)] + torch.from_numpy(
                 agents.sample_offset_m.astype(np.float32))[:, None, :]
             _ = pred.numpy()
-            if r >= 3:  # warm-up excluded
-                times[r - 3] = (time.perf_counter_ns() - t0) / 1e6
+            if r >= warmup:  # warm-up excluded
+                times[r - warmup] = (time.perf_counter_ns() - t0) / 1e6
     return times
+
+
+def above_floor(s_ms: float, sg_ms: float, s_floor_ms: float, sg_floor_ms: float,
+                target: float = 0.6) -> tuple[float, float]:
+    """SG / S of the time above each model's per-call floor, and the common floor f at which
+    (SG above + f) / (S above + f) would equal `target` (negative: not even with no floor)."""
+    above_s, above_sg = s_ms - s_floor_ms, sg_ms - sg_floor_ms
+    return above_sg / above_s, (target * above_s - above_sg) / (1.0 - target)
 
 
 def floor_study(nets: dict, dense: list, reps: int) -> dict:
@@ -102,15 +110,18 @@ def floor_study(nets: dict, dense: list, reps: int) -> dict:
             "s-lstm floor": ("s-lstm", [pair]), "sg-lstm floor": ("sg-lstm", [pair]), "lstm floor": ("lstm", [pair])}
     times: dict[str, list[float]] = {k: [] for k in jobs}
     torch.set_num_threads(1)
+    for model, sets in jobs.values():  # warm every model on every scene once, not before each timing
+        for ws in sets:
+            time_prediction(nets[model][0], model, ws, 1)
     for _ in range(reps):
         for key, (model, sets) in jobs.items():
             # one timed prediction per window, the window set's median: comparable per window
-            times[key].append(float(np.median([time_prediction(nets[model][0], model, ws, 1)[0] for ws in sets])))
+            times[key].append(float(np.median([time_prediction(nets[model][0], model, ws, 1, warmup=0)[0]
+                                               for ws in sets])))
     med = {k: float(np.median(v)) for k, v in times.items()}
-    above_s, above_sg = med["s-lstm"] - med["s-lstm floor"], med["sg-lstm"] - med["sg-lstm floor"]
+    ratio, need = above_floor(med["s-lstm"], med["sg-lstm"], med["s-lstm floor"], med["sg-lstm floor"])
     return {"threads": 1, "reps": reps, "p50_ms": med, "sg_over_s": med["sg-lstm"] / med["s-lstm"],
-            "sg_over_s_above_floor": above_sg / above_s,
-            "common_floor_for_0.6_ms": (0.6 * above_s - above_sg) / 0.4}
+            "sg_over_s_above_floor": ratio, "common_floor_for_0.6_ms": need}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -26,6 +26,7 @@ import dataclasses
 import json
 import sys
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -41,48 +42,69 @@ VARIANTS = ("others", "others+eth", "eth")
 ETH_COPIES = 10
 
 
-def eth_halves() -> list[TrackTable]:
-    """biwi_eth (the eth split's test file) cut at its middle frame: [first half, second half]."""
-    (eth,) = load_split_tables("eth", "test")
+def eth_halves(eth: TrackTable | None = None) -> list[TrackTable]:
+    """biwi_eth (the eth split's test file, read unless given) cut at its middle frame: [first half, second]."""
+    if eth is None:
+        (eth,) = load_split_tables("eth", "test")
     mid = eth.frames.size // 2
     return [dataclasses.replace(eth, name=f"{eth.name}_{tag}", frames=eth.frames[sl], positions_m=eth.positions_m[sl])
             for tag, sl in (("a", slice(0, mid)), ("b", slice(mid, None)))]
 
 
-def train_tables(variant: str, other_half: TrackTable) -> list[TrackTable]:
+def train_tables(variant: str, other_half: TrackTable, others: list[TrackTable]) -> list[TrackTable]:
+    """The training tables of a variant; `others` are the eth split's usual training files."""
     if variant == "others":
-        return load_split_tables("eth", "train")
+        return others
     if variant == "others+eth":
-        return load_split_tables("eth", "train") + [other_half] * ETH_COPIES
+        return others + [other_half] * ETH_COPIES
     if variant == "eth":
         return [other_half]
     raise ValueError(f"unknown variant {variant!r}; choose from {', '.join(VARIANTS)}")
 
 
-def in_domain(model: str, protocol: str, variant: str, seed: int, max_steps: int = 0) -> dict:
+@dataclass(frozen=True)
+class Fold:
+    """One held-out eth half: its windows and CV's errors on them, plus the other half to train with."""
+
+    test_half: TrackTable
+    other_half: TrackTable
+    ws: WindowSet
+    cv_ade: np.ndarray
+    cv_fde: np.ndarray
+
+
+def eth_folds(halves: list[TrackTable], protocol: str) -> list[Fold]:
+    proto = get_protocol(protocol)
+    folds = []
+    for k in (0, 1):
+        ws = sample_windows([halves[k]], proto)
+        folds.append(Fold(halves[k], halves[1 - k], ws, *displacement_errors(predict_cv(ws.obs_m, proto.pred_len),
+                                                                             ws.fut_m)))
+    return folds
+
+
+def in_domain(model: str, protocol: str, variant: str, folds: list[Fold], others: list[TrackTable],
+              seed: int = 0, max_steps: int = 0) -> dict:
     """Both folds of one variant: pooled ADE/FDE of the model and of CV on the same test samples."""
     from training.train import TrainConfig, load_checkpoint, predict_windows, train
 
-    halves = eth_halves()
-    proto = get_protocol(protocol)
-    ade, fde, cv_ade, cv_fde, folds = [], [], [], [], []
-    for k in (0, 1):
-        test_half, other_half = halves[k], halves[1 - k]
+    ade, fde, rows = [], [], []
+    for fold in folds:
         extra = {"batch_agents": 64, "epochs": 40, "patience": 10} if variant == "eth" else {}
         cfg = TrainConfig(model=model, split="eth", protocol=protocol, seed=seed, max_steps=max_steps, **extra)
         with tempfile.TemporaryDirectory() as tmp:
             res = train(cfg, Path(tmp), progress=False,
-                        tables={"train": train_tables(variant, other_half), "val": [test_half]})
+                        tables={"train": train_tables(variant, fold.other_half, others), "val": [fold.test_half]})
             net, _ = load_checkpoint(model, "eth", protocol, root=Path(tmp))
-        ws = sample_windows([test_half], proto)
-        a, f = displacement_errors(predict_windows(net, ws, model), ws.fut_m)
-        ca, cf = displacement_errors(predict_cv(ws.obs_m, proto.pred_len), ws.fut_m)
-        ade.append(a), fde.append(f), cv_ade.append(ca), cv_fde.append(cf)
-        folds.append({"test": test_half.name, "samples": int(ws.n_samples), "ade": float(a.mean()),
-                      "fde": float(f.mean()), "cv_ade": float(ca.mean()), "cv_fde": float(cf.mean()),
-                      "best_epoch": res["best_epoch"], "seconds": res["seconds"]})
-    return {"kind": "held-out eth half", "model": model, "variant": variant, "folds": folds,
-            **_pooled(np.concatenate(ade), np.concatenate(fde), np.concatenate(cv_ade), np.concatenate(cv_fde))}
+        a, f = displacement_errors(predict_windows(net, fold.ws, model), fold.ws.fut_m)
+        ade.append(a), fde.append(f)
+        rows.append({"test": fold.test_half.name, "samples": int(fold.ws.n_samples), "ade": float(a.mean()),
+                     "fde": float(f.mean()), "cv_ade": float(fold.cv_ade.mean()), "cv_fde": float(fold.cv_fde.mean()),
+                     "best_epoch": res["best_epoch"], "seconds": res["seconds"]})
+    cv_ade = np.concatenate([fold.cv_ade for fold in folds])
+    cv_fde = np.concatenate([fold.cv_fde for fold in folds])
+    return {"kind": "held-out eth half", "model": model, "variant": variant, "folds": rows,
+            **_pooled(np.concatenate(ade), np.concatenate(fde), cv_ade, cv_fde)}
 
 
 def linear_oracle(ws: WindowSet, objective: str = "ade", min_heading_disp_m: float = 0.05,
@@ -120,7 +142,8 @@ def _pooled(ade, fde, cv_ade, cv_fde) -> dict:
 def study(models: list[str], protocol: str, variants: list[str], seed: int = 0, max_steps: int = 0,
           log=print) -> dict:
     proto = get_protocol(protocol)
-    ws = sample_windows(load_split_tables("eth", "test"), proto)
+    (eth,) = load_split_tables("eth", "test")
+    ws = sample_windows([eth], proto)
     cv_a, cv_f = displacement_errors(predict_cv(ws.obs_m, proto.pred_len), ws.fut_m)
     rows = []
     for objective, kind in (("mse", "linear fit, least squares"), ("ade", "linear fit, least ADE")):
@@ -128,9 +151,11 @@ def study(models: list[str], protocol: str, variants: list[str], seed: int = 0, 
         rows.append({"kind": kind, "model": "linear", "variant": "all eth test (in-sample)",
                      **_pooled(lin_a, lin_f, cv_a, cv_f)})
         log(f"{kind}: ADE {lin_a.mean():.3f} FDE {lin_f.mean():.3f} (CV {cv_a.mean():.3f} / {cv_f.mean():.3f})")
+    folds = eth_folds(eth_halves(eth), protocol)
+    others = load_split_tables("eth", "train") if set(variants) - {"eth"} else []
     for model in models:
         for variant in variants:
-            rows.append(in_domain(model, protocol, variant, seed, max_steps))
+            rows.append(in_domain(model, protocol, variant, folds, others, seed, max_steps))
             r = rows[-1]
             log(f"{model} {variant}: ADE {r['ade']:.3f} FDE {r['fde']:.3f} (CV {r['cv_ade']:.3f} / {r['cv_fde']:.3f})")
     claim = PAPER_CLAIM.get(protocol)

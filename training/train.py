@@ -183,14 +183,14 @@ def calibrate_residual(model, val_b: WindowBatches, pred_len: int) -> dict:
     Returns {"scale": chosen, "val_ade": {scale: ADE}}."""
     if model.config.decoder != "direct":
         return {"scale": 1.0, "val_ade": {}}
-    state = {k: v.clone() for k, v in model.state_dict().items()}
+    head = {k: v.clone() for k, v in model.head.state_dict().items()}  # only the head changes with the scale
     ades = {}
     for scale in RESIDUAL_SCALES:
-        model.load_state_dict(state)
+        model.head.load_state_dict(head)
         scale_residual(model, scale)
         ades[scale] = validate(model, val_b, pred_len)[1]
     chosen = min(RESIDUAL_SCALES, key=lambda k: (ades[k], -k))  # ties: the larger scale (less shrinkage)
-    model.load_state_dict(state)
+    model.head.load_state_dict(head)
     if chosen != 1.0:
         scale_residual(model, chosen)
     return {"scale": chosen, "val_ade": {str(k): v for k, v in ades.items()}}
@@ -391,13 +391,18 @@ def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True,
     return result
 
 
+class AlreadyCalibrated(ValueError):
+    """`calibrate_existing` on a checkpoint whose residual scale is already folded in."""
+
+
 def calibrate_existing(model: str, split: str, protocol: str, root: Path = CHECKPOINTS) -> dict:
     """`calibrate_residual` for a checkpoint trained before training did it: the same validation windows and
-    agents as its training run, weights and config rewritten in place. Refuses one already calibrated."""
+    agents as its training run, weights and config rewritten in place. Refuses (AlreadyCalibrated) one
+    already calibrated, and one not trained on the split's own files."""
     paths = checkpoint_paths(model, split, protocol, root)
     net, meta = load_checkpoint(model, split, protocol, root)
     if "residual_calibration" in meta:
-        raise ValueError(f"{paths['config']}: already calibrated (residual scale "
+        raise AlreadyCalibrated(f"{paths['config']}: already calibrated (residual scale "
                          f"{meta['residual_calibration']['scale']}); retrain to calibrate again")
     if meta.get("train_data_sha256") != data_sha256(split):
         raise ValueError(f"{paths['config']}: not trained on the {split} split's files (train_data_sha256 "

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import sys
 import time
@@ -124,25 +125,19 @@ def main(argv: list[str] | None = None) -> int:
 
     out = args.out or CHECKPOINTS
     if args.calibrate_existing:
-        import json as _json
+        from training.train import AlreadyCalibrated, calibrate_existing
 
-        from training.train import calibrate_existing, checkpoint_paths
-
-        for protocol in protocols:
-            for model in models:
-                for split in splits:
-                    cfg_path = checkpoint_paths(model, split, protocol, Path(out))["config"]
-                    if cfg_path.is_file() and "residual_calibration" in _json.loads(cfg_path.read_text()):
-                        print(f"{protocol:8s} {model:8s} {split:6s} already calibrated: skipped", flush=True)
-                        continue
-                    try:
-                        cal = calibrate_existing(model, split, protocol, Path(out))
-                    except (ValueError, FileNotFoundError) as exc:
-                        print(f"sgnav train: {exc}", file=sys.stderr)
-                        return 1
-                    ades = ", ".join(f"{k}: {v:.4f}" for k, v in cal["val_ade"].items())
-                    print(f"{protocol:8s} {model:8s} {split:6s} residual scale {cal['scale']} (val ADE {ades})",
-                          flush=True)
+        for protocol, model, split in itertools.product(protocols, models, splits):
+            try:
+                cal = calibrate_existing(model, split, protocol, Path(out))
+            except AlreadyCalibrated:
+                print(f"{protocol:8s} {model:8s} {split:6s} already calibrated: skipped", flush=True)
+                continue
+            except (ValueError, FileNotFoundError) as exc:
+                print(f"sgnav train: {exc}", file=sys.stderr)
+                return 1
+            ades = ", ".join(f"{k}: {v:.4f}" for k, v in cal["val_ade"].items())
+            print(f"{protocol:8s} {model:8s} {split:6s} residual scale {cal['scale']} (val ADE {ades})", flush=True)
         return 0
     runs = []
     for protocol in protocols:

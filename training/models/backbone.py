@@ -184,9 +184,12 @@ class TrajectoryLSTM(nn.Module):
         """Features per social cell: hidden sum, plus (rel x, rel y, rel vx, rel vy, count) with pool_motion."""
         return self.config.hidden_dim + (5 if self.config.pool_motion else 0)
 
-    def pool_plan(self, pos: torch.Tensor, rot: torch.Tensor, pi: torch.Tensor, pj: torch.Tensor,
-                  vel: torch.Tensor | None) -> PoolPlan:
-        """The plan of T steps. pos, vel: (n, T, 2) world positions and this step's world displacements."""
+    def pool_plan(self, pos: torch.Tensor, rot: torch.Tensor, pi: torch.Tensor | None, pj: torch.Tensor | None,
+                  vel: torch.Tensor | None) -> PoolPlan | None:
+        """The plan of T steps (None without pooling: no pairs). pos, vel: (n, T, 2) world positions and this
+        step's world displacements."""
+        if pi is None:
+            return None
         c = self.config
         n = pos.shape[0]
         cell, inside, local = grid_cells(pos, rot, pi, pj, c.grid_size, c.cell_m)  # (P, T), (P, T, 2)
@@ -249,7 +252,7 @@ class TrajectoryLSTM(nn.Module):
         pi, pj = scene_pairs(scene) if c.pooling != "none" else (None, None)
         disp = obs[:, 1:] - obs[:, :-1]  # (n, obs_len-1, 2) world
         disp_local = torch.einsum("nab,ntb->nta", rot, disp) / c.disp_scale_m
-        plan = self.pool_plan(obs[:, 1:], rot, pi, pj, disp) if pi is not None else None
+        plan = self.pool_plan(obs[:, 1:], rot, pi, pj, disp)
         h = obs.new_zeros(n, c.hidden_dim)
         cs = obs.new_zeros(n, c.hidden_dim)
         for t in range(obs_len - 1):
@@ -271,8 +274,7 @@ class TrajectoryLSTM(nn.Module):
             pos_world = pos_world + step_world
             preds.append(pos_world)
             if k + 1 < pred_len:
-                plan = (self.pool_plan(pos_world[:, None], rot, pi, pj, step_world[:, None])
-                        if pi is not None else None)
+                plan = self.pool_plan(pos_world[:, None], rot, pi, pj, step_world[:, None])
                 h, cs = self._step(step_local, h, cs, plan, 0)
         return {
             "mu": torch.stack(mus, 1),
