@@ -5,13 +5,19 @@
     edge-run --camera N                           OpenCV camera N, in real time (depth optional)
     outputs:  --can INTERFACE:CHANNEL | --mavlink DEVICE | --dry-run
     options:  --perception truth|detector  --predictor sg-lstm|cv  --model PATH  --detector-model PATH
-              --fps 30  --cores N  --goal X,Y  --out DIR  --no-plots
+              --fps 30  --threads 1  --cores N  --goal X,Y  --out DIR  --no-plots  --no-feedback
 
 Model files are loaded and validated before anything moves (a bad file: refuse, exit 2,
 with the reason). SIGINT/SIGTERM stop cleanly: zero setpoint, then an EStop (the firmware
-latches it), logs flushed, the whole run folder written. Without --sim nothing imports torch
-or mujoco. --cores N pins the process to N CPUs and caps BLAS threads at N (set before NumPy
-loads; the Makefile already asks for one thread).
+latches it), logs flushed, the whole run folder written. A stage that raises (any exception)
+ends the run the same way: the robot is stopped in order, the run folder is written with the
+error in summary.json (`error`), and edge-run exits 1. Without --sim nothing imports torch
+or mujoco.
+
+Threads: edge-run sets its own BLAS/OpenMP pool size before NumPy loads, whatever the
+environment says: `--threads` (default 1, what suits a 2-core board: spin-waiting pools on a
+shared board cost far more than they give at these sizes) in OPENBLAS/OMP/MKL_NUM_THREADS; it is
+printed at start-up and recorded in summary.json. --cores N also pins the process to N CPUs.
 """
 
 from __future__ import annotations
@@ -23,14 +29,16 @@ import signal
 import sys
 import threading
 import time
+import traceback
 from pathlib import Path
 
 BLAS_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+DEFAULT_THREADS = 1  # BLAS/OpenMP threads per process on a 2-core board (see the module docstring)
 DEFAULT_OUT = Path("runs") / "edge"
 MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
 DEFAULT_MODEL = MODELS_DIR / "standard" / "sg-lstm_univ.sgm"
 DEFAULT_DETECTOR = MODELS_DIR / "detector.sgm"
-MAX_FRAME_FAULTS = 30  # frames that raised before edge-run stops the robot and exits
+EXIT_ERROR = 1  # a stage raised: the robot was stopped in order and the run folder holds the error
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -67,7 +75,19 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--detector-model", type=Path, default=DEFAULT_DETECTOR)
     p.add_argument("--fps", type=float, default=30.0, help="perception frame rate (default 30)")
     p.add_argument("--duration", type=float, default=0.0, help="seconds to run (sim: simulated; 0: to the end)")
-    p.add_argument("--cores", type=int, default=0, help="pin to N CPUs and cap BLAS threads at N")
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=DEFAULT_THREADS,
+        help=f"BLAS/OpenMP threads, set before NumPy loads whatever the environment says (default {DEFAULT_THREADS})",
+    )
+    p.add_argument("--cores", type=int, default=0, help="pin to N CPUs (threads are capped at N)")
+    p.add_argument(
+        "--no-feedback",
+        action="store_true",
+        help="--can/--mavlink: stream commands even when no firmware state arrives (a link without telemetry); "
+        "by default the host refuses to arm (drive_enable = 0) until the firmware answers",
+    )
     p.add_argument("--goal", default="10,0", help="replay/camera goal X,Y in the odometry frame (m)")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="run folders go under here (default runs/edge)")
     p.add_argument("--name", default="", help="run folder name (default: scenario or input + time)")
@@ -86,6 +106,39 @@ def apply_cores(n: int) -> list[int]:
         current = os.environ.get(var, "")
         os.environ[var] = str(min(int(current), n)) if current.isdigit() and int(current) > 0 else str(n)
     return cpus
+
+
+def apply_thread_policy(threads: int) -> dict:
+    """Set the BLAS/OpenMP pool size to `threads` for this process, whatever the environment said.
+
+    Set before NumPy loads (edge-run's entry point imports nothing numerical first), the variables
+    size the pools. Where NumPy is loaded already (edge-run called in-process), threadpoolctl
+    resizes the live pools if it is installed; the returned dict says which way it went."""
+    before = {var: os.environ.get(var) for var in BLAS_VARS}
+    for var in BLAS_VARS:
+        os.environ[var] = str(threads)
+    how = "environment, before NumPy loaded"
+    if "numpy" in sys.modules:
+        try:
+            from threadpoolctl import threadpool_limits
+        except ImportError:
+            how = "NumPy was loaded already and threadpoolctl is not installed: the pools keep their size"
+        else:
+            threadpool_limits(threads)
+            how = "threadpoolctl (NumPy was loaded already)"
+    return {"threads": threads, "set_by": how, "environment_before": before}
+
+
+def thread_pools() -> list[dict] | None:
+    """The BLAS/OpenMP pools this process runs, as threadpoolctl sees them (None without threadpoolctl)."""
+    try:
+        from threadpoolctl import threadpool_info
+    except ImportError:
+        return None
+    return [
+        {"api": p.get("internal_api"), "num_threads": p.get("num_threads"), "library": Path(p.get("filepath", "")).name}
+        for p in threadpool_info()
+    ]
 
 
 def process_age_s() -> float | None:
@@ -144,7 +197,10 @@ def _main(args: argparse.Namespace) -> int:
     stop.install()
     if args.fps <= 0 or args.duration < 0:
         return _fail("--fps must be > 0 and --duration >= 0")
+    if args.threads < 1:
+        return _fail(f"--threads must be >= 1, got {args.threads}")
     cpus: list[int] = []
+    threads = args.threads
     if args.cores:
         if args.cores < 1:
             return _fail("--cores must be >= 1")
@@ -152,6 +208,13 @@ def _main(args: argparse.Namespace) -> int:
             cpus = apply_cores(args.cores)
         except ValueError as exc:
             return _fail(str(exc))
+        threads = min(threads, args.cores)
+    args.thread_policy = apply_thread_policy(threads)
+    print(
+        f"edge-run: {threads} BLAS/OpenMP thread{'s' if threads > 1 else ''} ({', '.join(BLAS_VARS)}; --threads), "
+        f"CPUs {cpus or sorted(os.sched_getaffinity(0))}",
+        flush=True,
+    )
     if args.sim is None and not (args.can or args.mavlink or args.dry_run):
         return _fail("give an output: --can INTERFACE:CHANNEL, --mavlink DEVICE or --dry-run")
     if args.sim is not None and (args.mavlink or args.dry_run):
@@ -236,7 +299,14 @@ def _make_pipeline(args, perception, predictor, sink, goal_m):
     return Pipeline(perception, predictor, Controller(GVOConfig()), sink, scheduler, goal_m)
 
 
-def _summary(args, pipeline, cpus, model_path, detector_path, extra: dict) -> dict:
+def _output_label(args: argparse.Namespace, sim_channel: str = "") -> str:
+    """What the commands went out on. --sim always streams CAN to the in-process firmware."""
+    if args.sim is not None:
+        return f"can:virtual:{sim_channel} (the in-process firmware)"
+    return f"can:{args.can}" if args.can else (f"mavlink:{args.mavlink}" if args.mavlink else "dry-run")
+
+
+def _summary(args, pipeline, cpus, model_path, detector_path, extra: dict, output: str) -> dict:
     from edge.scheduler import FALLBACKS, SKIP_ORDER
 
     timing = pipeline.scheduler.summary()
@@ -245,7 +315,7 @@ def _summary(args, pipeline, cpus, model_path, detector_path, extra: dict) -> di
             "input": f"sim:{args.sim}"
             if args.sim
             else (f"replay:{args.replay}" if args.replay else f"camera:{args.camera}"),
-            "output": f"can:{args.can}" if args.can else (f"mavlink:{args.mavlink}" if args.mavlink else "dry-run"),
+            "output": output,
             "perception": args.perception,
             "predictor": args.predictor,
             "model": model_path,
@@ -253,7 +323,8 @@ def _summary(args, pipeline, cpus, model_path, detector_path, extra: dict) -> di
             "fps": args.fps,
             "cores": args.cores or None,
             "cpus": cpus,
-            "blas_threads": {v: os.environ.get(v) for v in BLAS_VARS},
+            "threads": {**args.thread_policy, "pools": thread_pools()},
+            "require_feedback": not args.no_feedback,
         },
         "timing": timing,
         "overrun_policy": {"skip_order": list(SKIP_ORDER), "fallbacks": FALLBACKS},
@@ -354,6 +425,7 @@ def _run_sim(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main: 
             duration_s=args.duration,
             render=args.perception == "detector",
             bus_channel=args.can.partition(":")[2] if args.can else "",
+            require_feedback=not args.no_feedback,
         )
     except ConfigError as exc:
         raise StartupError(str(exc)) from exc
@@ -367,7 +439,10 @@ def _run_sim(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main: 
         f"other {m.other_collisions} splits {m.group_splits}"
     )
     draw_topdown(out_dir / "topdown.png", result.trace, scenario.start_m, scenario.goal_m, result.person_rgb, title)
-    stopped_by = stop.signal_name or ("goal" if m.reached else ("fall" if m.fell else "time"))
+    if result.error:
+        stopped_by = f"error: {result.error}"
+    else:
+        stopped_by = stop.signal_name or ("goal" if m.reached else ("fall" if m.fell else "time"))
     summary = _summary(
         args,
         pipeline,
@@ -376,13 +451,9 @@ def _run_sim(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main: 
         detector_path,
         {
             "stopped_by": stopped_by,
+            "error": _error_json(result.error, result.error_traceback),
             "commands_sent": result.host.commands_sent,
-            "command_stream": {
-                "estops_sent": result.host.estops_sent,
-                "heartbeats_sent": result.host.heartbeats_sent,
-                "frames_received": result.host.frames_received,
-                "bad_frames": result.host.bad_frames,
-            },
+            "command_stream": _stream_json(result.host, "sim clock, in this process"),
             "faults": {
                 "firmware_trips": result.firmware_trips,
                 "host_last_error": result.host.last_error,
@@ -391,8 +462,10 @@ def _run_sim(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main: 
             "models_loaded_s": round(loaded_s, 3),
             "episode": m.to_json(),
             "can_log": CAN_LOG,
+            "can_log_clock": "sim",
             "scenario": scenario.to_json(),
         },
+        _output_label(args, result.channel),
     )
     summary = write_run_folder(
         out_dir,
@@ -418,7 +491,31 @@ def _run_sim(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main: 
     for line in m.events:
         print(f"  {line}")
     _print_timing(summary, out_dir)
+    if result.error:
+        print(f"edge-run: stopped the robot after an error: {result.error}", file=sys.stderr)
+        return EXIT_ERROR
     return 0
+
+
+def _error_json(error: str, tb: str) -> dict | None:
+    """summary.json's `error`: what raised (None when nothing did)."""
+    return {"message": error, "traceback": tb} if error else None
+
+
+def _stream_json(stats, runs_in: str) -> dict:
+    """The command stream's counters, as the host counted them (after its last frame went out)."""
+    return {
+        "in": runs_in,
+        "commands_sent": stats.commands_sent,
+        "estops_sent": stats.estops_sent,
+        "heartbeats_sent": stats.heartbeats_sent,
+        "overruns": stats.overruns,
+        "frames_received": stats.frames_received,
+        "bad_frames": stats.bad_frames,
+        "stale_setpoints": stats.stale_setpoints,
+        "no_feedback_commands": stats.no_feedback_commands,
+        "firmware_silent_at_end": stats.firmware_silent,
+    }
 
 
 # ---- --replay / --camera: real time ---------------------------------------------------------------------
@@ -460,6 +557,7 @@ def _open_sink(args: argparse.Namespace, out_dir: Path):
     if args.dry_run:
         return DryRunSink(), ""
     config = {"log_path": str(out_dir / CAN_LOG)} if args.can else {}
+    config["require_feedback"] = not args.no_feedback
     log = CAN_LOG if args.can else ""
     try:
         if args.stream == "thread":
@@ -473,6 +571,39 @@ def _open_sink(args: argparse.Namespace, out_dir: Path):
         return host, log
     except BridgeError as exc:
         raise StartupError(str(exc)) from exc
+
+
+STARTUP_GRACE_S = 0.5  # the firmware's heartbeat timeout: silence this long after the first frame is a fault
+
+
+class SilenceWatch:
+    """Warns on stderr when the firmware falls silent (the host then refuses to arm) and when it is heard again."""
+
+    def __init__(self, no_feedback: bool) -> None:
+        self.no_feedback = no_feedback
+        self.silent: bool | None = None
+        self.events: list[str] = []
+
+    def check(self, stats, t_s: float) -> None:
+        if stats.firmware_silent == self.silent:
+            return
+        first = self.silent is None
+        if first and stats.firmware_silent and t_s < STARTUP_GRACE_S:
+            return  # the firmware's first frames may still be on their way
+        self.silent = stats.firmware_silent
+        if self.silent:
+            what = (
+                "streaming anyway (--no-feedback)"
+                if self.no_feedback
+                else "the host streams drive_enable = 0 and will not arm the robot until it answers"
+            )
+            line = f"t={t_s:.2f} s: no firmware state or heartbeat: {what}"
+        elif first:
+            return
+        else:
+            line = f"t={t_s:.2f} s: firmware heard again"
+        self.events.append(line)
+        print(f"edge-run: WARNING {line}" if self.silent else f"edge-run: {line}", file=sys.stderr, flush=True)
 
 
 def _run_live(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main: float) -> int:
@@ -511,7 +642,8 @@ def _run_live(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main:
     last_k = -1
     stale = 0
     t0_ns = None
-    faults: list[str] = []
+    error = error_tb = ""
+    silent = SilenceWatch(args.no_feedback)
     stopped_by = "end"
     print(
         f"edge-run: running ({args.perception} perception, {args.predictor}, {args.fps:g} fps); run folder {out_dir}",
@@ -541,23 +673,17 @@ def _run_live(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main:
                     return reader.frame(k, load_images=args.perception == "detector")
             else:
                 read = camera.read
-            try:
-                result = pipeline.run_frame(read)
-            except (ValueError, RuntimeError, OSError) as exc:
-                # The one place frame errors are caught: the frame is dropped (counted), the host keeps
-                # streaming the last setpoint, and a run that keeps failing stops and tells the firmware.
-                faults.append(f"t={t_rel_s:.2f} s: {type(exc).__name__}: {exc}")
-                if len(faults) >= MAX_FRAME_FAULTS:
-                    stopped_by = f"error: {MAX_FRAME_FAULTS} frames failed, the last with {exc}"
-                    break
-                continue
+            result = pipeline.run_frame(read)
             if result.frame is None:
                 break
             path.append((result.frame.x_m, result.frame.y_m))
+            now_stats = stats() if stats is not None else None
+            if now_stats is not None:
+                silent.check(now_stats, t_rel_s)
             if first_command_s is None:
                 first_command_s = process_age_s()
-                sent_before = stats().commands_sent if stats else None
-            if startup_s is None and sent_before is not None and stats().commands_sent > sent_before:
+                sent_before = now_stats.commands_sent if now_stats is not None else None
+            if startup_s is None and sent_before is not None and now_stats.commands_sent > sent_before:
                 startup_s = process_age_s()  # the stream thread put a planned command on the wire
             if startup_s is None and stats is None:
                 startup_s = first_command_s
@@ -571,35 +697,37 @@ def _run_live(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main:
                     result.command.steer_rad,
                 )
             )
+    except Exception as exc:  # noqa: BLE001 - the one place frame errors are caught: stop the robot, report, exit 1
+        error = f"{type(exc).__name__}: {exc}"
+        error_tb = traceback.format_exc(limit=8)
+        stopped_by = f"error: {error}"
     finally:
         status.finish()
         pipeline.scheduler.dropped_frames = ticker.dropped + stale
         if stats is not None:  # tell the firmware to stop: zero setpoint, then a latched EStop
-            orderly_stop(sink, EStopReason.OPERATOR, 1.0 / sink.config.rate_hz)
-            host_stats = stats()
-            sink.close()
+            try:
+                orderly_stop(sink, EStopReason.HOST_FAULT if error else EStopReason.OPERATOR, 1.0 / sink.config.rate_hz)
+            finally:
+                sink.close()
+            host_stats = stats()  # after close: every frame the stream sent is counted
         if camera is not None:
             camera.close()
     in_process = hasattr(sink, "child_pid")  # a ProcessHost: the stream runs in its own process
     extra = {
         "stopped_by": stopped_by,
+        "error": _error_json(error, error_tb),
         "commands_sent": host_stats.commands_sent if stats is not None else getattr(sink, "count", 0),
         "command_stream": (
             {
-                "in": "process" if in_process else "thread",
+                **_stream_json(host_stats, "process" if in_process else "thread"),
                 "priority": getattr(sink, "priority", "edge-run's own"),
-                "estops_sent": host_stats.estops_sent,
-                "heartbeats_sent": host_stats.heartbeats_sent,
-                "overruns": host_stats.overruns,
-                "frames_received": host_stats.frames_received,
-                "bad_frames": host_stats.bad_frames,
+                "firmware_silences": silent.events,
             }
             if stats is not None
             else {}
         ),
         "faults": {
-            "frames_dropped_for_errors": len(faults),
-            "messages": faults[:20],
+            "aborted_frames": pipeline.scheduler.aborted_frames,
             "host_last_error": host_stats.last_error if stats is not None else "",
         },
         # the forked stream process's peak (pages shared copy-on-write with edge-run count in both)
@@ -609,8 +737,9 @@ def _run_live(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main:
         "startup_s": None if startup_s is None else round(startup_s, 3),
         "first_command_planned_s": None if first_command_s is None else round(first_command_s, 3),
         "can_log": can_log,
+        "can_log_clock": "wall" if can_log else None,
     }
-    summary = _summary(args, pipeline, cpus, model_path, detector_path, extra)
+    summary = _summary(args, pipeline, cpus, model_path, detector_path, extra, _output_label(args))
     summary = write_run_folder(
         out_dir,
         summary,
@@ -621,10 +750,12 @@ def _run_live(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main:
         plots=not args.no_plots,
     )
     summary = _note_rss_after_plots(out_dir, summary)
-    code = 1 if stopped_by.startswith("error") else 0
+    code = EXIT_ERROR if error else 0
     print(
         f"stopped by {stopped_by}; {pipeline.scheduler.frames} frames, commands sent {extra['commands_sent']}, "
         f"start-up {extra['startup_s']} s (process start to first planned command on the wire)"
     )
     _print_timing(summary, out_dir)
+    if error:
+        print(f"edge-run: stopped the robot after an error: {error}", file=sys.stderr)
     return code

@@ -194,7 +194,13 @@ class TruthPerception:
 
     detect: the frame's truth positions; project: nothing to do (already metric, odometry
     frame); track: per-id histories 0.4 s apart. Coasting (detector skipped) moves every
-    track on at its last velocity.
+    person of the last MEASURED frame on from that measurement at their measured velocity.
+
+    Velocities come from measurements only: the difference between two detected frames of the
+    same id over their time apart. A coasted position is a guess and never enters a velocity
+    (a velocity taken against a coasted position feeds its own error back, and with uneven
+    frame spacing, as overruns make it, that error grows geometrically into positions
+    hundreds of kilometres away).
     """
 
     name = "truth"
@@ -203,8 +209,8 @@ class TruthPerception:
     def __init__(self, obs_len: int, dt_s: float, fps: float) -> None:
         self.history = FrameHistory(obs_len, dt_s, fps)
         self.dt_s = float(dt_s)
-        self._last: tuple[float, Observations] | None = None
-        self._vel = np.zeros((0, 2))
+        self._measured: tuple[float, Observations] | None = None  # the last detected frame
+        self._vel = np.zeros((0, 2))  # (n, 2) m/s of the rows of the last detected frame
 
     def detect(self, frame: Frame) -> Observations:
         if frame.truth_xy_m is None or frame.truth_ids is None:
@@ -220,27 +226,33 @@ class TruthPerception:
 
     def track(self, frame: Frame, observations: Observations | None) -> Tracks:
         t_s = frame.t_s
-        if observations is None:  # coast on the last velocities
-            if self._last is None:
+        if observations is None:  # coast from the last measurement at its velocities
+            if self._measured is None:
                 return Tracks.empty(t_s, self.dt_s)
-            t0, prev = self._last
-            observations = Observations(prev.xy_m + self._vel * (t_s - t0), prev.ids, prev.labels)
-        elif self._last is not None and observations.ids is not None:
-            t0, prev = self._last
-            index = {int(i): k for k, i in enumerate(prev.ids.tolist())}
-            vel = np.zeros_like(observations.xy_m)
-            for k, i in enumerate(observations.ids.tolist()):
-                j = index.get(int(i))
-                if j is not None and t_s > t0:
-                    vel[k] = (observations.xy_m[k] - prev.xy_m[j]) / (t_s - t0)
-            self._vel = vel
+            t0, meas = self._measured
+            observations = Observations(meas.xy_m + self._vel * (t_s - t0), meas.ids, meas.labels)
         else:
-            self._vel = np.zeros_like(observations.xy_m)
-        if observations.ids is None:
-            raise PipelineError("tracker (truth): observations need ids")
+            if observations.ids is None:
+                raise PipelineError("tracker (truth): observations need ids")
+            self._vel = self._measured_velocity(t_s, observations)
+            self._measured = (t_s, observations)
         hist = self.history.update(t_s, observations.ids, observations.xy_m)
-        self._last = (t_s, observations)
         return Tracks(t_s, self.dt_s, observations.ids, observations.xy_m, hist, observations.labels)
+
+    def _measured_velocity(self, t_s: float, observations: Observations) -> np.ndarray:
+        """(n, 2) m/s: each id's move since the last detected frame (0 for an id it did not hold)."""
+        vel = np.zeros_like(observations.xy_m)
+        if self._measured is None:
+            return vel
+        t0, meas = self._measured
+        if not t_s > t0:
+            return vel
+        index = {int(i): k for k, i in enumerate(meas.ids.tolist())}
+        for k, i in enumerate(observations.ids.tolist()):
+            j = index.get(int(i))
+            if j is not None:
+                vel[k] = (observations.xy_m[k] - meas.xy_m[j]) / (t_s - t0)
+        return vel
 
 
 class TrackGrouper:

@@ -4,7 +4,9 @@
         summary.json    what ran, per-stage and end-to-end p50/p99/max, deadline misses, skips,
                         dropped frames, commands sent, faults, start-up time, peak RSS
                         (and the episode metrics with --sim)
-        can.blf         every frame sent and received (python-can BLF; `can.LogReader` reads it)
+        can.log         every frame sent and received (candump -L via python-can; `can.LogReader`,
+                        can-utils and `cantools decode` read it; absolute time on every line)
+        can.meta.json   what the log's timestamps count ("wall": Unix time; "sim": simulated seconds)
         latency.png     per-stage latency histograms         } matplotlib, optional on the robot:
         path.png        top-down robot path (odometry frame) } without it the summary says so
 
@@ -21,9 +23,10 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from edge.scheduler import STAGES, LatencyLog
+from firmware_bridge.can_log import DEFAULT_LOG_NAME
 
 SUMMARY = "summary.json"
-CAN_LOG = "can.blf"
+CAN_LOG = DEFAULT_LOG_NAME
 LATENCY_PLOT = "latency.png"
 PATH_PLOT = "path.png"
 

@@ -12,10 +12,11 @@ Host side
     host_can           CanHost over any python-can bus (can_bus: bus specs)
     host_mavlink       MavlinkHost over serial / pty / UDP (byte_port: ports)
     transport          open_host_transport(can=... | mavlink=...)
-    can_log            CanLog: python-can writers by suffix, periodic flush, rotation
+    can_log            CanLog: python-can writers by suffix (candump .log default), flush, rotation, clock
 Robot side
     firmware_node      FirmwareNode: validation, car-like -> velocity, limits, failsafe
-    firmware_link      FirmwareCanLink / FirmwareMavlinkLink: wire <-> node
+    firmware_link      FirmwareCanLink / FirmwareMavlinkLink: wire <-> node (drain, newest command only)
+    command_age        how old a received command is: CAN receive stamps, MAVLink time_boot_ms
     lowlevel, gait     LowLevel (sim or robot implements it), damped stand, Gait seam
     firmware_runtime   FirmwareRuntime: one low-level period, link -> node -> gait -> LowLevel
 Bench: `sgnav bench bridge` (bench.main).

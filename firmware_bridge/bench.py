@@ -11,6 +11,14 @@
   can.LogReader and compared with what was sent (lost must be 0).
 - fuzz: random frames and bit-flipped valid frames (data and id bits) on the ids the
   firmware acts on, through the decoder; accepted_invalid must be 0.
+- flood: the firmware (FirmwareCanLink + FirmwareNode, serviced every 20 ms) on a
+  virtual bus that one host thread floods as fast as it can send, valid commands
+  (CanHost.send_now, heartbeats included) interleaved with foreign frames, for
+  --flood-seconds: rate_hz (flood frames per second sent), the age of every command
+  the firmware applied (applied_age_ms p99 / max, from its arrival on the bus to the
+  node applying it; the failsafe's limit is 3 periods = 60 ms, so max must stay below
+  it) and stale_dropped (commands never applied: past the timeout, or drained past
+  to a newer one).
 """
 
 from __future__ import annotations
@@ -43,6 +51,7 @@ from firmware_bridge.messages import (
     Fault,
     HostHeartbeat,
     Mode,
+    Odometry,
     StatePose,
     StateTwist,
 )
@@ -58,6 +67,7 @@ from firmware_bridge.protocol_spec import (
 
 COMMAND_ID = BY_TYPE[Command].can_id
 WARMUP = 50
+FLOOD_FOREIGN_ID = 0x7F0  # no frame of ours
 
 
 def _pct(values_us: np.ndarray) -> dict[str, float]:
@@ -107,7 +117,7 @@ def _measure_latency(
 def latency_virtual(n: int) -> np.ndarray:
     channel = f"bench-latency-{os.getpid()}"
     fw_bus = can.Bus(interface="virtual", channel=channel)
-    host = CanHost(f"virtual:{channel}", CanHostConfig(stream=False))
+    host = CanHost(f"virtual:{channel}", CanHostConfig(stream=False, require_feedback=False))  # no telemetry here
     node = FirmwareNode()
     link = FirmwareCanLink(fw_bus, node)
 
@@ -125,7 +135,7 @@ def latency_virtual(n: int) -> np.ndarray:
 
 def latency_mavlink_pty(n: int) -> np.ndarray:
     with open_pty_pair() as pty:
-        host = MavlinkHost(pty.slave_path, MavlinkHostConfig(stream=False))
+        host = MavlinkHost(pty.slave_path, MavlinkHostConfig(stream=False, require_feedback=False))
         node = FirmwareNode()
         link = FirmwareMavlinkLink(pty.master, node)
 
@@ -155,6 +165,65 @@ def stream_periods_ms(seconds: float) -> np.ndarray:
         host.close()
         rx_bus.shutdown()
     return np.diff(np.asarray(arrivals, dtype=np.int64)) / 1e6
+
+
+def flood_run(seconds: float) -> dict[str, object]:
+    """The firmware's 20 ms loop under a full-rate flood; ages of the commands it applied."""
+    channel = f"bench-flood-{os.getpid()}"
+    fw_bus = can.Bus(interface="virtual", channel=channel)
+    host_bus = can.Bus(interface="virtual", channel=channel)
+    host = CanHost(host_bus, CanHostConfig(stream=False))
+    node = FirmwareNode()
+    link = FirmwareCanLink(fw_bus, node)
+    period_s = node.config.command_period_s
+    foreign = can.Message(arbitration_id=FLOOD_FOREIGN_ID, data=bytes(8), is_extended_id=False)
+    stop = threading.Event()
+    foreign_sent = [0]
+
+    def flood() -> None:
+        while not stop.is_set():
+            host.set_setpoint(0.5, 0.0)
+            host.send_now()
+            host_bus.send(foreign)
+            foreign_sent[0] += 1
+
+    ages_ns: list[int] = []
+    seen = 0
+    thread = threading.Thread(target=flood, name="bench-flood", daemon=True)
+    t0 = time.perf_counter()
+    thread.start()
+    try:
+        next_s = time.perf_counter()
+        while time.perf_counter() - t0 < seconds:
+            link.service(Odometry())
+            cmd = node.last_command
+            if cmd is not None and cmd.count != seen:  # at most one command applied per period
+                seen = cmd.count
+                ages_ns.append(cmd.age_ns)
+            next_s += period_s
+            time.sleep(max(next_s - time.perf_counter(), 0.0))
+    finally:
+        stop.set()
+        thread.join()
+        elapsed = time.perf_counter() - t0
+        host.close()
+        host_bus.shutdown()
+        fw_bus.shutdown()
+    stats = host.stats()
+    flood_frames = foreign_sent[0] + stats.commands_sent + stats.heartbeats_sent
+    ages_ms = np.asarray(ages_ns, dtype=np.float64) / 1e6  # (applied commands,)
+    c = node.counters
+    return {
+        "rate_hz": round(flood_frames / elapsed, 1),
+        "applied_age_ms": {
+            "p99": round(float(np.percentile(ages_ms, 99)), 3) if ages_ms.size else None,
+            "max": round(float(ages_ms.max()), 3) if ages_ms.size else None,
+        },
+        "stale_dropped": c.stale_commands + c.superseded_commands,
+        "applied": int(ages_ms.size),
+        "limit_ms": round(node.config.command_timeout_s * 1e3, 3),
+        "seconds": round(elapsed, 2),
+    }
 
 
 def logging_run(seconds: float, rate_hz: float, suffix: str) -> dict[str, float | int]:
@@ -260,17 +329,24 @@ def main(argv: list[str] | None = None) -> int:
         "--log-rate", type=float, default=2000.0, help="frames/s offered to the logger (2000)"
     )
     parser.add_argument("--log-format", choices=[s.lstrip(".") for s in SUFFIXES], default="blf")
+    parser.add_argument(
+        "--flood-seconds", type=float, default=None, help="length of the flood run (default: --seconds, at most 10)"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", type=Path, help="also write the figures as JSON here")
     args = parser.parse_args(argv)
     if args.seconds <= 0 or args.fuzz < 1 or args.latency_n < 1:
         parser.error("--seconds, --fuzz and --latency-n must be positive")
+    flood_s = min(args.seconds, 10.0) if args.flood_seconds is None else args.flood_seconds
+    if flood_s <= 0:
+        parser.error("--flood-seconds must be positive")
 
     lat_virtual = latency_virtual(args.latency_n)
     lat_pty = latency_mavlink_pty(args.latency_n)
     periods = stream_periods_ms(args.seconds)
     log = logging_run(args.seconds, args.log_rate, "." + args.log_format)
     fz = fuzz(args.fuzz, args.seed)
+    fl = flood_run(flood_s)
 
     result = {
         "latency_us": {"virtual": _pct(lat_virtual), "mavlink_pty": _pct(lat_pty)},
@@ -281,6 +357,7 @@ def main(argv: list[str] | None = None) -> int:
         },
         "logging": {k: log[k] for k in ("rate_hz", "sent", "logged", "lost")},
         "fuzz": fz,
+        "flood": {k: fl[k] for k in ("rate_hz", "applied_age_ms", "stale_dropped")},
     }
     rows = [
         (
@@ -314,6 +391,12 @@ def main(argv: list[str] | None = None) -> int:
             f"{fz['tried']} / {fz['accepted_invalid']}",
             "random + bit-flipped frames, firmware-bound ids",
         ),
+        (
+            "flood: applied command age, p99 / max",
+            f"{fl['applied_age_ms']['p99']} / {fl['applied_age_ms']['max']} ms",
+            f"{fl['rate_hz']:g} frames/s for {fl['seconds']} s; {fl['applied']} applied, "
+            f"{fl['stale_dropped']} stale dropped; limit < {fl['limit_ms']:g} ms",
+        ),
     ]
     width = max(len(r[0]) for r in rows)
     vwidth = max(len(r[1]) for r in rows)
@@ -323,4 +406,6 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2) + "\n")
-    return 0 if log["lost"] == 0 and fz["accepted_invalid"] == 0 else 1
+    flood_max = fl["applied_age_ms"]["max"]
+    flood_ok = flood_max is not None and flood_max < fl["limit_ms"]
+    return 0 if log["lost"] == 0 and fz["accepted_invalid"] == 0 and flood_ok else 1

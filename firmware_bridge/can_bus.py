@@ -47,7 +47,10 @@ def open_bus(spec: str, **kwargs: Any) -> can.BusABC:
 
 
 def send_logged(bus: can.BusABC, msg: can.Message, log: Any = None, timeout_s: float = 0.1) -> None:
-    """Send one frame, then hand it to the log (a python-can Listener) so the log holds what was sent."""
+    """Send one frame, then hand it to the log (a python-can Listener) so the log holds what was sent.
+
+    `timeout_s`: how long a full TX queue may hold the caller; 0 never waits (the firmware: a frame the
+    queue refuses raises TransportError at once and is not logged, since it was not sent)."""
     try:
         bus.send(msg, timeout=timeout_s)
     except can.CanError as exc:

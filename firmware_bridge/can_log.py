@@ -1,26 +1,36 @@
 """Log CAN frames with python-can's own writers, flushed often and rotated by size.
 
-    log = CanLog("runs/x/can.blf", max_bytes=32 << 20)   # writer chosen by suffix
+    log = CanLog("runs/x/can.log", max_bytes=32 << 20, clock="wall")   # writer chosen by suffix
     notifier = can.Notifier(bus, [log])                  # received frames
     log.on_message_received(sent_message)                # sent frames (is_rx=False)
     log.stop()
 
-Formats: .asc (Vector ASCII), .blf (Vector binary), .log (candump), .csv;
-every file reads back with `can.LogReader`, `python -m can.player` and
-`python -m can.logconvert`, and decodes with `sgnav.dbc`.
+Formats: .log (candump -L, the default: `DEFAULT_LOG_NAME`), .asc (Vector ASCII), .blf (Vector
+binary), .csv; every file reads back with `can.LogReader`, `python -m can.player` and
+`python -m can.logconvert`, and decodes with `sgnav.dbc` (candump logs also with can-utils and
+`cantools decode`).
+
+Time: every frame carries its own timestamp (`msg.timestamp`, seconds). `clock` says what they count
+and goes in a metadata file beside the log (`<stem>.meta.json`, written when the log opens): "wall"
+(Unix time, as SocketCAN stamps frames) or "sim" (simulated seconds since the sim started, in
+`edge-run --sim` and the sim suites).
 
 Crash safety: frames are queued in memory, and a background thread writes and
 flushes them to the OS every `flush_interval_s` (<= 0.1 s), one write(2) per
 batch. A killed process (even SIGKILL) leaves every frame of every completed
-flush on disk, readable; nothing needs a clean shutdown except the BLF header
-counts, which readers do not need.
+flush on disk, readable. The default .log format needs no finalising: each line holds its
+frame's absolute timestamp. BLF does: python-can writes its header, whose start time every
+object's timestamp counts from, only at a clean close, so a killed .blf reads back with
+timestamps from 0. Choose .blf only where the process always stops cleanly.
 Rotation: when a file reaches `max_bytes` the writer is closed properly and
 the next batch goes to `<stem>_001<suffix>`, `<stem>_002<suffix>`, ...
 """
 
 from __future__ import annotations
 
+import json
 import threading
+import time
 from pathlib import Path
 
 import can
@@ -35,6 +45,11 @@ WRITERS: dict[str, tuple[type[can.io.generic.FileIOMessageWriter], bool]] = {
     ".csv": (can.CSVWriter, False),
 }
 SUFFIXES = tuple(WRITERS)
+DEFAULT_LOG_NAME = "can.log"  # candump -L: absolute time on every line, nothing to finalise
+CLOCKS = {
+    "wall": "Unix time in seconds (the host's wall clock; SocketCAN stamps received frames on it)",
+    "sim": "simulated seconds since the sim started (the clock that drives the run)",
+}
 MAX_FLUSH_INTERVAL_S = 0.1
 # One flush is one write(2) of the whole batch as long as a batch fits this buffer, so a kill
 # leaves either all of a batch on disk or none of it.
@@ -51,11 +66,21 @@ def open_writer(path: Path) -> can.io.generic.FileIOMessageWriter:
     return writer_cls(file)
 
 
+def meta_path(path: str | Path) -> Path:
+    """The metadata file that describes the log at `path` (its clock, format and writer)."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}.meta.json")
+
+
 class CanLog(can.Listener):
-    def __init__(self, path: str | Path, *, max_bytes: int = 0, flush_interval_s: float = 0.05) -> None:
+    def __init__(
+        self, path: str | Path, *, max_bytes: int = 0, flush_interval_s: float = 0.05, clock: str = "wall"
+    ) -> None:
         path = Path(path)
         if path.suffix.lower() not in SUFFIXES:
             raise ConfigError(f"CAN log {path}: suffix must be one of {', '.join(SUFFIXES)}")
+        if clock not in CLOCKS:
+            raise ConfigError(f"CAN log clock must be one of {', '.join(CLOCKS)}, got {clock!r}")
         if not 0 < flush_interval_s <= MAX_FLUSH_INTERVAL_S:
             raise ConfigError(
                 f"flush_interval_s must be in (0, {MAX_FLUSH_INTERVAL_S}], got {flush_interval_s}"
@@ -63,6 +88,19 @@ class CanLog(can.Listener):
         if max_bytes < 0:
             raise ConfigError(f"max_bytes must be >= 0 (0: never rotate), got {max_bytes}")
         path.parent.mkdir(parents=True, exist_ok=True)
+        self.clock = clock
+        writer_cls = WRITERS[path.suffix.lower()][0]
+        meta = {
+            "log": path.name,
+            "format": path.suffix.lower().lstrip("."),
+            "writer": f"python-can {can.__version__} {writer_cls.__name__}",
+            "clock": clock,
+            "clock_meaning": CLOCKS[clock],
+            "needs_clean_close": path.suffix.lower() == ".blf",
+            "opened_unix_s": round(time.time(), 6),
+            "dbc": "firmware_bridge/sgnav.dbc",
+        }
+        meta_path(path).write_text(json.dumps(meta, indent=2) + "\n")
         self._base = path
         self._max_bytes = max_bytes
         self._interval_s = flush_interval_s

@@ -2,7 +2,10 @@
 
 Real runs use `MonotonicClock`; tests and the sim use `SimClock`, which
 moves only when told to, so failsafe behaviour is checked without sleeping.
-All times are integer nanoseconds (`t_ns`).
+`WallClock` is the clock CAN receive timestamps are on (python-can stamps
+`msg.timestamp` with the system time, in seconds); the firmware link reads it
+only to turn a frame's timestamp into an age. All times are integer
+nanoseconds (`t_ns`).
 """
 
 from __future__ import annotations
@@ -20,6 +23,13 @@ class MonotonicClock:
 
     def now_ns(self) -> int:
         return time.monotonic_ns()
+
+
+class WallClock:
+    """System time since the epoch (time.time_ns): what python-can's receive timestamps are on."""
+
+    def now_ns(self) -> int:
+        return time.time_ns()
 
 
 class SimClock:

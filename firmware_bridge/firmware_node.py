@@ -16,6 +16,18 @@ It drives again only after the hold time (`hold_s`, or `estop_hold_s` after an
 EStop) has passed since the last trip and then `rearm_commands` fresh valid
 in-sequence commands with drive_enable have arrived while the host heartbeat
 is alive. Time is whatever the injected clock (or the caller) says.
+
+Command age. Every command comes with its arrival time on this node's clock
+(`arrival_ns`; the link works it out, see `firmware_link`) besides the time it
+is handled (`t_ns`); its age is `t_ns - arrival_ns`. A command whose age has
+reached the command timeout is never applied (counted in `stale_commands`) and
+breaks the re-arm count; freshness for the watchdog is the applied command's
+arrival, so a command that waited in a queue times out on schedule, counted
+from when it arrived. A link that drains several commands at once applies only
+the newest and reports the ones before it with `on_superseded_command`
+(counted in `superseded_commands`): their counters still go through the
+sequence check, so a real gap is still an error, and a superseded
+drive_enable = 0 still stops. Heartbeats count from their arrival too.
 """
 
 from __future__ import annotations
@@ -77,6 +89,8 @@ class FirmwareConfig(FrozenConfig):
 @dataclass
 class NodeCounters:
     accepted: int = 0  # valid commands applied
+    stale_commands: int = 0  # commands at or past the command timeout when handled: never applied
+    superseded_commands: int = 0  # valid commands drained past to a newer one: never applied
     invalid_frames: int = 0
     sequence_errors: int = 0
     heartbeats: int = 0
@@ -88,11 +102,16 @@ class NodeCounters:
 class AcceptedCommand:
     """The newest command the node applied (before clamping), for telemetry and tests."""
 
-    t_ns: int
+    t_ns: int  # when it was handled (node clock)
     count: int  # counters.accepted after this one
     vx_mps: float
     yaw_rate_rps: float
     drive_enable: bool
+    arrival_ns: int  # when it arrived (node clock); age = t_ns - arrival_ns < the command timeout
+
+    @property
+    def age_ns(self) -> int:
+        return self.t_ns - self.arrival_ns
 
 
 class FirmwareNode:
@@ -143,10 +162,11 @@ class FirmwareNode:
         seq_delta: int,
         drive_enable: bool = True,
         t_ns: int | None = None,
+        arrival_ns: int | None = None,
     ) -> None:
         """A Command frame: (u_s, u_phi) converted with this node's wheelbase."""
         vx, yaw = carlike_to_velocity(speed_mps, steer_rad, self.config.wheelbase_m)
-        self.on_velocity_command(vx, yaw, seq_delta, drive_enable, t_ns)
+        self.on_velocity_command(vx, yaw, seq_delta, drive_enable, t_ns, arrival_ns)
 
     def on_velocity_command(
         self,
@@ -155,31 +175,31 @@ class FirmwareNode:
         seq_delta: int,
         drive_enable: bool = True,
         t_ns: int | None = None,
+        arrival_ns: int | None = None,
     ) -> None:
-        """A command already in (vx, yaw rate) form; `seq_delta` from the link's SequenceTracker."""
+        """A command already in (vx, yaw rate) form; `seq_delta` from the link's SequenceTracker.
+
+        `t_ns`: when it is handled; `arrival_ns`: when it arrived (None: just now). Never later than t_ns."""
         t = self._now(t_ns)
+        arrival = t if arrival_ns is None else min(arrival_ns, t)
         if not (math.isfinite(vx_mps) and math.isfinite(yaw_rate_rps)):
             self.on_invalid_frame(FrameError("non-finite command"), t)
             return
         self._bad_streak = 0
-        if seq_delta != 1:
-            self.counters.sequence_errors += 1
-            self._seq_streak += 1
+        if not self._sequence_ok(seq_delta, t):  # a repeat or out of order: never applied
+            return
+        if t - arrival >= self._cmd_timeout_ns:  # too old to act on; the link is lagging: re-arm starts over
+            self.counters.stale_commands += 1
             self._fresh = 0
-            if self._seq_streak >= self.config.fault_streak:
-                self._trip(t, Fault.SEQUENCE_STREAK)
-            if seq_delta <= 0:  # a repeat or out of order: never applied
-                return
-        else:
-            self._seq_streak = 0
-        stale = self._last_cmd_t_ns is None or t - self._last_cmd_t_ns >= self._cmd_timeout_ns
-        self._last_cmd_t_ns = t
+            return
+        stale = self._last_cmd_t_ns is None or arrival - self._last_cmd_t_ns >= self._cmd_timeout_ns
+        self._last_cmd_t_ns = arrival
         c = self.config
         self._target_vx_mps = min(max(vx_mps, c.vx_min_mps), c.vx_max_mps)
         self._target_yaw_rps = min(max(yaw_rate_rps, -c.yaw_rate_max_rps), c.yaw_rate_max_rps)
         self.counters.accepted += 1
         self.last_command = AcceptedCommand(
-            t, self.counters.accepted, vx_mps, yaw_rate_rps, bool(drive_enable)
+            t, self.counters.accepted, vx_mps, yaw_rate_rps, bool(drive_enable), arrival
         )
         if not drive_enable:
             self._fresh = 0
@@ -187,18 +207,46 @@ class FirmwareNode:
                 self._enter_stop(t)
             return
         if self._mode != Mode.DRIVE:
-            if seq_delta == 1 and self._hold_over(t):
+            if seq_delta == 1 and self._hold_over(arrival):
                 self._fresh = 1 if stale else self._fresh + 1
             else:
                 self._fresh = 0
             self._try_rearm(t)
 
-    def on_heartbeat(self, compatible: bool, t_ns: int | None = None) -> None:
+    def on_superseded_command(
+        self, seq_delta: int | None, drive_enable: bool | None = True, t_ns: int | None = None
+    ) -> None:
+        """A command the link drained past to a newer one in the same poll: never applied.
+
+        Decoded (`seq_delta` from the tracker, which saw it in order): its counter still counts (a gap is an
+        error) and a stop (drive_enable = 0) still stops. `seq_delta` None: a frame the link skipped
+        undecoded (past its decode budget under a flood), only counted. It neither refreshes the watchdog
+        nor counts towards re-arming."""
+        t = self._now(t_ns)
+        if seq_delta is None:
+            self.counters.superseded_commands += 1
+            return
+        self._bad_streak = 0
+        if not self._sequence_ok(seq_delta, t):
+            return
+        self.counters.superseded_commands += 1
+        if not drive_enable:
+            self._fresh = 0
+            if self._mode == Mode.DRIVE:
+                self._enter_stop(t)
+
+    def on_stale_command(self, t_ns: int | None = None) -> None:
+        """A frame on the command id the link dropped undecoded because it was already past the timeout."""
+        self.counters.stale_commands += 1
+        self._fresh = 0
+
+    def on_heartbeat(self, compatible: bool, t_ns: int | None = None, arrival_ns: int | None = None) -> None:
         """A host heartbeat; `compatible` is False when its fingerprint differs from ours."""
         t = self._now(t_ns)
+        arrival = t if arrival_ns is None else min(arrival_ns, t)
         self._bad_streak = 0
         self.counters.heartbeats += 1
-        self._last_hb_t_ns = t
+        self._last_hb_t_ns = arrival
         self._host_compatible = bool(compatible)
         if not compatible:
             self._trip(t, Fault.FINGERPRINT_MISMATCH)
@@ -248,6 +296,18 @@ class FirmwareNode:
         return VelocityCommand(t, self._out_vx_mps, self._out_yaw_rps, self._mode, self._faults)
 
     # ---- internals ------------------------------------------------------------------------------------
+    def _sequence_ok(self, seq_delta: int, t: int) -> bool:
+        """Count a sequence error (a streak trips); False for a repeat or an out-of-order counter."""
+        if seq_delta == 1:
+            self._seq_streak = 0
+            return True
+        self.counters.sequence_errors += 1
+        self._seq_streak += 1
+        self._fresh = 0
+        if self._seq_streak >= self.config.fault_streak:
+            self._trip(t, Fault.SEQUENCE_STREAK)
+        return seq_delta > 0
+
     def _host_alive(self, t: int) -> bool:
         return (
             self._host_compatible

@@ -12,6 +12,16 @@ A stream thread sends the latest setpoint at a fixed rate (default 50 Hz) and
 heartbeats at `heartbeat_hz`; a receive thread turns what the firmware sends
 into `State`. If the firmware announces a different protocol fingerprint the
 host streams drive_enable = 0 and zero speed (both sides refuse to drive).
+
+Heartbeats keep their own schedule (every 1 / heartbeat_hz on the host clock) and go out with the
+stream step nearest it: a step up to half a stream period early sends it, so a 10 Hz heartbeat on a
+50 Hz stream is every 5th step however the steps jitter, not every 6th when a step comes a little early.
+
+The host refuses to arm a firmware it cannot hear. Until a firmware frame (state or heartbeat)
+has arrived, and whenever none has arrived for `feedback_timeout_s` (the firmware's own heartbeat
+timeout), it streams drive_enable = 0 and zero speed, counts those commands
+(`HostStats.no_feedback_commands`) and says so in `last_error` / `firmware_silent`. A link with no
+telemetry at all is run with `require_feedback=False` (`edge-run --no-feedback`).
 """
 
 from __future__ import annotations
@@ -38,10 +48,17 @@ class HostConfig(FrozenConfig):
     # A setpoint older than this is streamed as zero speed (the planner stalled: the stream stays alive
     # with a safe command instead of repeating a stale one). 0: off.
     setpoint_timeout_s: float = 0.5
+    # No firmware frame for this long (the firmware's heartbeat timeout): stream drive_enable = 0.
+    require_feedback: bool = True
+    feedback_timeout_s: float = 0.5
 
     def __post_init__(self) -> None:
         require_positive(
-            "HostConfig", rate_hz=self.rate_hz, heartbeat_hz=self.heartbeat_hz, wheelbase_m=self.wheelbase_m
+            "HostConfig",
+            rate_hz=self.rate_hz,
+            heartbeat_hz=self.heartbeat_hz,
+            wheelbase_m=self.wheelbase_m,
+            feedback_timeout_s=self.feedback_timeout_s,
         )
         if not (math.isfinite(self.setpoint_timeout_s) and self.setpoint_timeout_s >= 0):
             raise ConfigError(f"HostConfig.setpoint_timeout_s must be >= 0 (0: off), got {self.setpoint_timeout_s!r}")
@@ -57,6 +74,8 @@ class HostStats:
     foreign_frames: int = 0  # other traffic on the bus/link
     overruns: int = 0  # stream periods that started late by more than one period
     stale_setpoints: int = 0  # commands streamed as zero speed because the setpoint was too old
+    no_feedback_commands: int = 0  # commands streamed with drive_enable = 0: no firmware frame heard lately
+    firmware_silent: bool = True  # no firmware frame within feedback_timeout_s (as of the last stream step)
     firmware_compatible: bool | None = None  # None until a firmware heartbeat arrives
     firmware_mode: Mode | None = None
     last_error: str = ""
@@ -147,7 +166,10 @@ class StreamingHost(HostTransport):
         self._pose: tuple[int, float, float, float] | None = None  # (t_ns, x_m, y_m, yaw_rad)
         self._twist: tuple[int, float, float, Mode, Fault] | None = None  # (t_ns, vx, yaw_rate, mode, faults)
         self._hb_period_ns = s_to_ns(1.0 / config.heartbeat_hz)
-        self._last_hb_ns: int | None = None
+        self._hb_early_ns = s_to_ns(0.5 / config.rate_hz)  # a step this early still carries the heartbeat
+        self._next_hb_ns: int | None = None
+        self._feedback_timeout_ns = s_to_ns(config.feedback_timeout_s)
+        self._last_feedback_ns: int | None = None  # host clock of the newest firmware frame
         self._stop_event = threading.Event()
         self._stream_thread: threading.Thread | None = None
         self._closed = False
@@ -173,9 +195,7 @@ class StreamingHost(HostTransport):
             pose, twist = self._pose, self._twist
         if pose is None or twist is None:
             return None
-        return State(
-            max(pose[0], twist[0]), pose[1], pose[2], pose[3], twist[1], twist[2], twist[3], twist[4]
-        )
+        return State(max(pose[0], twist[0]), pose[1], pose[2], pose[3], twist[1], twist[2], twist[3], twist[4])
 
     def stats(self) -> HostStats:
         with self._lock:
@@ -185,8 +205,7 @@ class StreamingHost(HostTransport):
         """Send one stream step now (heartbeat if due, then the command or EStop)."""
         with self._send_lock:
             t = self.clock.now_ns()
-            if self._last_hb_ns is None or t - self._last_hb_ns >= self._hb_period_ns:
-                self._last_hb_ns = t
+            if self._heartbeat_due(t):
                 self._send_heartbeat()
                 with self._lock:
                     self._stats.heartbeats_sent += 1
@@ -200,6 +219,19 @@ class StreamingHost(HostTransport):
                 )
                 if stale and estop is None and speed != 0.0:
                     self._stats.stale_setpoints += 1
+                heard = (
+                    self._last_feedback_ns is not None and 0 <= t - self._last_feedback_ns < self._feedback_timeout_ns
+                )
+                self._stats.firmware_silent = not heard
+                deaf = self.config.require_feedback and not heard
+                if deaf and estop is None:
+                    self._stats.no_feedback_commands += 1
+                    waited_s = (
+                        "ever" if self._last_feedback_ns is None else f"{(t - self._last_feedback_ns) * 1e-9:.2f} s"
+                    )
+                    self._stats.last_error = (
+                        f"no firmware state or heartbeat for {waited_s}: not arming (drive_enable = 0)"
+                    )
             if stale:
                 speed = 0.0  # the planner went quiet: stop, keep the stream (and the steering) alive
             if estop is not None:
@@ -207,11 +239,24 @@ class StreamingHost(HostTransport):
                 with self._lock:
                     self._stats.estops_sent += 1
                 return
-            if not enable:
+            if not enable or deaf:
                 speed = steer = 0.0
+                enable = False
             self._send_command(speed, steer, enable)
             with self._lock:
                 self._stats.commands_sent += 1
+
+    def _heartbeat_due(self, t_ns: int) -> bool:
+        """On its own schedule; a step up to half a stream period early takes it (no drift to the next step)."""
+        if self._next_hb_ns is None or t_ns >= self._next_hb_ns - self._hb_early_ns:
+            due = self._next_hb_ns
+            self._next_hb_ns = (
+                t_ns + self._hb_period_ns
+                if due is None or t_ns - due > self._hb_period_ns
+                else due + self._hb_period_ns
+            )
+            return True
+        return False
 
     def close(self) -> None:
         if self._closed:
@@ -249,17 +294,20 @@ class StreamingHost(HostTransport):
         with self._lock:
             self._pose = (t_ns, x_m, y_m, yaw_rad)
             self._stats.frames_received += 1
+            self._last_feedback_ns = self.clock.now_ns()
 
     def _on_twist(self, t_ns: int, vx_mps: float, yaw_rate_rps: float, mode: Mode, faults: Fault) -> None:
         with self._lock:
             self._twist = (t_ns, vx_mps, yaw_rate_rps, mode, faults)
             self._stats.frames_received += 1
+            self._last_feedback_ns = self.clock.now_ns()
 
     def _on_firmware_heartbeat(self, compatible: bool, mode: Mode) -> None:
         with self._lock:
             self._stats.firmware_compatible = compatible
             self._stats.firmware_mode = mode
             self._stats.frames_received += 1
+            self._last_feedback_ns = self.clock.now_ns()
 
     def _on_bad_frame(self, error: BridgeError) -> None:
         with self._lock:

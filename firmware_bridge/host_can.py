@@ -60,9 +60,13 @@ class CanHost(StreamingHost):
         *,
         clock: Clock | None = None,
         log: CanLog | None = None,
+        stamp_clock: Clock | None = None,
     ) -> None:
+        """`stamp_clock`: the clock sent frames are stamped with (msg.timestamp, seconds), and so the CAN log's
+        time; None: the wall clock (time.time(), as SocketCAN stamps what it receives). The sim passes its clock."""
         config = config or CanHostConfig()
         super().__init__(config, clock)
+        self._stamp_clock = stamp_clock
         spec = config.bus if bus is None else bus
         if isinstance(spec, str):
             extra = {"bitrate": config.bitrate} if config.bitrate else {}
@@ -72,7 +76,11 @@ class CanHost(StreamingHost):
         else:
             self._bus, self._own_bus, self._channel = spec, False, None
         self._own_log = log is None and bool(config.log_path)
-        self._log = CanLog(config.log_path, max_bytes=config.log_max_bytes) if self._own_log else log
+        self._log = (
+            CanLog(config.log_path, max_bytes=config.log_max_bytes, clock="sim" if stamp_clock else "wall")
+            if self._own_log
+            else log
+        )
         self._seq = {"cmd": 0, "hb": 0, "estop": 0}
         listeners: list[can.Listener] = [_Tap(self._on_message)]
         if self._log is not None:
@@ -93,7 +101,7 @@ class CanHost(StreamingHost):
     def _send(self, message: Message) -> None:
         can_id, data = encode(message)
         msg = can.Message(
-            timestamp=time.time(),
+            timestamp=time.time() if self._stamp_clock is None else self._stamp_clock.now_ns() * 1e-9,
             arbitration_id=can_id,
             data=data,
             is_extended_id=False,

@@ -65,11 +65,13 @@ _STAT_FIELDS = (
     "foreign_frames",
     "overruns",
     "stale_setpoints",
+    "no_feedback_commands",
 )
 _STAT0 = 10
 _COMPATIBLE = _STAT0 + len(_STAT_FIELDS)  # -1 unknown, 0 no, 1 yes
 _FW_MODE = _COMPATIBLE + 1  # -1 unknown
-_N_FIELDS = _FW_MODE + 1
+_SILENT = _FW_MODE + 1  # 1: no firmware frame within the feedback timeout
+_N_FIELDS = _SILENT + 1
 
 
 def _config_for(can: str | None, mavlink: str | None, config: Mapping[str, Any] | None) -> HostConfig:
@@ -102,6 +104,7 @@ class ProcessHost(HostTransport):
         ctx = child_context(start_method)
         self._snap = ctx.RawArray("d", _N_FIELDS)
         self._snap[_COMPATIBLE] = self._snap[_FW_MODE] = -1.0
+        self._snap[_SILENT] = 1.0
         self._error = ctx.RawArray("c", ERROR_BYTES + 1)
         self._conn, child_conn = ctx.Pipe(duplex=True)
         wire = {"can": can, "mavlink": mavlink, "config": self.config.to_dict()}
@@ -162,6 +165,7 @@ class ProcessHost(HostTransport):
         out = HostStats(**{name: int(row[_STAT0 + i]) for i, name in enumerate(_STAT_FIELDS)})
         out.firmware_compatible = None if row[_COMPATIBLE] < 0 else bool(row[_COMPATIBLE])
         out.firmware_mode = None if row[_FW_MODE] < 0 else Mode(int(row[_FW_MODE]))
+        out.firmware_silent = row[_SILENT] != 0.0
         out.last_error = self._error.value.decode("utf-8", "replace")
         if not self._closed and not self._proc.is_alive() and not out.last_error:
             out.last_error = f"the command stream process exited ({self._exit_text()})"
@@ -230,6 +234,7 @@ def _publish(host: HostTransport, snap, error_buf) -> None:
         snap[_STAT0 + i] = float(getattr(stats, name))
     snap[_COMPATIBLE] = -1.0 if stats.firmware_compatible is None else float(stats.firmware_compatible)
     snap[_FW_MODE] = -1.0 if stats.firmware_mode is None else float(int(stats.firmware_mode))
+    snap[_SILENT] = float(stats.firmware_silent)
     error_buf.value = stats.last_error.encode("utf-8", "replace")[:ERROR_BYTES]
     snap[_SEQ] += 1.0  # even: done
 
@@ -310,9 +315,9 @@ def _child_main(wire: dict, probe: str | None, conn, parent_end, parent_pid: int
                 error_buf.value = f"{op}: {exc}".encode("utf-8", "replace")[:ERROR_BYTES]
         if not orderly:  # nobody will tell the robot to stop: do it here
             orderly_stop(host, EStopReason.HOST_FAULT, period_s)
-        _publish(host, snap, error_buf)
     finally:
         host.close()
+        _publish(host, snap, error_buf)  # after the stream stopped: the parent's stats() holds every frame sent
         report = tap.stop() if tap is not None else None
         try:
             conn.send(("closed", report))

@@ -62,6 +62,7 @@ class MavSetpoint:
     seq: int
     vx_mps: float  # forward
     yaw_rate_rps: float  # counter-clockwise
+    time_boot_ms: int  # the host's send time on its boot clock (the firmware's age rule: command_age)
 
 
 @dataclass(frozen=True, slots=True)
@@ -276,7 +277,7 @@ class MavlinkCodec:
                 )
             vx = _in_range("vx", msg.vx, SPEED_RANGE_MPS)
             yaw_rate = -_in_range("yaw_rate", msg.yaw_rate, YAW_RATE_RANGE_RPS)
-            return MavSetpoint(src, seq, vx, yaw_rate)
+            return MavSetpoint(src, seq, vx, yaw_rate, int(msg.time_boot_ms))
         if kind == "COMMAND_LONG":
             self._check_target(msg)
             if (

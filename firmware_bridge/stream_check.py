@@ -49,12 +49,13 @@ class CommandReceiver:
     def __init__(self, bus) -> None:
         from firmware_bridge.firmware_link import FirmwareCanLink
         from firmware_bridge.firmware_node import FirmwareNode
-        from firmware_bridge.messages import Command, EStop
+        from firmware_bridge.messages import Command, EStop, Odometry
         from firmware_bridge.protocol_spec import BY_TYPE
 
         self.bus = bus
         self.node = FirmwareNode()
         self.link = FirmwareCanLink(bus, self.node)
+        self._odometry = Odometry()  # a stand-in that does not move
         self.command_id = BY_TYPE[Command].can_id
         self.estop_id = BY_TYPE[EStop].can_id
         self.arrivals_ns = Column(np.int64)
@@ -83,7 +84,8 @@ class CommandReceiver:
                         self.speeds_mps.append(math.nan)
                 elif msg.arbitration_id == self.estop_id:
                     self.estops += 1
-            self.node.tick(t)
+            out = self.node.tick(t)
+            self.link.publish(t, self._odometry, out)  # state and heartbeat, as the firmware sends them
             if self.node.counters.trips > len(self.trip_ns):
                 self.trip_ns.append(t)
 

@@ -9,7 +9,7 @@
     sgnav sim --scenario NAME --record DIR [--camera-hz 30] [--duration S]   an RGB-D sequence (edge/replay.py)
 
 Scenario and suite runs write run folders under --out (default runs/sim):
-metrics.json, can.blf, topdown.png (and camera.mp4 with --video).
+metrics.json, can.log, topdown.png (and camera.mp4 with --video).
 """
 
 from __future__ import annotations

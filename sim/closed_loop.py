@@ -17,7 +17,7 @@ crowd held at the start instant. Deterministic: one thread drives everything;
 before each controller step it waits until the host's receive thread has
 taken every frame the firmware sent.
 
-Run folder: metrics.json (metrics, scenario, configs), can.blf, topdown.png,
+Run folder: metrics.json (metrics, scenario, configs), can.log (sim clock), topdown.png,
 camera.mp4 (with `video`).
 
 Faults (`faults=FaultPlan(...)`, see sim.faults; None: the clean loop above,
@@ -30,7 +30,7 @@ confirmed tracks do), the
 host is killed and a fresh one started, the edge pipeline stalls while the host
 keeps streaming, the firmware's clock jumps. What happened goes to
 `faults.report`: failsafe stops, command periods from the last valid command to
-the stop, frames sent by / through the host vs frames read back from can.blf.
+the stop, frames sent by / through the host vs frames read back from can.log.
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ from edge.gvo_config import GVOConfig
 from edge.gvo_kinematics import RobotState
 from edge.gvo_predict import PREDICTORS, make_predictor
 from firmware_bridge.byte_port import BytePort, SerialPort, open_pty_pair
-from firmware_bridge.can_log import CanLog
+from firmware_bridge.can_log import DEFAULT_LOG_NAME, CanLog
 from firmware_bridge.clock import SimClock, s_to_ns
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import BridgeError, ConfigError, TransportError
@@ -139,16 +139,17 @@ def run_episode(
 
     channel = f"sgnav-sim-{os.getpid()}-{next(_CHANNELS)}"
     warm_ns = s_to_ns(cfg.warmup_s)
-    robot_bus = can.Bus(interface="virtual", channel=channel)
+    # every frame is stamped on the sim clock by its sender (the host, the firmware) and the buses keep it
+    robot_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
     if faults is not None:
         robot_bus = FaultyBus(robot_bus, faults.wire, SimClock(), rng=faults.rng("wire"), t0_ns=warm_ns)
-    log = CanLog(out_dir / "can.blf") if out_dir is not None else None
+    log = CanLog(out_dir / DEFAULT_LOG_NAME, clock="sim") if out_dir is not None else None
     if faults is not None and faults.spec.needs_mavlink():  # serial faults: the MAVLink link over a pty
         hosts: _Hosts | _MavHosts = _MavHosts(faults, warm_ns)
         link_factory = hosts.firmware_link
     else:
         hosts = _Hosts(channel, log, faults, warm_ns)
-        link_factory = lambda node: FirmwareCanLink(robot_bus, node)  # noqa: E731
+        link_factory = lambda node: FirmwareCanLink(robot_bus, node, bus_clock=node.clock)  # noqa: E731
     robot = SimRobot(world, link_factory=link_factory, estimator=cfg.estimator)
     hosts.clock = robot.clock
     host = hosts.start()
@@ -196,8 +197,10 @@ def run_episode(
             if t_ns >= next_host:
                 next_host += host_ns
                 if faults is None:
+                    sync_host(host, robot.link)  # the host hears the firmware as it is now (it arms only on that)
                     host.send_now()
                 elif host is not None:
+                    hosts.sync(robot_bus)
                     try:
                         host.send_now()
                     except BridgeError:  # the one place the sim's host catches its wire errors, as its stream does
@@ -350,13 +353,13 @@ class _Hosts:
         self._robot_bus: FaultyBus | None = None
 
     def start(self) -> CanHost:
-        bus: can.BusABC = can.Bus(interface="virtual", channel=self.channel)
+        bus: can.BusABC = can.Bus(interface="virtual", channel=self.channel, preserve_timestamps=True)
         if self.faults is not None and any(i.key == "busoff" for i in self.faults.wire):
             bus = FaultyBus(
                 bus, self.faults.wire, self.clock, rng=self.faults.rng("host"), role="host", t0_ns=self.warm_ns
             )
         self.bus = bus
-        self.host = CanHost(bus, CanHostConfig(stream=False), clock=self.clock, log=self.log)
+        self.host = CanHost(bus, CanHostConfig(stream=False), clock=self.clock, log=self.log, stamp_clock=self.clock)
         if self._robot_bus is not None:
             self._up_base = self._robot_bus.counters.sent
         return self.host

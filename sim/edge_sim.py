@@ -17,6 +17,14 @@ in real time. Results are deterministic as long as the policy skips and drops no
 
 Metrics are the closed loop's (`sim.episode_metrics`): success, at-fault and other
 collisions, robot-caused group splits, group space, minimum distance.
+
+Every episode ends with the same orderly stop as a live edge-run (`firmware_bridge.host.orderly_stop`:
+zero speed for STOP_PERIODS host periods, then a latched EStop), in sim time. A stage or the sim
+that raises ends the episode there: the robot is stopped in order all the same and the result
+carries the error (`EdgeSimResult.error`), so the caller can write its run folder and fail.
+
+The CAN log is stamped on the sim clock (seconds since the sim started): the host stamps what it
+sends and the firmware what it sends, with the virtual buses keeping the sender's stamp.
 """
 
 from __future__ import annotations
@@ -27,6 +35,7 @@ import math
 import os
 import threading
 import time
+import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,7 +49,7 @@ from firmware_bridge.clock import s_to_ns
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError
 from firmware_bridge.firmware_link import FirmwareCanLink
-from firmware_bridge.host import HostStats
+from firmware_bridge.host import STOP_PERIODS, HostStats
 from firmware_bridge.host_can import CanHost, CanHostConfig
 from firmware_bridge.messages import EStopReason
 from sim.camera import RgbdCamera
@@ -55,6 +64,7 @@ from training.replay_crowd import load_replay
 
 _CHANNELS = itertools.count()
 STOP_TICKS = 50  # 0.1 s of sim after an EStop so the firmware takes it before the bus closes
+LOG_CLOCK = "sim"  # what the CAN log's timestamps count: seconds of simulated time since the sim started
 
 
 @dataclass(frozen=True)
@@ -71,6 +81,7 @@ class EdgeSimConfig(FrozenConfig):
     estimator: str = "truth"
     bus_channel: str = ""  # python-can virtual channel; "": a private one
     appearance_seed: int = -1  # >= 0: random colour and size per person from this seed (not by group)
+    require_feedback: bool = True  # the host refuses to arm until the firmware's state arrives (edge-run)
 
     def __post_init__(self) -> None:
         require_positive(
@@ -98,6 +109,9 @@ class EdgeSimResult:
     path_odom_m: list[tuple[float, float]] = field(default_factory=list)
     stopped_by_signal: bool = False
     goal_odom_m: tuple[float, float] = (0.0, 0.0)
+    channel: str = ""  # the python-can virtual channel the host and the firmware shared
+    error: str = ""  # "Type: message" of what ended the episode early ("" when nothing raised)
+    error_traceback: str = ""
 
 
 class SimSource:
@@ -173,11 +187,22 @@ def run_edge_sim(
     goal = np.array(scenario.goal_m)
 
     channel = cfg.bus_channel or f"sgnav-edge-sim-{os.getpid()}-{next(_CHANNELS)}"
-    robot_bus = can.Bus(interface="virtual", channel=channel)
-    host_bus = can.Bus(interface="virtual", channel=channel)
-    log = CanLog(can_log_path) if can_log_path is not None else None
-    robot = SimRobot(world, link_factory=lambda node: FirmwareCanLink(robot_bus, node), estimator=cfg.estimator)
-    host = CanHost(host_bus, CanHostConfig(stream=False, rate_hz=cfg.host_hz), clock=robot.clock, log=log)
+    # both ends keep the sender's stamp: the host and the firmware stamp their frames on the sim clock
+    robot_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    host_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    log = CanLog(can_log_path, clock=LOG_CLOCK) if can_log_path is not None else None
+    robot = SimRobot(
+        world,
+        link_factory=lambda node: FirmwareCanLink(robot_bus, node, bus_clock=node.clock),
+        estimator=cfg.estimator,
+    )
+    host = CanHost(
+        host_bus,
+        CanHostConfig(stream=False, rate_hz=cfg.host_hz, require_feedback=cfg.require_feedback),
+        clock=robot.clock,
+        log=log,
+        stamp_clock=robot.clock,
+    )
     camera = RgbdCamera(world) if cfg.render else None
     source = SimSource(scenario, crowd, host, camera, cfg.sense_range_m)
     goal_odom = source.to_odom(goal[None, :])[0]
@@ -200,73 +225,93 @@ def run_edge_sim(
     stopped = False
     trips_before_stop = 0
     drop_pending = 0
-    wall0 = time.perf_counter()
-    try:
-        while robot.t_ns < end_ns:
-            if stop.is_set():
-                stopped = True
-                break
-            t_ns = robot.t_ns
-            ep_t_s = (t_ns - warm_ns) * 1e-9
-            replay_t_s = t0_replay_s + max(ep_t_s, 0.0)
-            people = crowd.positions_at(replay_t_s)  # (n, 2)
-            world.set_person_xy(parked(people))
-            if t_ns >= next_host:
-                host.send_now()
-                next_host += host_ns
-            out = robot.tick()
-            if world.fallen():
-                metrics.fell = True
-                metrics.events.append(f"t={ep_t_s:5.1f} s FALL")
-                break
-            base_xy = np.array(world.base_pos_m()[0:2])
-            if ep_t_s >= 0.0:
-                vel_xy = np.array(world.base_vel_world_mps()[0:2])
-                before = metrics.at_fault_collisions + metrics.other_collisions
-                touching = contact.touching(people)
-                recorder.on_tick(
-                    replay_t_s, ep_t_s, base_xy, vel_xy, people, touching, out.vx_mps,
-                    world.base_yaw_rad() if touching.any() else None,  # the heading only for a contact's event
-                )
-                if metrics.at_fault_collisions + metrics.other_collisions > before:
-                    trace.collisions_xy.append(base_xy.copy())
-            if t_ns < next_frame:
-                continue
-            next_frame += frame_ns
-            sync_host(host, robot.link)
-            if ep_t_s < 0.0:
-                host.set_setpoint(0.0, 0.0)  # stand up in place; the node arms on these
-                prev_robot, prev_people = base_xy, people
-                continue
-            if drop_pending > 0:  # the last frame's compute ran past this frame's capture: never queued
-                drop_pending -= 1
-                pipeline.scheduler.dropped_frames += 1
-                continue
-            source.t_s, source.replay_t_s = ep_t_s, replay_t_s
-            source.grab()
-            result = pipeline.run_frame(source.read)
-            drop_pending = int(result.report.e2e_ns // frame_ns)
-            if on_frame is not None:
-                on_frame(result)
-            speed = result.frame.speed_mps if result.frame is not None else 0.0
-            recorder.on_control(ep_t_s, 1.0 / cfg.fps, prev_robot, base_xy, speed, prev_people, people)
-            trace.robot_xy.append(base_xy.copy())
-            trace.people_xy.append(people.copy())
-            if result.frame is not None:
-                path_odom.append((result.frame.x_m, result.frame.y_m))
-            prev_robot, prev_people = base_xy, people
-            if math.hypot(base_xy[0] - goal[0], base_xy[1] - goal[1]) <= cfg.goal_radius_m:
-                metrics.reached = True
-                metrics.time_s = ep_t_s
-                break
-        trips_before_stop = robot.node.counters.trips
-        # Tell the firmware to stop (EStop, latched), and let it take the frame.
-        host.estop(EStopReason.OPERATOR)
-        for _ in range(STOP_TICKS):
+    error = error_tb = ""
+
+    def run_for(ticks: int) -> None:
+        """Physics, firmware and the host's stream on the sim clock, with no new setpoint."""
+        nonlocal next_host
+        for _ in range(ticks):
             if robot.t_ns >= next_host:
+                sync_host(host, robot.link)
                 host.send_now()
                 next_host += host_ns
             robot.tick()
+
+    wall0 = time.perf_counter()
+    try:
+        try:
+            while robot.t_ns < end_ns:
+                if stop.is_set():
+                    stopped = True
+                    break
+                t_ns = robot.t_ns
+                ep_t_s = (t_ns - warm_ns) * 1e-9
+                replay_t_s = t0_replay_s + max(ep_t_s, 0.0)
+                people = crowd.positions_at(replay_t_s)  # (n, 2)
+                world.set_person_xy(parked(people))
+                if t_ns >= next_host:
+                    sync_host(host, robot.link)  # the host hears the firmware as it is now (it arms only on that)
+                    host.send_now()
+                    next_host += host_ns
+                out = robot.tick()
+                if world.fallen():
+                    metrics.fell = True
+                    metrics.events.append(f"t={ep_t_s:5.1f} s FALL")
+                    break
+                base_xy = np.array(world.base_pos_m()[0:2])
+                if ep_t_s >= 0.0:
+                    vel_xy = np.array(world.base_vel_world_mps()[0:2])
+                    before = metrics.at_fault_collisions + metrics.other_collisions
+                    touching = contact.touching(people)
+                    recorder.on_tick(
+                        replay_t_s, ep_t_s, base_xy, vel_xy, people, touching, out.vx_mps,
+                        world.base_yaw_rad() if touching.any() else None,  # the heading only for a contact's event
+                    )
+                    if metrics.at_fault_collisions + metrics.other_collisions > before:
+                        trace.collisions_xy.append(base_xy.copy())
+                if t_ns < next_frame:
+                    continue
+                next_frame += frame_ns
+                sync_host(host, robot.link)
+                if ep_t_s < 0.0:
+                    host.set_setpoint(0.0, 0.0)  # stand up in place; the node arms on these
+                    prev_robot, prev_people = base_xy, people
+                    continue
+                if drop_pending > 0:  # the last frame's compute ran past this frame's capture: never queued
+                    drop_pending -= 1
+                    pipeline.scheduler.dropped_frames += 1
+                    continue
+                source.t_s, source.replay_t_s = ep_t_s, replay_t_s
+                source.grab()
+                result = pipeline.run_frame(source.read)
+                drop_pending = int(result.report.e2e_ns // frame_ns)
+                if on_frame is not None:
+                    on_frame(result)
+                speed = result.frame.speed_mps if result.frame is not None else 0.0
+                recorder.on_control(ep_t_s, 1.0 / cfg.fps, prev_robot, base_xy, speed, prev_people, people)
+                trace.robot_xy.append(base_xy.copy())
+                trace.people_xy.append(people.copy())
+                if result.frame is not None:
+                    path_odom.append((result.frame.x_m, result.frame.y_m))
+                prev_robot, prev_people = base_xy, people
+                if math.hypot(base_xy[0] - goal[0], base_xy[1] - goal[1]) <= cfg.goal_radius_m:
+                    metrics.reached = True
+                    metrics.time_s = ep_t_s
+                    break
+        except Exception as exc:  # noqa: BLE001 - the one place an episode's error is caught: stop, then report
+            error = f"{type(exc).__name__}: {exc}"
+            error_tb = traceback.format_exc(limit=8)
+            metrics.events.append(f"t={(robot.t_ns - warm_ns) * 1e-9:5.1f} s ERROR {error}")
+        trips_before_stop = robot.node.counters.trips
+        # The orderly stop edge-run makes at exit: zero speed for STOP_PERIODS, then a latched EStop that the
+        # firmware takes before the bus closes.
+        host.set_setpoint(0.0, 0.0)
+        try:
+            run_for(STOP_PERIODS * round(host_ns / robot.dt_ns))
+        finally:  # whatever happens on the way, the EStop goes out
+            host.estop(EStopReason.HOST_FAULT if error else EStopReason.OPERATOR)
+        next_host = robot.t_ns + host_ns  # estop() sent one now
+        run_for(STOP_TICKS)
     finally:
         wall_s = time.perf_counter() - wall0
         stats = host.stats()
@@ -281,7 +326,9 @@ def run_edge_sim(
     in_time = metrics.time_s <= limit_s + 1e-9
     if metrics.reached and not in_time:
         metrics.events.append(f"goal reached after the time limit ({metrics.time_s:.1f} s > {limit_s:.1f} s)")
-    metrics.success = metrics.reached and in_time and metrics.at_fault_collisions == 0 and not metrics.fell
+    metrics.success = (
+        metrics.reached and in_time and metrics.at_fault_collisions == 0 and not metrics.fell and not error
+    )
     rgb = np.array([b.rgba[:3] for b in bodies]).reshape(-1, 3)
     return EdgeSimResult(
         metrics,
@@ -293,6 +340,9 @@ def run_edge_sim(
         path_odom,
         stopped,
         (float(goal_odom[0]), float(goal_odom[1])),
+        channel,
+        error,
+        error_tb,
     )
 
 

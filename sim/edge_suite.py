@@ -25,6 +25,7 @@ import numpy as np
 
 from edge.gvo_config import GVOConfig
 from edge.pipeline import DetectorPerception
+from edge.run_folder import CAN_LOG
 from sim.edge_sim import EdgeSimConfig, run_edge_sim
 from sim.episode_metrics import EpisodeMetrics
 from sim.scenario import suite_scenarios
@@ -78,11 +79,12 @@ def run_edge_suite(
     stage_p99: dict[str, dict[str, list[float]]] = {p: {} for p in perceptions}
     misses = {p: 0 for p in perceptions}
     frames = {p: 0 for p in perceptions}
+    errors = {p: 0 for p in perceptions}  # episodes a stage (or the sim) raised in; the robot was stopped in order
     for k, sc in enumerate(scenarios):
         for perception in perceptions:
             make, holder = _pipeline_factory(perception, sc.scene, fps, group_source)
             cfg = EdgeSimConfig(fps=fps, render=perception == "detector", appearance_seed=seed * 1000 + k)
-            log_path = out_root / perception / sc.name / "can.blf" if out_root is not None else None
+            log_path = out_root / perception / sc.name / CAN_LOG if out_root is not None else None
             if log_path is not None:
                 log_path.parent.mkdir(parents=True, exist_ok=True)
             r = run_edge_sim(sc, make, cfg, log_path)
@@ -94,14 +96,16 @@ def run_edge_suite(
             for stage, row in timing["stages_ms"].items():
                 if row.get("p99") is not None:
                     stage_p99[perception].setdefault(stage, []).append(row["p99"])
-            verdict = "ok" if m.success else ("FALL" if m.fell else "FAIL")
+            verdict = "ok" if m.success else ("ERROR" if r.error else ("FALL" if m.fell else "FAIL"))
+            errors[perception] += bool(r.error)
             log(
                 f"  {perception:<8} {sc.name:<14} {verdict:<4} t={m.time_s:5.1f}/{m.straight_s:4.1f} s "
                 f"at_fault={m.at_fault_collisions} other={m.other_collisions} splits={m.group_splits} "
                 f"min={m.min_distance_m:.2f} m rt={m.realtime_factor:.2f}x e2e_p99={timing['e2e_ms']['p99']} ms"
+                + (f" error: {r.error}" if r.error else "")
             )
             if out_root is not None:
-                doc = {"metrics": m.to_json(), "timing": timing, "scenario": sc.to_json()}
+                doc = {"metrics": m.to_json(), "timing": timing, "scenario": sc.to_json(), "error": r.error}
                 (out_root / perception / sc.name / "metrics.json").write_text(json.dumps(doc, indent=2) + "\n")
     out: dict = {"perceptions": {}, "group_source": group_source}
     header = (
@@ -116,6 +120,7 @@ def run_edge_suite(
         summary["stages_ms_p99"] = {s: round(float(np.max(v)), 3) for s, v in stage_p99[perception].items()}
         summary["deadline_misses"] = misses[perception]
         summary["frames"] = frames[perception]
+        summary["episodes_with_errors"] = errors[perception]
         out["perceptions"][perception] = summary
         log(f"\n{perception} perception (edge pipeline at {fps:g} fps, SG-LSTM held out from each scene)")
         log(header)

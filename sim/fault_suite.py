@@ -8,7 +8,7 @@ fault plan. Per row:
     episodes, at_fault_collisions, falls, failsafe_stops (DRIVE -> stop with a fault),
     fault_to_stop_periods_max (command periods from the last command the firmware accepted to its
     zero-velocity output, worst stop), max_drive_gap_periods (longest time driving without a fresh
-    valid command), frames_sent (by and through the host) and frames_logged (read back from can.blf)
+    valid command), frames_sent (by and through the host) and frames_logged (read back from can.log)
 
 and the row's verdict against the safety contract: no fall, no more at-fault
 collisions than the `none` row, every stop within the command timeout

@@ -58,6 +58,11 @@ class SimRobot:
     def t_ns(self) -> int:
         return self.clock.now_ns()
 
+    @property
+    def dt_ns(self) -> int:
+        """One firmware control period (2 ms)."""
+        return self._dt_ns
+
     def tick(self) -> VelocityCommand:
         """One control period; the clock moves on by 2 ms afterwards."""
         out = self.runtime.step(self.world.odometry(), self.clock.now_ns())

@@ -2,7 +2,7 @@
 MINUTES of simulated time have passed.
 
 Per episode: a crossing of the suite's draw (scenes in turn), a fault class drawn from
-`sim.faults.FAULT_CLASSES` (seeded), its run folder (can.blf read back: frames_logged must equal
+`sim.faults.FAULT_CLASSES` (seeded), its run folder (can.log read back: frames_logged must equal
 frames_sent), and the process's resident memory after it (`/proc/self/statm`, after a GC).
 Checks: no crash (an exception in an episode is recorded and the soak goes on), no fall, every log
 readable and complete, and resident memory at most `max_rss_growth` above its value at the end of

@@ -152,6 +152,23 @@ def test_detector_skip_coasts_the_tracks_at_their_velocity():
         perc.detect(Frame(1.0, 0, 0, 0, 0))
 
 
+def test_coasting_never_feeds_back_into_the_velocity():
+    """Detector skipped on every other frame, with a dropped frame before each skip (what an overrun
+    does): velocities come from detected frames only, so coasted positions stay on the walker's path.
+    A velocity taken against the previous coasted position grew by 2x per cycle, to 1e16 m/s here."""
+    perc = TruthPerception(8, 0.4, FPS)
+    ids = np.array([1, 2])
+    t, worst_m = 0.0, 0.0
+    for k in range(120):
+        t += (2.0 if k % 2 else 1.0) / FPS
+        xy = np.array([[1.0 + t + 0.3 * np.sin(3.0 * t), 2.0], [3.0, 0.5 * t]])  # (2, 2) true positions
+        frame = Frame(t, 0.0, 0.0, 0.0, 0.0, truth_xy_m=xy, truth_ids=ids, truth_labels=np.array([-1, -1]))
+        tracks = perc.track(frame, None if k % 2 else perc.detect(frame))
+        worst_m = max(worst_m, float(np.abs(tracks.xy_m - xy).max()))
+        assert all(np.abs(h).max() < 20.0 for h in tracks.histories_m)
+    assert worst_m < 0.25  # 2/30 s of coasting on a velocity 1/10 s old, acceleration <= 2.7 m/s^2
+
+
 def test_grouping_fallback_keeps_the_previous_partition_by_id():
     tracks = Tracks(0.0, 0.4, np.array([3, 4, 9]), np.zeros((3, 2)), [np.zeros((1, 2))] * 3)
     part = reuse_partition(tracks, np.array([4, 3, 5]), np.array([0, 0, 1]))

@@ -1,4 +1,7 @@
-"""Host <-> firmware over real transports: python-can virtual bus, MAVLink 2 on a pty, MAVLink 2 over UDP."""
+"""Host <-> firmware over real transports: python-can virtual bus, MAVLink 2 on a pty, MAVLink 2 over UDP.
+
+The firmware here only polls (it sends its state once, at the end), so the hosts stream without waiting to
+hear it (`require_feedback=False`); the arming rule itself is tested in test_host_feedback.py."""
 
 import math
 import os
@@ -46,9 +49,7 @@ def send_500(host, link, node, expected):
         cmd = node.last_command
         assert cmd.count == i + 1, f"command {i} lost"
         vx, yaw = expected(i)
-        assert math.isclose(cmd.vx_mps, vx, abs_tol=1e-6) and math.isclose(
-            cmd.yaw_rate_rps, yaw, abs_tol=1e-5
-        ), i
+        assert math.isclose(cmd.vx_mps, vx, abs_tol=1e-6) and math.isclose(cmd.yaw_rate_rps, yaw, abs_tol=1e-5), i
     assert node.counters.sequence_errors == 0 and node.counters.invalid_frames == 0
     assert node.counters.accepted == N
     assert node.tick().mode == Mode.DRIVE
@@ -86,7 +87,7 @@ def clipped_mavlink_expected(i):
 def test_500_commands_over_virtual_can():
     channel = f"b2b-{os.getpid()}"
     fw_bus = can.Bus(interface="virtual", channel=channel)
-    host = CanHost(f"virtual:{channel}", CanHostConfig(stream=False))
+    host = CanHost(f"virtual:{channel}", CanHostConfig(stream=False, require_feedback=False))
     node = FirmwareNode()
     link = FirmwareCanLink(fw_bus, node)
     try:
@@ -99,7 +100,7 @@ def test_500_commands_over_virtual_can():
 
 def test_500_commands_over_mavlink_on_a_pty():
     with open_pty_pair() as pty:
-        host = MavlinkHost(pty.slave_path, MavlinkHostConfig(stream=False))
+        host = MavlinkHost(pty.slave_path, MavlinkHostConfig(stream=False, require_feedback=False))
         node = FirmwareNode()
         link = FirmwareMavlinkLink(pty.master, node)
         try:
@@ -111,7 +112,9 @@ def test_500_commands_over_mavlink_on_a_pty():
 
 def test_500_commands_over_mavlink_udp_loopback():
     fw_port = UdpPort("127.0.0.1", 0, listen=True)
-    host = MavlinkHost(f"udpout:127.0.0.1:{fw_port.local_address[1]}", MavlinkHostConfig(stream=False))
+    host = MavlinkHost(
+        f"udpout:127.0.0.1:{fw_port.local_address[1]}", MavlinkHostConfig(stream=False, require_feedback=False)
+    )
     node = FirmwareNode()
     link = FirmwareMavlinkLink(fw_port, node)
     try:
@@ -125,7 +128,7 @@ def test_500_commands_over_mavlink_udp_loopback():
 def test_stream_thread_sends_the_latest_setpoint_in_order():
     channel = f"stream-{os.getpid()}"
     fw_bus = can.Bus(interface="virtual", channel=channel)
-    host = CanHost(f"virtual:{channel}", CanHostConfig(rate_hz=200.0))
+    host = CanHost(f"virtual:{channel}", CanHostConfig(rate_hz=200.0, require_feedback=False))
     try:
         host.set_setpoint(0.25, -0.1)
         seqs = []
@@ -149,7 +152,7 @@ def test_stream_thread_sends_the_latest_setpoint_in_order():
 def test_host_refuses_to_drive_a_firmware_with_another_fingerprint():
     channel = f"fp-{os.getpid()}"
     fw_bus = can.Bus(interface="virtual", channel=channel)
-    host = CanHost(f"virtual:{channel}", CanHostConfig(stream=False))
+    host = CanHost(f"virtual:{channel}", CanHostConfig(stream=False, require_feedback=False))
     try:
         can_id, data = encode(FirmwareHeartbeat(0x1234, PROTOCOL_VERSION, 0, Mode.STAND))
         fw_bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))

@@ -39,15 +39,33 @@ class CanRig:
         self.clock = SimClock()
         channel = f"faults-wire-{os.getpid()}-{next(_CHANNELS)}"
         plan = FaultPlan(parse_fault_spec(spec), seed)
-        self.bus = FaultyBus(can.Bus(interface="virtual", channel=channel), plan.wire, self.clock, rng=plan.rng("w"))
-        self.host_bus = FaultyBus(
-            can.Bus(interface="virtual", channel=channel), plan.wire, self.clock, rng=plan.rng("h"), role="host"
+        # frames stamped on the sim clock by their sender, kept by the buses: a delayed frame is as old as it is
+        self.bus = FaultyBus(
+            can.Bus(interface="virtual", channel=channel, preserve_timestamps=True),
+            plan.wire,
+            self.clock,
+            rng=plan.rng("w"),
         )
-        self.log = CanLog(log_path) if log_path is not None else None
-        self.host = CanHost(self.host_bus, CanHostConfig(stream=False), clock=self.clock, log=self.log)
+        self.host_bus = FaultyBus(
+            can.Bus(interface="virtual", channel=channel, preserve_timestamps=True),
+            plan.wire,
+            self.clock,
+            rng=plan.rng("h"),
+            role="host",
+        )
+        self.log = CanLog(log_path, clock="sim") if log_path is not None else None
+        # the firmware's failsafe is under test here: the host streams without waiting to hear the firmware
+        # (its receive thread is not synchronised with this loop; the arming rule is in test_host_feedback.py)
+        self.host = CanHost(
+            self.host_bus,
+            CanHostConfig(stream=False, require_feedback=False),
+            clock=self.clock,
+            log=self.log,
+            stamp_clock=self.clock,
+        )
         self.node_clock = node_clock(self.clock) if node_clock else self.clock
         self.node = FirmwareNode(FirmwareConfig(), self.node_clock)
-        self.link = FirmwareCanLink(self.bus, self.node)
+        self.link = FirmwareCanLink(self.bus, self.node, bus_clock=self.clock)
         self.monitor = StopMonitor(PERIOD_S)
         self.ticks: list[tuple[int, object, int]] = []  # (t_ns, VelocityCommand, accepted so far)
         self.send_errors = 0
@@ -245,7 +263,12 @@ def test_killed_host_stops_the_robot_and_a_fresh_host_rearms_it():
         rig.run(0.5, silent=True)
         channel = rig.bus.inner.channel_info
         assert "virtual" in channel.lower() or channel
-        fresh = CanHost(rig.host_bus.inner, CanHostConfig(stream=False), clock=rig.clock)  # sequence from 0
+        fresh = CanHost(  # sequence from 0
+            rig.host_bus.inner,
+            CanHostConfig(stream=False, require_feedback=False),
+            clock=rig.clock,
+            stamp_clock=rig.clock,
+        )
         try:
             rig.run(2.0, host=fresh)
         finally:
@@ -268,7 +291,7 @@ class MavRig:
         plan = FaultPlan(parse_fault_spec(spec), seed)
         self.pty = open_pty_pair()
         self.port = FaultyPort(SerialPort(self.pty.slave_path), plan.serial, self.clock, rng=plan.rng("s"))
-        self.host = MavlinkHost(self.port, MavlinkHostConfig(stream=False), clock=self.clock)
+        self.host = MavlinkHost(self.port, MavlinkHostConfig(stream=False, require_feedback=False), clock=self.clock)
         self.node = FirmwareNode(FirmwareConfig(), self.clock)
         self.link = FirmwareMavlinkLink(self.pty.master, self.node)
         self.monitor = StopMonitor(PERIOD_S)
@@ -347,7 +370,7 @@ def test_a_failing_firmware_bus_stops_the_robot_and_never_ends_the_firmware_loop
     channel = f"faults-wire-own-bus-{os.getpid()}-{next(_CHANNELS)}"
     fw_bus = _FailingBus(can.Bus(interface="virtual", channel=channel))
     host_bus = can.Bus(interface="virtual", channel=channel)
-    host = CanHost(host_bus, CanHostConfig(stream=False), clock=clock)
+    host = CanHost(host_bus, CanHostConfig(stream=False, require_feedback=False), clock=clock)  # see CanRig
     node = FirmwareNode(FirmwareConfig(), clock)
     link = FirmwareCanLink(fw_bus, node)
     modes = []

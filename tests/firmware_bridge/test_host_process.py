@@ -118,7 +118,8 @@ def test_a_killed_parent_leaves_a_stopped_robot_and_a_readable_log(tmp_path):
     code = (
         "import os, signal, sys, time\n"
         "from firmware_bridge.host_process import ProcessHost\n"
-        f"h = ProcessHost(can='virtual:hp-kill', config={{'log_path': {str(log)!r}}})\n"
+        # no firmware on this bus: stream without waiting to hear one, to see the child's own stop
+        f"h = ProcessHost(can='virtual:hp-kill', config={{'log_path': {str(log)!r}, 'require_feedback': False}})\n"
         "h.wait_ready(10.0)\n"
         "h.set_setpoint(0.6, 0.0)\n"
         "time.sleep(0.5)\n"

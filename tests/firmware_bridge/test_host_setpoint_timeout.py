@@ -29,7 +29,7 @@ def test_setpoint_older_than_the_timeout_streams_zero_speed_until_a_fresh_one():
     clock = SimClock()
     host = CanHost(
         can.Bus(interface="virtual", channel=channel),
-        CanHostConfig(stream=False, setpoint_timeout_s=0.5),
+        CanHostConfig(stream=False, setpoint_timeout_s=0.5, require_feedback=False),  # no firmware here
         clock=clock,
     )
     try:

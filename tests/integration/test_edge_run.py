@@ -17,6 +17,7 @@ import pytest
 
 from edge.pipeline import Frame
 from edge.replay import ReplayWriter
+from edge.run_folder import CAN_LOG
 from firmware_bridge.messages import EStop
 from firmware_bridge.protocol_spec import BY_TYPE
 
@@ -52,8 +53,9 @@ def test_sigterm_leaves_a_complete_readable_run_folder(tmp_path):
     )
     proc = subprocess.Popen(cmd, env=ENV, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        line = proc.stdout.readline()
-        assert "edge-run: running" in line, line + proc.stderr.read()
+        lines = [proc.stdout.readline() for _ in range(2)]  # the thread policy, then "running"
+        assert "edge-run: 1 BLAS/OpenMP thread" in lines[0], lines
+        assert "edge-run: running" in lines[1], "".join(lines) + proc.stderr.read()
         time.sleep(1.5)  # let it plan some frames
         proc.send_signal(signal.SIGTERM)
         stdout, stderr = proc.communicate(timeout=30)
@@ -67,7 +69,7 @@ def test_sigterm_leaves_a_complete_readable_run_folder(tmp_path):
     assert summary["commands_sent"] > 10 and summary["command_stream"]["estops_sent"] >= 1
     for stage in ("tracker", "grouping", "predictor", "gvo", "command"):
         assert summary["timing"]["stages_ms"][stage]["p99"] is not None
-    frames = list(can.LogReader(str(out / "r" / "can.blf")))
+    frames = list(can.LogReader(str(out / "r" / CAN_LOG)))
     ids = [m.arbitration_id for m in frames]
     assert len(frames) >= summary["commands_sent"]  # every command sent is in the log, and the EStop after them
     assert ESTOP_ID in ids and ids[-1] == ESTOP_ID
@@ -144,7 +146,7 @@ def test_short_sim_run_reports_the_episode_and_timing(tmp_path):
     assert summary["commands_sent"] >= 150  # 50 Hz over the stand-up and the run
     assert summary["predictions_mismatched"] == 0
     assert "group splits" in res.stdout and "per-stage p99" in res.stdout
-    assert len(list(can.LogReader(str(out / "students03_00" / "can.blf")))) > 100
+    assert len(list(can.LogReader(str(out / "students03_00" / CAN_LOG)))) > 100
 
 
 def test_bench_budget_json_has_exactly_the_documented_keys(tmp_path):

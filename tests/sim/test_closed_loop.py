@@ -7,6 +7,8 @@ import can
 import numpy as np
 import pytest
 
+from edge.run_folder import CAN_LOG
+
 mujoco = pytest.importorskip("mujoco")
 
 from firmware_bridge.messages import Command, StatePose  # noqa: E402
@@ -150,7 +152,7 @@ def test_ten_second_closed_loop_episode_writes_its_run_folder(tmp_path, zara01):
         assert key in doc["metrics"], key
     assert doc["scenario"]["name"] == "zara01_10s"
     assert (tmp_path / "topdown.png").stat().st_size > 1000
-    frames = [decode_can_message(msg) for msg in can.LogReader(str(tmp_path / "can.blf"))]
+    frames = [decode_can_message(msg) for msg in can.LogReader(str(tmp_path / CAN_LOG))]
     commands = [f for f in frames if isinstance(f, Command)]
     poses = [f for f in frames if isinstance(f, StatePose)]
     assert len(commands) > 400 and len(poses) > 400  # 50 Hz each way for 11 s

@@ -6,6 +6,7 @@ import json
 
 import pytest
 
+from edge.run_folder import CAN_LOG
 from sim.cli import main
 
 
@@ -52,5 +53,5 @@ def test_one_truth_episode_reports_the_suite_figures_and_stage_timing(tmp_path, 
     assert truth["falls"] == 0
     assert truth["frames"] > 100  # 30 fps over a crossing of several seconds
     assert set(truth["stages_ms_p99"]) >= {"tracker", "grouping", "predictor", "gvo"}
-    assert (tmp_path / "runs" / "edge_suite" / "truth" / "zara01_00" / "can.blf").stat().st_size > 0
+    assert (tmp_path / "runs" / "edge_suite" / "truth" / "zara01_00" / CAN_LOG).stat().st_size > 0
     assert "truth perception" in capsys.readouterr().out

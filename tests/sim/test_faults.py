@@ -12,6 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from edge.entities import PERSON_RADIUS_M, Entity
+from edge.run_folder import CAN_LOG
 from firmware_bridge.byte_port import BytePort
 from firmware_bridge.clock import SimClock, s_to_ns
 from firmware_bridge.errors import TransportError
@@ -364,7 +365,7 @@ def test_closed_loop_episode_with_faults_keeps_the_contract(tmp_path):
     assert r["failsafe_stops"] >= 1 and r["fault_to_stop_periods_max"] <= 3.1 + 1e-6
     assert r["max_drive_gap_periods"] <= 3.1 + 1e-6
     assert r["perception"]["dropped"] > 0 and r["frames_refused"] >= r["perception"]["dropped"]
-    assert (tmp_path / "ep" / "can.blf").is_file()
+    assert (tmp_path / "ep" / CAN_LOG).is_file()
 
 
 def _report(**over):

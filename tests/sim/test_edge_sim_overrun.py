@@ -1,0 +1,60 @@
+"""`edge-run --sim`'s loop when the frame budget is overrun: the crash an outside test found, reproduced.
+
+On a loaded board the scheduler skips the detector and drops frames. With ground-truth perception the
+tracker then coasts; its velocities were taken against its own coasted positions, so with the uneven
+spacing of an overrun (detect, drop, coast, coast, detect, ...) the error tripled every cycle, and
+within seconds the predictor was handed positions 1e5 m away and raised. Here the overrun is made
+deterministic: the detector stage costs 34 ms on the scheduler's clock (over the 33 ms frame), which
+gives exactly that pattern, through the real MuJoCo loop, firmware, CAN bus and SG-LSTM model file.
+"""
+
+from __future__ import annotations
+
+import time
+
+from edge.cli import MODELS_DIR
+from edge.gvo import Controller
+from edge.gvo_config import GVOConfig
+from edge.gvo_predict import EdgeModelPredictor
+from edge.pipeline import Pipeline, TruthPerception
+from edge.scheduler import Scheduler, SchedulerConfig
+from sim.edge_sim import EdgeSimConfig, run_edge_sim
+from sim.scenario import load_scenario
+
+SLOW_DETECTOR_NS = 34_000_000
+
+
+class SlowDetectorClock:
+    """perf_counter_ns plus the time a slow detector would have taken."""
+
+    def __init__(self) -> None:
+        self.extra_ns = 0
+
+    def __call__(self) -> int:
+        return time.perf_counter_ns() + self.extra_ns
+
+
+def test_overruns_with_truth_perception_keep_positions_sane():
+    clock = SlowDetectorClock()
+    predictor = EdgeModelPredictor(str(MODELS_DIR / "standard" / "sg-lstm_univ.sgm"))
+    perception = TruthPerception(predictor.obs_len, predictor.dt_s, 30.0)
+    real_detect = perception.detect
+
+    def slow_detect(frame):
+        clock.extra_ns += SLOW_DETECTOR_NS
+        return real_detect(frame)
+
+    perception.detect = slow_detect
+    holder = {}
+
+    def make(sink):
+        scheduler = Scheduler(SchedulerConfig(fps=30.0), clock_ns=clock)
+        holder["p"] = Pipeline(perception, predictor, Controller(GVOConfig()), sink, scheduler, (0.0, 0.0))
+        return holder["p"]
+
+    result = run_edge_sim(load_scenario("students03_00"), make, EdgeSimConfig(fps=30.0, duration_s=6.0))
+    assert result.error == "", result.error_traceback
+    sched = holder["p"].scheduler
+    assert sched.skips["detector"] > 40 and sched.dropped_frames > 20  # the overrun pattern really ran
+    assert sched.frames > 60 and sched.aborted_frames == 0
+    assert not result.metrics.fell and result.host.estops_sent >= 1
