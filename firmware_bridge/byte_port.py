@@ -176,45 +176,38 @@ class BytePort(ABC):
         self.close()
 
 
-class FdPort(BytePort):
-    """A raw file descriptor: pty master, or an opened serial device. Set non-blocking here."""
+class QueuedPort(BytePort):
+    """A port whose writes go through a `TxQueue` in front of a non-blocking `_send` (FdPort, UdpPort)."""
 
-    def __init__(
-        self, fd: int, name: str = "fd", own: bool = True, max_queued_bytes: int = DEFAULT_TX_QUEUE_BYTES
-    ) -> None:
-        self.fd = fd
+    def __init__(self, name: str, max_queued_bytes: int) -> None:
         self.name = name
-        self._own = own
-        self._closed = False
         self.tx = TxCounters()
         self._queue = TxQueue(max_queued_bytes, self.tx)
         self._tx_lock = threading.Lock()  # a host writes from its stream thread and flushes from its reader
-        os.set_blocking(fd, False)
 
     @property
     def tx_dropped_units(self) -> int:
         return self.tx.dropped_units
 
+    @abstractmethod
     def _send(self, view: memoryview) -> int:
-        try:
-            return os.write(self.fd, view)
-        except BlockingIOError:
-            return 0
-        except OSError as exc:
-            raise TransportError(f"{self.name}: write failed: {exc}") from exc
+        """Bytes the OS took now (0: it would block); TransportError when the device is gone."""
+
+    def _writable(self) -> bool:
+        """Whether a unit can be handed over now (False: drop it quietly); may raise TransportError."""
+        return True
 
     def write(self, data: bytes) -> None:
         if not data:
             return
         with self._tx_lock:
-            if self._closed:
-                raise TransportError(f"{self.name}: write on a closed port")
-            self._queue.push(bytes(data), self._send)
+            if self._writable():
+                self._queue.push(bytes(data), self._send)
 
     def flush(self) -> None:
         """Send what the OS takes now of what is waiting; never blocks."""
         with self._tx_lock:
-            if not self._closed and self._queue.pending:
+            if self._queue.pending and self._writable():
                 self._queue.flush(self._send)
 
     def _flush_before_read(self) -> None:
@@ -224,6 +217,32 @@ class FdPort(BytePort):
         except TransportError as exc:
             self.tx.send_errors += 1
             self.tx.last_error = str(exc)
+
+
+class FdPort(QueuedPort):
+    """A raw file descriptor: pty master, or an opened serial device. Set non-blocking here."""
+
+    def __init__(
+        self, fd: int, name: str = "fd", own: bool = True, max_queued_bytes: int = DEFAULT_TX_QUEUE_BYTES
+    ) -> None:
+        super().__init__(name, max_queued_bytes)
+        self.fd = fd
+        self._own = own
+        self._closed = False
+        os.set_blocking(fd, False)
+
+    def _send(self, view: memoryview) -> int:
+        try:
+            return os.write(self.fd, view)
+        except BlockingIOError:
+            return 0
+        except OSError as exc:
+            raise TransportError(f"{self.name}: write failed: {exc}") from exc
+
+    def _writable(self) -> bool:
+        if self._closed:
+            raise TransportError(f"{self.name}: write on a closed port")
+        return True
 
     def read(self, timeout_s: float) -> bytes:
         if self._closed:
@@ -286,12 +305,13 @@ class SerialPort(FdPort):
         super().__init__(fd, name=path)
 
 
-class UdpPort(BytePort):
+class UdpPort(QueuedPort):
     """UDP datagrams. `listen=True`: bind `address` and reply to the last sender; else send to `address`.
 
     One unit is one datagram; the socket is non-blocking and what it refuses waits in the bounded queue."""
 
     def __init__(self, host: str, port: int, listen: bool, max_queued_bytes: int = DEFAULT_TX_QUEUE_BYTES) -> None:
+        super().__init__(f"udp{'in' if listen else 'out'}:{host}:{port}", max_queued_bytes)
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._listen = listen
         try:
@@ -305,18 +325,10 @@ class UdpPort(BytePort):
             self._sock.close()
             raise TransportError(f"cannot {'bind' if listen else 'open'} UDP {host}:{port}: {exc}") from exc
         self._sock.setblocking(False)
-        self.name = f"udp{'in' if listen else 'out'}:{host}:{port}"
-        self.tx = TxCounters()
-        self._queue = TxQueue(max_queued_bytes, self.tx)
-        self._tx_lock = threading.Lock()
 
     @property
     def local_address(self) -> tuple[str, int]:
         return self._sock.getsockname()
-
-    @property
-    def tx_dropped_units(self) -> int:
-        return self.tx.dropped_units
 
     def _send(self, view: memoryview) -> int:
         try:
@@ -327,24 +339,8 @@ class UdpPort(BytePort):
             raise TransportError(f"{self.name}: send failed: {exc}") from exc
         return len(view)
 
-    def write(self, data: bytes) -> None:
-        if self._peer is None or not data:  # nobody has talked to us yet
-            return
-        with self._tx_lock:
-            self._queue.push(bytes(data), self._send)
-
-    def flush(self) -> None:
-        with self._tx_lock:
-            if self._queue.pending:
-                self._queue.flush(self._send)
-
-    def _flush_before_read(self) -> None:
-        """A refused datagram (ICMP from a peer that went away) must not cost the input: count it."""
-        try:
-            self.flush()
-        except TransportError as exc:
-            self.tx.send_errors += 1
-            self.tx.last_error = str(exc)
+    def _writable(self) -> bool:
+        return self._peer is not None  # nobody has talked to us yet
 
     def read(self, timeout_s: float) -> bytes:
         self._flush_before_read()
