@@ -32,12 +32,13 @@ import time
 import traceback
 from pathlib import Path
 
+from edge.paths import DETECTOR_FILE, model_path
+
 BLAS_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 DEFAULT_THREADS = 1  # BLAS/OpenMP threads per process on a 2-core board (see the module docstring)
 DEFAULT_OUT = Path("runs") / "edge"
-MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
-DEFAULT_MODEL = MODELS_DIR / "standard" / "sg-lstm_univ.sgm"
-DEFAULT_DETECTOR = MODELS_DIR / "detector.sgm"
+DEFAULT_MODEL = model_path("sg-lstm", "univ", "standard")
+DEFAULT_DETECTOR = DETECTOR_FILE
 EXIT_ERROR = 1  # a stage raised: the robot was stopped in order and the run folder holds the error
 
 
@@ -45,7 +46,7 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="edge-run", description="SG-LSTM + GVO edge runtime")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--sim", metavar="SCENARIO", help="MuJoCo scenario (sim/scenarios/NAME.json), in-process")
-    src.add_argument("--replay", metavar="DIR", type=Path, help="recorded RGB-D sequence (edge/replay.py format)")
+    src.add_argument("--replay", metavar="DIR", type=Path, help="recorded RGB-D sequence (edge.replay.recording)")
     src.add_argument("--camera", metavar="N", type=int, help="OpenCV camera index")
     out = p.add_mutually_exclusive_group()
     out.add_argument("--can", metavar="INTERFACE:CHANNEL", help="python-can bus, e.g. virtual:ch0, socketcan:can0")
@@ -381,20 +382,19 @@ def _run_name(args: argparse.Namespace) -> str:
 
 # ---- --sim: lockstep in simulated time -----------------------------------------------------------------
 def _run_sim(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main: float) -> int:
+    from edge.replay.crowd import HELD_OUT_SPLIT
     from edge.run_folder import CAN_LOG, write_run_folder
+    from edge.sim_backend import BackendError, SimRun, load_backend
     from edge.status_line import StatusLine, format_status
     from firmware_bridge.errors import ConfigError
-    from sim.edge_sim import EdgeSimConfig, run_edge_sim
-    from sim.scenario import load_scenario
-    from sim.topdown import draw_topdown
-    from training.bench_gvo import HELD_OUT_SPLIT
 
     try:
-        scenario = load_scenario(args.sim)
-    except ConfigError as exc:
+        backend = load_backend()
+        scenario = backend.load_scenario(args.sim)
+    except (BackendError, ConfigError) as exc:
         raise StartupError(str(exc)) from exc
-    model = args.model or MODELS_DIR / "standard" / f"sg-lstm_{HELD_OUT_SPLIT[scenario.scene]}.sgm"
-    predictor, model_path = load_predictor(args, Path(model))
+    model = args.model or model_path("sg-lstm", HELD_OUT_SPLIT[scenario.scene], "standard")
+    predictor, model_file = load_predictor(args, Path(model))
     perception, detector_path = make_perception(args, predictor.obs_len, predictor.dt_s, None)
     out_dir = args.out / _run_name(args)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -419,18 +419,19 @@ def _run_sim(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main: 
                 )
             )
 
-    try:
-        cfg = EdgeSimConfig(
-            fps=args.fps,
-            duration_s=args.duration,
-            render=args.perception == "detector",
-            bus_channel=args.can.partition(":")[2] if args.can else "",
-            require_feedback=not args.no_feedback,
-        )
-    except ConfigError as exc:
-        raise StartupError(str(exc)) from exc
+    run = SimRun(
+        fps=args.fps,
+        duration_s=args.duration,
+        render=args.perception == "detector",
+        bus_channel=args.can.partition(":")[2] if args.can else "",
+        require_feedback=not args.no_feedback,
+        can_log_path=out_dir / CAN_LOG,
+    )
     loaded_s = time.perf_counter() - t_main
-    result = run_edge_sim(scenario, make, cfg, out_dir / CAN_LOG, stop.event, on_frame)
+    try:
+        result = backend.run(scenario, make, run, stop.event, on_frame)
+    except ConfigError as exc:  # the episode's settings were refused before anything moved
+        raise StartupError(str(exc)) from exc
     status.finish()
     pipeline = holder["p"]
     m = result.metrics
@@ -438,7 +439,7 @@ def _run_sim(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main: 
         f"{scenario.name}: {'ok' if m.success else 'FAIL'} t={m.time_s:.1f} s at-fault {m.at_fault_collisions} "
         f"other {m.other_collisions} splits {m.group_splits}"
     )
-    draw_topdown(out_dir / "topdown.png", result.trace, scenario.start_m, scenario.goal_m, result.person_rgb, title)
+    backend.draw_topdown(out_dir / "topdown.png", result, scenario, title)
     if result.error:
         stopped_by = f"error: {result.error}"
     else:
@@ -447,7 +448,7 @@ def _run_sim(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main: 
         args,
         pipeline,
         cpus,
-        model_path,
+        model_file,
         detector_path,
         {
             "stopped_by": stopped_by,
@@ -607,7 +608,7 @@ class SilenceWatch:
 
 
 def _run_live(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main: float) -> int:
-    from edge.replay import ReplayError, ReplayReader
+    from edge.replay.recording import ReplayError, ReplayReader
     from edge.run_folder import write_run_folder
     from edge.scheduler import FrameTicker
     from edge.status_line import StatusLine, format_status

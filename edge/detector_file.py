@@ -31,12 +31,13 @@ from edge.detector_decode import DecodeConfig
 from edge.int8_scheme import ACTIVATION_MODES, MAX_EXACT_K
 from edge.model_file import ModelFileError, Schema
 from edge.model_file import check_meta as check_meta_types  # this module's check_meta reads the whole meta
+from edge.paths import MODEL_SUFFIX
 
 LAYOUT = "sgnav-detector"
 LAYOUT_VERSION = 1
 MODEL = "detector"
 QUANT_SCHEME = "int8-symmetric-per-output-channel"
-FILE_SUFFIX = ".sgm"
+FILE_SUFFIX = MODEL_SUFFIX
 
 META_TYPES: dict[str, type] = {
     "layout": str,

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 from edge.int8_scheme import ACTIVATION_MODES, INT8_SITES
 from edge.model_file import ModelFileError, Schema, check_meta
+from edge.paths import MODEL_SUFFIX
 
 LAYOUT = "sgnav-trajectory-lstm"  # meta["layout"]: what the tensors below mean
 LAYOUT_VERSION = 1
@@ -39,7 +40,7 @@ QUANT_SCHEME = "int8-symmetric-per-output-channel"
 MODEL_POOLING = {"lstm": "none", "o-lstm": "occupancy", "s-lstm": "social", "sg-lstm": "social"}
 ENTITY_MODELS = ("sg-lstm",)  # models that run on group entities (groups + singles)
 MOTION_FEATURES = 5  # per social cell: rel x / cell_m, rel y / cell_m, vx / disp_scale, vy / disp_scale, count
-FILE_SUFFIX = ".sgm"
+FILE_SUFFIX = MODEL_SUFFIX
 
 
 @dataclass(frozen=True)

@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from quantize.runtimes import EDGE_RUNTIMES, RUNTIMES
+from quantize.runtimes import EDGE_RUNTIMES, RUNTIMES, matmul_paths
 from training.bench_predictors import above_floor
 
 SYNTHETIC_N = (10, 50, 100, 200)
@@ -55,38 +55,6 @@ def sgemm_peak_gflops(threads: int, size: int = 1024, reps: int = 5) -> float:
             np.matmul(a, b, out=out)
             best = min(best, time.perf_counter_ns() - t0)
     return 2.0 * size**3 / best
-
-
-def matmul_paths(n: int = 100, k: int = 96, m: int = 256, reps: int = 200) -> list[dict]:
-    """The LSTM gate product at n agents: which kernel NumPy would run for int8 x int8 data."""
-    from threadpoolctl import threadpool_limits
-
-    rng = np.random.default_rng(0)
-    xq = rng.integers(-127, 128, (n, k)).astype(np.int8)
-    wq = rng.integers(-127, 128, (k, m)).astype(np.int8)
-    exact = xq.astype(np.int64) @ wq.astype(np.int64)
-    cases = {
-        "float32 sgemm on int8 values (BLAS)": (xq.astype(np.float32), wq.astype(np.float32)),
-        "float32 sgemm, float data (BLAS)": (rng.standard_normal((n, k)).astype(np.float32),
-                                             rng.standard_normal((k, m)).astype(np.float32)),
-        "int32 np.matmul (no BLAS)": (xq.astype(np.int32), wq.astype(np.int32)),
-        "int16 np.matmul (no BLAS, wraps)": (xq.astype(np.int16), wq.astype(np.int16)),
-        "float64 dgemm on int8 values (BLAS)": (xq.astype(np.float64), wq.astype(np.float64)),
-    }
-    rows = []
-    with threadpool_limits(limits=1, user_api="blas"):
-        for name, (a, b) in cases.items():
-            out = a @ b
-            ts = []
-            for _ in range(reps):
-                t0 = time.perf_counter_ns()
-                np.matmul(a, b, out=out)
-                ts.append(time.perf_counter_ns() - t0)
-            us = float(np.median(ts)) / 1e3
-            same = bool(np.array_equal(out.astype(np.int64), exact)) if "float data" not in name else None
-            rows.append({"path": name, "shape": [n, k, m], "us": us, "gop_s": 2.0 * n * k * m / us / 1e3,
-                         "exact": same})
-    return rows
 
 
 def _scenes(obs_len: int, sizes: list[int], dense_windows: int):
@@ -212,8 +180,8 @@ def run_bench(models: list[str], protocol: str, split: str, threads_list: list[i
 
 def _plain_lstm(split: str, protocol: str, models_root: Path | None):
     """The shipped plain LSTM (no pooling) edge file of this split, for its per-call floor; None if absent."""
+    from edge.paths import MODELS_DIR, model_path
     from edge.predictor import Predictor
-    from quantize.convert import MODELS_DIR, model_path
 
     path = model_path("lstm", split, protocol, Path(models_root or MODELS_DIR))
     return Predictor.load(path) if path.is_file() else None

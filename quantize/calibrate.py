@@ -15,8 +15,8 @@ import numpy as np
 import torch
 
 from edge.int8_scheme import INT8_SITES, activation_scale
+from edge.replay.ethucy import load_split_tables
 from training.agents import build_agents
-from training.data import load_split_tables
 from training.protocols import WindowSet, get_protocol, sample_windows
 from training.train import WindowBatches
 

@@ -17,23 +17,11 @@ import json
 import sys
 from pathlib import Path
 
-from quantize.convert import MODELS_DIR, QuantizeOptions
+from edge.paths import CHECKPOINTS_DIR, MODELS_DIR, RUNS_DIR
+from quantize.convert import LEARNED, PROTOCOLS, SPLITS, QuantizeOptions, parse_list
 
-LEARNED = ("lstm", "o-lstm", "s-lstm", "sg-lstm")
-SPLITS = ("eth", "hotel", "univ", "zara1", "zara2")
-PROTOCOLS = ("standard", "paper")
 SG_MAX_FILE_BYTES = 150 * 1024  # the budget of one shipped SG-LSTM file
-ONNX_DIR = Path(__file__).resolve().parent.parent / "runs" / "onnx"
-
-
-def parse_list(text: str, allowed: tuple[str, ...], what: str) -> list[str]:
-    names = [n.strip() for n in text.split(",") if n.strip()]
-    if names == ["all"]:
-        return list(allowed)
-    unknown = [n for n in names if n not in allowed]
-    if unknown or not names:
-        raise ValueError(f"unknown {what} {', '.join(unknown) or '(none)'}; choose from {', '.join(allowed)} or all")
-    return names
+ONNX_DIR = RUNS_DIR / "onnx"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -62,7 +50,7 @@ def main_detector(args) -> int:
     """`sgnav quantize --detector`: see quantize.detector_convert."""
     from quantize.detector_convert import DEFAULT_DATASET, DetectorQuantizeOptions, quantize_detector
 
-    ck_root = args.checkpoints or Path(__file__).resolve().parent.parent / "checkpoints"
+    ck_root = args.checkpoints or CHECKPOINTS_DIR
     checkpoint = ck_root / "detector" / "detector.pt"
     out = args.out / "detector.sgm"
     try:

@@ -26,8 +26,8 @@ import numpy as np
 
 from edge.int8_scheme import ACTIVATION_MODES, INT8_SITES, quantize_weight
 from edge.model_file import write_model_file
+from edge.paths import MODELS_DIR, model_path
 from edge.predictor_config import (
-    FILE_SUFFIX,
     LAYOUT,
     LAYOUT_VERSION,
     MOTION_FEATURES,
@@ -36,8 +36,9 @@ from edge.predictor_config import (
     tensor_layout,
 )
 
-ROOT = Path(__file__).resolve().parent.parent
-MODELS_DIR = ROOT / "models"
+LEARNED = ("lstm", "o-lstm", "s-lstm", "sg-lstm")
+SPLITS = ("eth", "hotel", "univ", "zara1", "zara2")
+PROTOCOLS = ("standard", "paper")
 PRODUCER = "sgnav quantize"
 
 
@@ -56,10 +57,6 @@ class QuantizeOptions:
 
 def file_sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-def model_path(model: str, split: str, protocol: str, root: Path = MODELS_DIR) -> Path:
-    return Path(root) / protocol / f"{model}_{split}{FILE_SUFFIX}"
 
 
 def state_to_tensors(state: dict, cfg: NetConfig) -> dict[str, np.ndarray]:
@@ -183,3 +180,13 @@ def quantize_checkpoint(model: str, split: str, protocol: str, checkpoint_root: 
     sha = write_model_file(out, dict(mf.tensors), mf.meta)
     return {"model": model, "split": split, "protocol": protocol, "path": str(out), "bytes": out.stat().st_size,
             "sha256": sha, "activations": options.activations}
+
+
+def parse_list(text: str, allowed: tuple[str, ...], what: str) -> list[str]:
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if names == ["all"]:
+        return list(allowed)
+    unknown = [n for n in names if n not in allowed]
+    if unknown or not names:
+        raise ValueError(f"unknown {what} {', '.join(unknown) or '(none)'}; choose from {', '.join(allowed)} or all")
+    return names

@@ -232,7 +232,7 @@ def run_detector_bench(
             rows.append(row)
         progress(f"  detector, {threads} thread(s) done")
     torch.set_num_threads(torch_threads)
-    from quantize.bench_runtime import matmul_paths
+    from quantize.runtimes import matmul_paths
 
     biggest = max(conv_layout(config), key=lambda s: s.k_in)
     hg, wg = config.grid_hw

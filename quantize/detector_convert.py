@@ -34,11 +34,11 @@ from edge.detector_decode import DecodeConfig
 from edge.detector_file import build_meta, int8_sites, tensor_layout
 from edge.int8_scheme import ACTIVATION_MODES, activation_scale, quantize_weight
 from edge.model_file import decode_model_bytes, encode_model_bytes, write_model_file
+from edge.paths import CHECKPOINTS_DIR, DETECTOR_FILE, RUNS_DIR
 
-ROOT = Path(__file__).resolve().parent.parent
-DEFAULT_CHECKPOINT = ROOT / "checkpoints" / "detector" / "detector.pt"
-DEFAULT_OUT = ROOT / "models" / "detector.sgm"
-DEFAULT_DATASET = ROOT / "runs" / "detector_data"
+DEFAULT_CHECKPOINT = CHECKPOINTS_DIR / "detector" / "detector.pt"
+DEFAULT_OUT = DETECTOR_FILE
+DEFAULT_DATASET = RUNS_DIR / "detector_data"
 MAX_FILE_BYTES = 1 << 20  # the shipped detector file's budget
 SHIPPED_ACTIVATIONS = "float32"
 

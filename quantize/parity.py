@@ -42,11 +42,11 @@ def parity_one(model: str, split: str, protocol: str, models_root: Path, checkpo
 
     from edge.metrics import displacement_errors
     from edge.model_file import read_model_file
+    from edge.paths import model_path
     from edge.predictor import Predictor
-    from quantize.convert import model_path
-    from quantize.edge_eval import predict_windows_edge
+    from edge.replay.ethucy import load_split_tables
     from quantize.fake_quant import FakeQuantNet
-    from training.data import load_split_tables
+    from training.edge_eval import predict_windows_edge
     from training.protocols import get_protocol, sample_windows
     from training.train import load_checkpoint, predict_windows
 
@@ -74,8 +74,8 @@ def parity_one(model: str, split: str, protocol: str, models_root: Path, checkpo
 
 
 def main(argv: list[str] | None = None) -> int:
-    from quantize.cli import LEARNED, PROTOCOLS, SPLITS, parse_list
-    from quantize.convert import MODELS_DIR, model_path
+    from edge.paths import MODELS_DIR, model_path
+    from quantize.convert import LEARNED, PROTOCOLS, SPLITS, parse_list
     from training.train import CHECKPOINTS
 
     p = argparse.ArgumentParser(prog="sgnav quantize parity", description=__doc__,

@@ -19,6 +19,7 @@ NumPy inside the timed call).
 
 from __future__ import annotations
 
+import time
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -108,8 +109,9 @@ def build_runtimes(model: str, split: str, protocol: str, checkpoint_root: Path 
                    calib_windows: int = 500) -> ModelRuntimes:
     import torch
 
+    from edge.paths import MODELS_DIR, model_path
     from quantize.calibrate import calibrate, training_windows
-    from quantize.convert import MODELS_DIR, file_sha256, model_path
+    from quantize.convert import file_sha256
     from quantize.onnx_export import build_onnx, float_tensors, scene_pair_indices
     from training.models import BackboneConfig, build_model
     from training.protocols import get_protocol
@@ -198,3 +200,35 @@ def build_runtimes(model: str, split: str, protocol: str, checkpoint_root: Path 
     factories = {k: v for k, v in factories.items() if k in which}
     return ModelRuntimes(model, cfg, proto.obs_len, proto.pred_len, weights, edge_source, factories, edge,
                          int8_file, net)
+
+
+def matmul_paths(n: int = 100, k: int = 96, m: int = 256, reps: int = 200) -> list[dict]:
+    """The LSTM gate product at n agents: which kernel NumPy would run for int8 x int8 data."""
+    from threadpoolctl import threadpool_limits
+
+    rng = np.random.default_rng(0)
+    xq = rng.integers(-127, 128, (n, k)).astype(np.int8)
+    wq = rng.integers(-127, 128, (k, m)).astype(np.int8)
+    exact = xq.astype(np.int64) @ wq.astype(np.int64)
+    cases = {
+        "float32 sgemm on int8 values (BLAS)": (xq.astype(np.float32), wq.astype(np.float32)),
+        "float32 sgemm, float data (BLAS)": (rng.standard_normal((n, k)).astype(np.float32),
+                                             rng.standard_normal((k, m)).astype(np.float32)),
+        "int32 np.matmul (no BLAS)": (xq.astype(np.int32), wq.astype(np.int32)),
+        "int16 np.matmul (no BLAS, wraps)": (xq.astype(np.int16), wq.astype(np.int16)),
+        "float64 dgemm on int8 values (BLAS)": (xq.astype(np.float64), wq.astype(np.float64)),
+    }
+    rows = []
+    with threadpool_limits(limits=1, user_api="blas"):
+        for name, (a, b) in cases.items():
+            out = a @ b
+            ts = []
+            for _ in range(reps):
+                t0 = time.perf_counter_ns()
+                np.matmul(a, b, out=out)
+                ts.append(time.perf_counter_ns() - t0)
+            us = float(np.median(ts)) / 1e3
+            same = bool(np.array_equal(out.astype(np.int64), exact)) if "float data" not in name else None
+            rows.append({"path": name, "shape": [n, k, m], "us": us, "gop_s": 2.0 * n * k * m / us / 1e3,
+                         "exact": same})
+    return rows

@@ -6,7 +6,7 @@
     sgnav sim --suite --faults SPEC|all [...]      the suite per fault class (sim.fault_suite)
     sgnav sim --scenario NAME --faults SPEC          one episode with faults (sim.faults: SPEC grammar)
     sgnav sim --soak MINUTES [--seed 0]              crowd crossings back to back with random faults
-    sgnav sim --scenario NAME --record DIR [--camera-hz 30] [--duration S]   an RGB-D sequence (edge/replay.py)
+    sgnav sim --scenario NAME --record DIR [--camera-hz 30] [--duration S]   an RGB-D sequence (edge.replay.recording)
 
 Scenario and suite runs write run folders under --out (default runs/sim):
 metrics.json, can.log, topdown.png (and camera.mp4 with --video).
@@ -107,11 +107,11 @@ def _bench(args: argparse.Namespace) -> int:
 
 def _closed_loop(args: argparse.Namespace) -> int:
     from edge.gvo_config import GVOConfig
+    from edge.replay.crowd import SCENES
     from firmware_bridge.errors import ConfigError
     from sim.closed_loop import ClosedLoopConfig, run_episode
     from sim.scenario import load_scenario
     from sim.suite import run_suite
-    from training.replay_crowd import SCENES
 
     try:
         cfg = ClosedLoopConfig(
@@ -173,8 +173,8 @@ def _faults(args: argparse.Namespace) -> int:
             result = run_soak(SoakConfig(minutes=args.soak, seed=args.seed), cfg, gvo, args.out / "soak")
             figures, ok = result, not result["broken"]
         elif args.suite:
+            from edge.replay.crowd import SCENES
             from sim.fault_suite import run_fault_suite
-            from training.replay_crowd import SCENES
 
             scenes = tuple(s for s in args.scenes.split(",") if s) or SCENES
             bad = [s for s in scenes if s not in SCENES]
@@ -229,8 +229,8 @@ def _record(args: argparse.Namespace) -> int:
 
 def _edge_suite(args: argparse.Namespace) -> int:
     from edge.cli import StartupError
+    from edge.replay.crowd import SCENES
     from sim.edge_suite import PERCEPTIONS, run_edge_suite
-    from training.replay_crowd import SCENES
 
     perceptions = tuple(p for p in args.perception.split(",") if p)
     scenes = tuple(s for s in args.scenes.split(",") if s) or SCENES

@@ -52,6 +52,7 @@ from edge.gvo import Controller
 from edge.gvo_config import GVOConfig
 from edge.gvo_kinematics import RobotState
 from edge.gvo_predict import PREDICTORS, make_predictor
+from edge.replay.crowd import Replay, load_replay
 from firmware_bridge.byte_port import BytePort, SerialPort, open_pty_pair
 from firmware_bridge.can_log import DEFAULT_LOG_NAME, CanLog
 from firmware_bridge.clock import SimClock, s_to_ns
@@ -70,7 +71,6 @@ from sim.go2_world import Go2World
 from sim.scenario import Scenario
 from sim.sim_robot import ESTIMATORS, SimRobot, sync_host
 from sim.topdown import Trace, draw_topdown
-from training.replay_crowd import Replay, load_replay
 
 _CHANNELS = itertools.count()
 

@@ -1,7 +1,7 @@
 """Pedestrians replayed from the real ETH/UCY tracks, smoothly interpolated, as mocap capsules.
 
 The tracks are the raw obsmat scenes through the project's one loader
-(`training.replay_crowd.load_replay`: a regular 0.4 s grid, NaN where a
+(`edge.replay.crowd.load_replay`: a regular 0.4 s grid, NaN where a
 person is not annotated, group labels from groups.txt). Between annotations
 positions follow a cubic Hermite (Catmull-Rom) curve through them: it passes
 through every annotated point and its velocity is continuous, where linear
@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from edge.entities import PERSON_RADIUS_M
+from edge.replay.crowd import Replay
 from sim.world_objects import PersonBody
-from training.replay_crowd import Replay
 
 SOLO_GROUP_BASE = 1_000_000  # group id of a person in no labelled group: base + person id
 PARKED_XY_M = (1.0e4, 1.0e4)  # where absent people wait, far outside any camera's range

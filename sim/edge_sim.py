@@ -44,6 +44,7 @@ import can
 import numpy as np
 
 from edge.pipeline import CommandSink, Frame, FrameResult, Pipeline
+from edge.replay.crowd import load_replay
 from firmware_bridge.can_log import CanLog
 from firmware_bridge.clock import s_to_ns
 from firmware_bridge.config import FrozenConfig, require_positive
@@ -60,7 +61,6 @@ from sim.go2_world import Go2World
 from sim.scenario import Scenario
 from sim.sim_robot import ESTIMATORS, SimRobot, sync_host
 from sim.topdown import Trace
-from training.replay_crowd import load_replay
 
 _CHANNELS = itertools.count()
 STOP_TICKS = 50  # 0.1 s of sim after an EStop so the firmware takes it before the bus closes

@@ -36,17 +36,18 @@ GROUP_SOURCES = DetectorPerception.GROUP_SOURCES
 
 
 def _pipeline_factory(perception: str, scene: str, fps: float, group_source: str = "tracks"):
-    from edge.cli import MODELS_DIR, _make_pipeline, load_predictor, make_perception
-    from training.bench_gvo import HELD_OUT_SPLIT
+    from edge.cli import _make_pipeline, load_predictor, make_perception
+    from edge.paths import DETECTOR_FILE, model_path
+    from edge.replay.crowd import HELD_OUT_SPLIT
 
     args = argparse.Namespace(
         predictor="sg-lstm",
         perception=perception,
         fps=fps,
-        detector_model=MODELS_DIR / "detector.sgm",
+        detector_model=DETECTOR_FILE,
         group_source=group_source,
     )
-    predictor, _ = load_predictor(args, MODELS_DIR / "standard" / f"sg-lstm_{HELD_OUT_SPLIT[scene]}.sgm")
+    predictor, _ = load_predictor(args, model_path("sg-lstm", HELD_OUT_SPLIT[scene], "standard"))
     percept, _ = make_perception(args, predictor.obs_len, predictor.dt_s, None)
     holder: dict = {}
 

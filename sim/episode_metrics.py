@@ -19,7 +19,7 @@
 - robot-caused group split: while the robot moves, its centre crosses the
   segment joining two members of one labelled group that are both present, in
   one linked part (links <= 2.5 m now) and at most 3 m apart (the bench's own
-  check, `training.replay_crowd`), sampled per control period;
+  check, `sim.car_crowd`), sampled per control period;
 - group space: time the robot's centre spends inside a linked group's convex
   hull inflated by one body radius (`PERSON_RADIUS_M`);
 - min distance: smallest robot-centre to person-centre distance;
@@ -36,8 +36,8 @@ import numpy as np
 
 from edge.entities import PERSON_RADIUS_M
 from edge.group_linking import link_groups
+from edge.replay.crowd import AT_FAULT_VISIBLE_S, MOVING_MPS, split_crossings
 from firmware_bridge.gait_trot import TrotConfig
-from training.replay_crowd import AT_FAULT_VISIBLE_S, MOVING_MPS, split_crossings
 
 GROUP_SPACE_INFLATE_M = PERSON_RADIUS_M
 GAIT_WINDOW_S = TrotConfig().period_s  # the at-fault test's velocity: the base's mean over one trot cycle

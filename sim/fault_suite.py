@@ -24,10 +24,10 @@ import time
 from pathlib import Path
 
 from edge.gvo_config import GVOConfig
+from edge.replay.crowd import load_replay
 from sim.closed_loop import ClosedLoopConfig, run_episode
 from sim.faults import FaultPlan, fault_classes
 from sim.scenario import suite_scenarios
-from training.replay_crowd import load_replay
 
 TICK_S = 0.002  # the firmware's control period (500 Hz): a timeout is seen at the first tick after it
 

@@ -8,7 +8,7 @@
     for frame in check_frames(...): ...                    # the rendered frames themselves, with truth
 
 The robot is placed kinematically (home pose, no gait) along crossings of the busiest periods of each
-scene, drawn like the closed-loop suite's (`training.replay_crowd.select_episodes`), at `speed_mps` along
+scene, drawn like the closed-loop suite's (`edge.replay.crowd.select_episodes`), at `speed_mps` along
 the path with a random heading jitter so people appear at every bearing; the crowd is the real replay at
 the matching replay time. Each frame is rendered with `sim.camera.RgbdCamera` (ray depth, 0 = no return).
 
@@ -37,11 +37,11 @@ import numpy as np
 from edge.detector_config import CLASSES, Detections
 from edge.group_linking import DEFAULT_LINK_M, link_groups
 from edge.projection import GROUP, PERSON, BoxProjector, PinholeCamera, ProjectionConfig
+from edge.replay.crowd import load_replay, select_episodes
 from sim.camera import RgbdCamera
 from sim.camera_config import CameraConfig
 from sim.crowd import CrowdReplay, parked
 from sim.go2_world import Go2World
-from training.replay_crowd import load_replay, select_episodes
 
 DEFAULT_SCENES: tuple[str, ...] = ("zara02", "hotel")  # the detector's held-out test scenes
 

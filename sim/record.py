@@ -1,4 +1,4 @@
-"""`sgnav sim --record DIR --scenario NAME`: a recorded RGB-D sequence (edge/replay.py) from a sim run.
+"""`sgnav sim --record DIR --scenario NAME`: a recorded RGB-D sequence (edge/replay/recording.py) from a sim run.
 
 The robot drives the scenario under the edge pipeline (ground-truth perception, the chosen
 predictor, GVO, the firmware over CAN, lockstep in sim time, as `edge-run --sim`), and every
@@ -17,12 +17,10 @@ from edge.gvo import Controller
 from edge.gvo_config import GVOConfig
 from edge.gvo_predict import ConstantVelocityPredictor, EdgeModelPredictor
 from edge.pipeline import Pipeline, TruthPerception
-from edge.replay import ReplayWriter
+from edge.replay.recording import ReplayWriter
 from edge.scheduler import Scheduler, SchedulerConfig
 from sim.edge_sim import EdgeSimConfig, run_edge_sim
 from sim.scenario import Scenario
-
-MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
 
 
 @dataclass(frozen=True)
@@ -44,7 +42,7 @@ def record_scenario(
     """Drive `scenario` and write every frame to `out_dir`; duration_s 0: the scenario's time limit."""
     model = ConstantVelocityPredictor(obs_len=8, pred_len=12, dt_s=0.4)
     if predictor == "sg-lstm":
-        model = EdgeModelPredictor(str(model_path or MODELS_DIR / "standard" / "sg-lstm_univ.sgm"))
+        model = EdgeModelPredictor(str(model_path or model_path("sg-lstm", "univ", "standard")))
     cfg = EdgeSimConfig(fps=fps, duration_s=duration_s, render=True)
     writer_box: dict = {}
 

@@ -2,7 +2,7 @@
 
 A scenario file (`sim/scenarios/NAME.json`) holds one `Scenario`; unknown keys
 are errors. The suite's scenarios are drawn the way the GVO bench draws its
-episodes (`training.replay_crowd.select_episodes`: crossings 10-15 m through
+episodes (`edge.replay.crowd.select_episodes`: crossings 10-15 m through
 the busiest periods, across the main flow), deterministic for a seed.
 """
 
@@ -13,9 +13,9 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from edge.replay.crowd import SCENES, load_replay, select_episodes
 from firmware_bridge.config import FrozenConfig
 from firmware_bridge.errors import ConfigError
-from training.replay_crowd import SCENES, load_replay, select_episodes
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 
@@ -23,7 +23,7 @@ SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 @dataclass(frozen=True)
 class Scenario(FrozenConfig):
     name: str
-    scene: str  # one of training.replay_crowd.SCENES
+    scene: str  # one of edge.replay.crowd.SCENES
     start_step: int  # replay step (0.4 s) at which the robot sets off
     start_m: tuple[float, float]  # scene (world) frame; the robot faces the goal
     goal_m: tuple[float, float]

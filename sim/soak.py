@@ -22,12 +22,12 @@ from pathlib import Path
 import numpy as np
 
 from edge.gvo_config import GVOConfig
+from edge.replay.crowd import SCENES, load_replay
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError
 from sim.closed_loop import ClosedLoopConfig, run_episode
 from sim.faults import FAULT_CLASSES, FaultPlan, parse_fault_spec
 from sim.scenario import suite_scenarios
-from training.replay_crowd import SCENES, load_replay
 
 
 @dataclass(frozen=True)

@@ -19,10 +19,10 @@ from pathlib import Path
 import numpy as np
 
 from edge.gvo_config import GVOConfig
+from edge.replay.crowd import load_replay
 from sim.closed_loop import ClosedLoopConfig, run_episode
 from sim.episode_metrics import EpisodeMetrics
 from sim.scenario import suite_scenarios
-from training.replay_crowd import load_replay
 
 
 def summarise(results: list[EpisodeMetrics]) -> dict:

@@ -11,8 +11,8 @@ Targets (each gets --n inputs unless noted):
 - model: corrupted copies of a small model file through `edge.model_file` (its own fuzzer);
 - predictor: corrupted copies of a shipped int8 SG-LSTM file through `edge.predictor.Predictor.from_bytes`
   (--n / 10: a full load is ~5 ms);
-- replay: a small recorded RGB-D sequence (`edge.replay`) with one of its files mutated per input,
-  read with `ReplayReader` and every frame loaded (skipped when edge/replay.py is absent);
+- replay: a small recorded RGB-D sequence (`edge.replay.recording`) with one of its files mutated per input,
+  read with `ReplayReader` and every frame loaded (skipped when edge/replay/recording.py is absent);
 - config: random mappings into the frozen configs (firmware, host, link, GVO) and random bus spec strings.
 
 Outcomes per target: refused (the parser's own error type, the correct answer to bad input),
@@ -43,8 +43,10 @@ from typing import Any
 import can
 import numpy as np
 
+from edge.paths import model_path
+
 TARGETS = ("can", "mavlink", "model", "predictor", "replay", "config")
-PREDICTOR_FILE = Path(__file__).resolve().parent.parent / "models" / "standard" / "sg-lstm_eth.sgm"
+PREDICTOR_FILE = model_path("sg-lstm", "eth", "standard")
 MAX_EXAMPLES = 5
 SLOW_INPUT_S = 1.0  # one input taking longer than this is reported as a stall
 
@@ -387,12 +389,12 @@ def _quiet_stderr():
 
 
 def replay_available() -> bool:
-    return importlib.util.find_spec("edge.replay") is not None
+    return importlib.util.find_spec("edge.replay.recording") is not None
 
 
 def _write_sequence(root: Path, depth: str) -> None:
     from edge.pipeline import Frame
-    from edge.replay import ReplayWriter
+    from edge.replay.recording import ReplayWriter
 
     rng = np.random.default_rng(7)
     with ReplayWriter(root, 8, 6, 15.0, depth=depth, goal_m=(5.0, 0.0), source="fuzz") as w:
@@ -406,8 +408,8 @@ def _write_sequence(root: Path, depth: str) -> None:
 
 def fuzz_replay(n: int, seed: int = 0, hang_s: float = 60.0) -> dict[str, Any]:
     if not replay_available():
-        return {"target": "replay", "skipped": "edge/replay.py is not in this build"}
-    from edge.replay import ReplayError, ReplayReader
+        return {"target": "replay", "skipped": "edge/replay/recording.py is not in this build"}
+    from edge.replay.recording import ReplayError, ReplayReader
 
     rng = np.random.default_rng([seed, 5])
     tmp = Path(tempfile.mkdtemp(prefix="sgnav-fuzz-replay-"))

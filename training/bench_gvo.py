@@ -4,7 +4,7 @@ Scenario suite: each of eth, hotel, zara01, zara02, students03 crossed 20
 times (100 episodes; `--episodes N` spreads N over the scenes instead) by a
 car-model robot with the speed, steering-rate and 2 m/s^2 braking limits the
 planner knows, against pedestrians replayed from the raw obsmat with their
-groups (see `training.replay_crowd` for the replay, the tracker model -- 10 Hz
+groups (see `sim.car_crowd` for the replay, the tracker model -- 10 Hz
 by default, `--observation-hz 2.5` for the annotation rate -- and the exact
 metric definitions). The predictor is pluggable by name
 (`--predictors cv`, from `edge.gvo_predict.PREDICTORS`).
@@ -49,14 +49,9 @@ from edge.gvo import Controller  # noqa: E402
 from edge.gvo_config import GVOConfig  # noqa: E402
 from edge.gvo_kinematics import RobotState  # noqa: E402
 from edge.gvo_predict import PREDICTORS, make_predictor  # noqa: E402
-from training.replay_crowd import (  # noqa: E402
-    SCENES,
-    EpisodeResult,
-    RunConfig,
-    load_replay,
-    run_episode,
-    select_episodes,
-)
+from edge.paths import model_path  # noqa: E402
+from edge.replay.crowd import HELD_OUT_SPLIT, SCENES, load_replay, select_episodes  # noqa: E402
+from sim.car_crowd import EpisodeResult, RunConfig, run_episode  # noqa: E402
 
 EPISODES_PER_SCENE = 20
 TIMING_ENTITY_COUNTS: tuple[int, ...] = (10, 50, 100)
@@ -168,16 +163,13 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     return args
 
 
-# raw replay scene -> the leave-one-out split whose test scene it is (its model never saw it)
-HELD_OUT_SPLIT = {"eth": "eth", "hotel": "hotel", "zara01": "zara1", "zara02": "zara2", "students03": "univ"}
-MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
 
 
 def _predictor_for(name: str, scene: str):
     """CV as it is; a learned model from the int8 file trained without this scene (standard protocol)."""
     if name == "cv":
         return make_predictor(name)
-    return make_predictor(name, model_path=str(MODELS_DIR / "standard" / f"{name}_{HELD_OUT_SPLIT[scene]}.sgm"))
+    return make_predictor(name, model_path=str(model_path(name, HELD_OUT_SPLIT[scene], "standard")))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -24,7 +24,7 @@ SYNTHETIC_N = (10, 50, 100, 200)
 
 def densest_univ_windows(obs_len: int, count: int) -> list[np.ndarray]:
     """The `count` observation windows of the univ test files with the most fully observed pedestrians."""
-    from training.data import load_split_tables
+    from edge.replay.ethucy import load_split_tables
 
     found = []
     for table in load_split_tables("univ", "test", with_groups=False):

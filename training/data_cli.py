@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from training.data import RAW_SCENES, SPLITS, DataFormatError, data_root, load_raw_scene, load_split_tables
+from edge.replay.ethucy import RAW_SCENES, SPLITS, DataFormatError, data_root, load_raw_scene, load_split_tables
 from training.protocols import PROTOCOLS, sample_windows
 
 

@@ -3,7 +3,7 @@
     manifest = render_dataset(Path("runs/detector_data"), DatasetConfig(frames=6000))
     frames = DetectorFrames.load(Path("runs/detector_data"), "train")   # in memory, torch Dataset
 
-Episodes. Each episode is one real ETH/UCY scene (`training.replay_crowd`) from a start step drawn
+Episodes. Each episode is one real ETH/UCY scene (`sim.car_crowd`) from a start step drawn
 with weight ~ people present (busy periods are likelier), replayed as mocap capsules
 (`sim.crowd.CrowdReplay`). The robot is placed kinematically (no physics, no gait): it starts 1-9 m
 from a person present at the start, heads roughly toward them, walks at 0-1.3 m/s with a random yaw
@@ -43,9 +43,9 @@ from pathlib import Path
 import numpy as np
 
 from edge.group_linking import DEFAULT_LINK_M, link_groups
+from edge.replay.crowd import SCENES
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError
-from training.replay_crowd import SCENES
 
 FORMAT_VERSION = 1
 PARTS = ("train", "val", "test")
@@ -336,7 +336,7 @@ def _plan(cfg: DatasetConfig) -> list[tuple[str, str, int]]:
 
 def render_dataset(out: Path, cfg: DatasetConfig, progress: bool = True) -> dict:
     """Render every episode into `out` (one .npz each) and write out/manifest.json; returns the manifest."""
-    from training.replay_crowd import load_replay
+    from edge.replay.crowd import load_replay
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -275,7 +275,7 @@ def detector_report(data, checkpoint, model_file=None, part: str = "test", cfg: 
     from pathlib import Path
 
     from training.detector_data import DetectorFrames, read_manifest
-    from training.detector_train import load_detector
+    from training.models.detector import load_detector
 
     cfg = cfg or EvalConfig()
     frames = DetectorFrames.load(Path(data), part)

@@ -15,7 +15,7 @@ figures (`training.detector_eval.class_ap`, IoU 0.5, the same "difficult" rules)
 
 Sequences (`render_clips`). The detector's test scenes only (zara02, hotel: `DatasetConfig.test_scenes`),
 never seen in training. Clips start at the busiest periods of each scene and follow the crossings the
-closed-loop suite walks (`training.replay_crowd.select_episodes`, as `sim.perception_check`), `clips`
+closed-loop suite walks (`edge.replay.crowd.select_episodes`, as `sim.perception_check`), `clips`
 clips in all, spread over the scenes in turn, `clip_s` seconds each, rendered with `sim.camera.RgbdCamera`
 at `fps`. The robot is placed kinematically (home pose, `Go2World.rehome`: no gait) on a plausible path:
 it walks at a speed drawn per clip (`speed_mps`), its heading sweeping smoothly around the crossing's
@@ -112,7 +112,7 @@ class TracksEvalConfig(FrozenConfig):
     seed: int = 0
 
     def __post_init__(self) -> None:
-        from training.replay_crowd import SCENES
+        from edge.replay.crowd import SCENES
 
         require_positive(
             "TracksEvalConfig", clips=self.clips, clip_s=self.clip_s, fps=self.fps, link_m=self.link_m,
@@ -189,11 +189,11 @@ def _clip_plan(cfg: TracksEvalConfig) -> list[tuple[str, int]]:
 
 def render_clips(cfg: TracksEvalConfig) -> Iterator[list[ClipFrame]]:
     """Every clip of `cfg`, one list of ClipFrame per clip, in order."""
+    from edge.replay.crowd import SCENES, load_replay, select_episodes
     from sim.camera import RgbdCamera
     from sim.crowd import CrowdReplay, parked
     from sim.go2_world import Go2World
     from training.detector_data import frame_labels, random_appearance, randomise_lighting
-    from training.replay_crowd import SCENES, load_replay, select_episodes
 
     plan = _clip_plan(cfg)
     appearance_cfg = DatasetConfig()
@@ -571,7 +571,7 @@ def detector_tracks_report(
     from pathlib import Path
 
     from training.detector_eval import torch_detect
-    from training.detector_train import load_detector
+    from training.models.detector import load_detector
 
     eval_cfg = eval_cfg or EvalConfig()
     net = load_detector(Path(checkpoint))

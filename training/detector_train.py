@@ -36,16 +36,21 @@ import torch
 from torch.nn import functional as F
 
 from edge.detector_config import CLASSES, HEATMAP, DetectorConfig
+from edge.paths import REPO_ROOT, RUNS_DIR
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError
 from training.detector_data import DetectorFrames
 from training.detector_eval import EvalConfig, evaluate_detections, torch_detections
 from training.detector_targets import batch_targets, flip_boxes
-from training.models.detector import DetectorNet, fold_batch_norm, load_state_dict_folded, preprocess_torch
+from training.models.detector import (
+    CHECKPOINT_DIR,
+    DetectorNet,
+    fold_batch_norm,
+    preprocess_torch,
+)
 
-ROOT = Path(__file__).resolve().parent.parent
-CHECKPOINT_DIR = ROOT / "checkpoints" / "detector"
-DATA_DIR = ROOT / "runs" / "detector_data"
+ROOT = REPO_ROOT
+DATA_DIR = RUNS_DIR / "detector_data"
 FOCAL_ALPHA = 2.0
 FOCAL_BETA = 4.0
 HEATMAP_PRIOR_LOGIT = -2.19  # log(0.1 / 0.9)
@@ -325,22 +330,6 @@ def _portable(path: str) -> str:
 def _config_dict(cfg) -> dict:
     return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(cfg).items()}
 
-
-def load_detector(path: Path = CHECKPOINT_DIR) -> DetectorNet:
-    """The trained float detector (BN folded, eval mode) from a checkpoint folder."""
-    path = Path(path)
-    meta_path = path / "detector.json"
-    if not meta_path.is_file():
-        raise FileNotFoundError(
-            f"{meta_path}: no detector checkpoint here (train one with `sgnav train --model detector`)"
-        )
-    meta = json.loads(meta_path.read_text())
-    d = dict(meta["detector"])
-    for k in ("widths", "spp_pools"):
-        d[k] = tuple(d[k])
-    config = DetectorConfig.from_dict(d)
-    state = torch.load(path / "detector.pt", weights_only=True)
-    return load_state_dict_folded(config, state)
 
 
 def plot_log(log: dict, path: Path) -> None:

@@ -34,7 +34,7 @@ import numpy as np
 from edge.classical import predict_cv
 from edge.metrics import displacement_errors
 from edge.predictor_grid import heading_rotations
-from training.data import TrackTable, load_split_tables
+from edge.replay.ethucy import TrackTable, load_split_tables
 from training.protocols import WindowSet, get_protocol, sample_windows
 
 PAPER_CLAIM = {"paper": (0.35, 0.68)}  # SG-LSTM on eth, the paper's table

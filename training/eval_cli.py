@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from training.data import SPLITS, DataFormatError
+from edge.replay.ethucy import SPLITS, DataFormatError
 from training.evaluate import evaluate, format_table, known_models, parse_names
 from training.protocols import PROTOCOLS
 
@@ -43,7 +43,8 @@ def eval_detector(args) -> int:
     """`sgnav eval --detector`: group and person AP@0.5, float PyTorch beside int8 NumPy."""
     from training.detector_data import DatasetError
     from training.detector_eval import detector_report
-    from training.detector_train import CHECKPOINT_DIR, DATA_DIR
+    from training.detector_train import DATA_DIR
+    from training.models.detector import CHECKPOINT_DIR
 
     if not args.no_tracks and args.tracks_clips < 1:
         print(f"sgnav eval: --tracks-clips must be >= 1, got {args.tracks_clips}", file=sys.stderr)

@@ -15,8 +15,8 @@ import numpy as np
 
 from edge.classical import CLASSICAL
 from edge.metrics import displacement_errors
+from edge.replay.ethucy import SPLITS, load_split_tables
 from training.agents import label_source
-from training.data import SPLITS, load_split_tables
 from training.protocols import SGAN_MIN_PEDS, Protocol, WindowSet, get_protocol, sample_windows
 
 Predictor = Callable[[WindowSet], np.ndarray]

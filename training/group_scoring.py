@@ -29,7 +29,7 @@ from edge.grouping import (
     connected_components,
     link_scores,
 )
-from training.data import TrackTable
+from edge.replay.ethucy import TrackTable
 
 SCENES: tuple[str, ...] = ("eth", "hotel", "zara01", "zara02", "students03")
 WINDOW_FRAMES = 8

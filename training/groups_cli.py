@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from edge.grouping import DEFAULT_CONFIG, GroupingConfig
-from training.data import DataFormatError, load_raw_scene
+from edge.replay.ethucy import DataFormatError, load_raw_scene
 from training.group_scoring import SCENES, WINDOW_FRAMES, Counts, SceneRun, count, fit_config, run_scene
 
 COLUMNS = (("detector", "online detector (LOSO fit)"), ("window_only", "same fit, no memory"),

@@ -11,7 +11,7 @@ CHECKPOINT_ROOT_ENV = "SGNAV_CHECKPOINTS"
 
 def load_predictor(name: str, split: str, protocol: Protocol, runtime: str = "torch", root: Path | None = None):
     if runtime == "edge":  # the int8 model file through the NumPy runtime: no torch
-        from quantize.edge_eval import load_edge_predictor
+        from training.edge_eval import load_edge_predictor
 
         return load_edge_predictor(name, split, protocol)
     import os

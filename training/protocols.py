@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from training.data import TrackTable
+from edge.replay.ethucy import TrackTable
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+from edge.paths import REPO_ROOT
+
+ROOT = REPO_ROOT
 
 
 def _run(argv: list[str]) -> str:

@@ -21,14 +21,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from edge.paths import CHECKPOINTS_DIR
+from edge.replay.ethucy import TrackTable, load_split_tables, split_files
 from training.agents import Agents, build_agents
-from training.data import TrackTable, load_split_tables, split_files
 from training.models import BackboneConfig, build_model
 from training.models.backbone import bivariate_nll
 from training.protocols import WindowSet, get_protocol, sample_windows
 
-ROOT = Path(__file__).resolve().parent.parent
-CHECKPOINTS = ROOT / "checkpoints"
+CHECKPOINTS = CHECKPOINTS_DIR
 # SG-LSTM: members of a *detected* group form one entity only when their velocities at the last observed
 # step differ by at most this (annotated groups link by distance alone). Chosen per protocol on validation
 # ADE over three seeds (README, "SG-LSTM entities"): standard prefers the loose rule, paper the strict one.

@@ -9,7 +9,7 @@ import sys
 import time
 from pathlib import Path
 
-from training.data import SPLITS
+from edge.replay.ethucy import SPLITS
 from training.evaluate import parse_names
 from training.protocols import PROTOCOLS
 
@@ -56,7 +56,8 @@ def train_detector_cli(args) -> int:
     from edge.detector_config import DetectorConfig
     from firmware_bridge.errors import ConfigError
     from training.detector_data import DatasetError
-    from training.detector_train import CHECKPOINT_DIR, DATA_DIR, DetectorTrainConfig, train_detector
+    from training.detector_train import DATA_DIR, DetectorTrainConfig, train_detector
+    from training.models.detector import CHECKPOINT_DIR
 
     kw = {"data": str(args.data or DATA_DIR), "seed": args.seed, "max_steps": args.max_steps,
           "batch_size": args.batch_size, "threads": args.threads, "in_channels": args.channels}

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from edge.pipeline import Frame
-from edge.replay import ReplayError, ReplayReader, ReplayWriter
+from edge.replay.recording import ReplayError, ReplayReader, ReplayWriter
 
 H, W = 24, 32
 

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from edge.pipeline import Frame
-from edge.replay import ReplayWriter
+from edge.replay.recording import ReplayWriter
 from edge.run_folder import CAN_LOG
 from firmware_bridge.messages import EStop
 from firmware_bridge.protocol_spec import BY_TYPE
@@ -210,7 +210,7 @@ def test_sim_record_then_replay(tmp_path):
         timeout=120,
     )
     assert res.returncode == 0, res.stderr
-    from edge.replay import ReplayReader
+    from edge.replay.recording import ReplayReader
 
     reader = ReplayReader(seq)
     assert len(reader) == 10 and reader.has_people and reader.goal_m is not None

@@ -12,14 +12,15 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from edge.model_file import decode_model_bytes, read_model_file  # noqa: E402
+from edge.paths import MODELS_DIR, model_path  # noqa: E402
 from edge.predictor import Predictor  # noqa: E402
 from edge.predictor_config import NetConfig  # noqa: E402
+from edge.replay.ethucy import load_split_tables  # noqa: E402
 from quantize.cli import main as quantize_main  # noqa: E402
-from quantize.convert import MODELS_DIR, QuantizeOptions, file_sha256, model_path, quantized_bytes  # noqa: E402
-from quantize.edge_eval import load_edge_predictor, predict_windows_edge  # noqa: E402
+from quantize.convert import QuantizeOptions, file_sha256, quantized_bytes  # noqa: E402
 from quantize.fake_quant import FakeQuantNet  # noqa: E402
 from quantize.parity import PARITY_LIMIT_M, parity_one, reference_predictions  # noqa: E402
-from training.data import load_split_tables  # noqa: E402
+from training.edge_eval import load_edge_predictor, predict_windows_edge  # noqa: E402
 from training.models import BackboneConfig, build_model  # noqa: E402
 from training.protocols import get_protocol, sample_windows  # noqa: E402
 from training.train import CHECKPOINTS, TrainConfig, checkpoint_paths, load_checkpoint, train  # noqa: E402

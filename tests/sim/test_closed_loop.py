@@ -11,6 +11,7 @@ from edge.run_folder import CAN_LOG
 
 mujoco = pytest.importorskip("mujoco")
 
+from edge.replay.crowd import load_replay  # noqa: E402
 from firmware_bridge.messages import Command, StatePose  # noqa: E402
 from firmware_bridge.protocol_can import decode_can_message  # noqa: E402
 from sim.closed_loop import ClosedLoopConfig, run_episode  # noqa: E402
@@ -18,7 +19,6 @@ from sim.crowd import CrowdReplay  # noqa: E402
 from sim.crowd_perception import GroundTruthTracker  # noqa: E402
 from sim.episode_metrics import EpisodeMetrics, MetricsRecorder, point_hull_distance  # noqa: E402
 from sim.scenario import Scenario, load_scenario, scenario_names  # noqa: E402
-from training.replay_crowd import load_replay  # noqa: E402
 
 
 @pytest.fixture(scope="module")

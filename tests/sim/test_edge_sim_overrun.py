@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import time
 
-from edge.cli import MODELS_DIR
 from edge.gvo import Controller
 from edge.gvo_config import GVOConfig
 from edge.gvo_predict import EdgeModelPredictor
+from edge.paths import model_path
 from edge.pipeline import Pipeline, TruthPerception
 from edge.scheduler import Scheduler, SchedulerConfig
 from sim.edge_sim import EdgeSimConfig, run_edge_sim
@@ -36,7 +36,7 @@ class SlowDetectorClock:
 
 def test_overruns_with_truth_perception_keep_positions_sane():
     clock = SlowDetectorClock()
-    predictor = EdgeModelPredictor(str(MODELS_DIR / "standard" / "sg-lstm_univ.sgm"))
+    predictor = EdgeModelPredictor(str(model_path("sg-lstm", "univ", "standard")))
     perception = TruthPerception(predictor.obs_len, predictor.dt_s, 30.0)
     real_detect = perception.detect
 

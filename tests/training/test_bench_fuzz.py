@@ -39,7 +39,7 @@ def test_config_fuzz_refuses_every_bad_config_cleanly():
     assert r["errors"] == 0, r["error_examples"]
 
 
-@pytest.mark.skipif(not bench_fuzz.replay_available(), reason="edge/replay.py is not in this build")
+@pytest.mark.skipif(not bench_fuzz.replay_available(), reason="edge/replay/recording.py is not in this build")
 def test_replay_fuzz_refuses_every_corrupted_sequence_cleanly():
     r = bench_fuzz.fuzz_replay(300, seed=0)
     assert r["errors"] == 0, r["error_examples"]

@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from training.data import (
+from edge.replay.ethucy import (
     DataFormatError,
     load_raw_scene,
     load_split_tables,

@@ -13,7 +13,8 @@ from edge.detector_config import CLASSES, HEATMAP, OFFSET, OUT_CHANNELS, SIZE, D
 from edge.detector_decode import DecodeConfig, decode
 from training.detector_eval import EvalConfig, FrameTruth, class_ap, evaluate_detect, voc_ap
 from training.detector_targets import box_targets, flip_boxes
-from training.detector_train import DetectorTrainConfig, focal_loss, head_losses, load_detector, train_detector
+from training.detector_train import DetectorTrainConfig, focal_loss, head_losses, train_detector
+from training.models.detector import load_detector
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 CFG = DetectorConfig()

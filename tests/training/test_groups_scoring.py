@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from edge.grouping import DEFAULT_CONFIG
-from training.data import TrackTable, load_raw_scene
+from edge.replay.ethucy import TrackTable, load_raw_scene
 from training.group_scoring import (
     SCENES,
     Counts,

@@ -249,7 +249,7 @@ def test_model_outputs_and_parameter_gradients_equal_the_masked_model(pooling, m
 def test_training_on_given_tables_records_their_digest(tmp_path):
     import json
 
-    from training.data import load_split_tables
+    from edge.replay.ethucy import load_split_tables
     from training.train import TrainConfig, data_sha256, tables_sha256, train
 
     tables = {"train": load_split_tables("zara1", "val"), "val": load_split_tables("zara1", "val")}

@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from training.data import SPLITS, TrackTable, load_split_tables
+from edge.replay.ethucy import SPLITS, TrackTable, load_split_tables
 from training.protocols import Protocol, get_protocol, sample_windows
 
 

@@ -14,12 +14,18 @@ module, the converter and the NumPy runtime walk the same list.
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import torch
 from torch import nn
 from torch.nn import functional as F
 
 from edge.detector_config import ConvSpec, DetectorConfig, conv_layout
 from edge.detector_input import RGB_SCALE, depth_scale
+from edge.paths import CHECKPOINTS_DIR
+
+CHECKPOINT_DIR = CHECKPOINTS_DIR / "detector"  # the float detector's checkpoint folder
 
 
 class ConvBlock(nn.Module):
@@ -113,3 +119,20 @@ def preprocess_torch(rgb: torch.Tensor, depth_m: torch.Tensor | None, config: De
     d = torch.where(torch.isfinite(d) & (d > 0), d, torch.zeros_like(d))
     d = d * float(depth_scale(config))
     return torch.cat([x, d[:, None]], dim=1).contiguous()
+
+
+def load_detector(path: Path = CHECKPOINT_DIR) -> DetectorNet:
+    """The trained float detector (BN folded, eval mode) from a checkpoint folder."""
+    path = Path(path)
+    meta_path = path / "detector.json"
+    if not meta_path.is_file():
+        raise FileNotFoundError(
+            f"{meta_path}: no detector checkpoint here (train one with `sgnav train --model detector`)"
+        )
+    meta = json.loads(meta_path.read_text())
+    d = dict(meta["detector"])
+    for k in ("widths", "spp_pools"):
+        d[k] = tuple(d[k])
+    config = DetectorConfig.from_dict(d)
+    state = torch.load(path / "detector.pt", weights_only=True)
+    return load_state_dict_folded(config, state)

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from edge.paths import DATA_DIR
+
 SPLITS: tuple[str, ...] = ("eth", "hotel", "univ", "zara1", "zara2")
 PARTS: tuple[str, ...] = ("train", "val", "test")
 
@@ -32,6 +34,7 @@ RAW_SCENES: dict[str, str] = {
     "zara02": "ucy/zara02",
     "students03": "ucy/students03",
 }
+
 RAW_DT_S = 0.4
 
 # Social-GAN split file stem -> raw scene whose groups.txt shares its id space.
@@ -53,7 +56,7 @@ def data_root() -> Path:
     env = os.environ.get("SGNAV_DATA")
     if env:
         return Path(env)
-    return Path(__file__).resolve().parent.parent / "data"
+    return DATA_DIR
 
 
 def _read_lines(path: Path) -> list[str]:

@@ -61,9 +61,9 @@ class CrowdFrames:
     """A real crowd at the frame rate, precomputed: (n_frames, n_people, 2) positions, NaN absent."""
 
     def __init__(self, scenario_name: str, fps: float) -> None:
+        from edge.replay.crowd import load_replay
         from sim.crowd import CrowdReplay
         from sim.scenario import load_scenario
-        from training.replay_crowd import load_replay
 
         self.scenario = load_scenario(scenario_name)
         replay = load_replay(self.scenario.scene)
@@ -151,7 +151,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.fps <= 0 or args.minutes <= 0 or args.cores < 1:
         print("sgnav bench budget: --fps and --minutes must be > 0 and --cores >= 1", file=sys.stderr)
         return 2
-    from edge.cli import DEFAULT_DETECTOR, MODELS_DIR, StartupError, apply_cores
+    from edge.cli import DEFAULT_DETECTOR, StartupError, apply_cores
+    from edge.paths import MODELS_DIR
 
     try:
         cpus = apply_cores(args.cores)
@@ -178,7 +179,7 @@ def run_budget(args, cpus: list[int], threads: str, models_dir: Path, detector_p
     from edge.gvo import Controller
     from edge.gvo_config import GVOConfig
     from edge.pipeline import Pipeline
-    from edge.replay import ReplayError, ReplayReader
+    from edge.replay.recording import ReplayError, ReplayReader
     from edge.scheduler import FrameTicker, Scheduler, SchedulerConfig, percentiles_ms
     from firmware_bridge.host_can import CanHost, CanHostConfig
     from firmware_bridge.host_process import ProcessHost

@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from edge.paths import MODELS_DIR, model_path
 from edge.predictor import Predictor
-from quantize.convert import MODELS_DIR, model_path
 
 MODELS_ROOT_ENV = "SGNAV_MODELS"
 

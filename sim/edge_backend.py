@@ -1,0 +1,51 @@
+"""What `edge-run --sim` asks of the simulator, registered under the entry point group `sgnav.sim`.
+
+edge never imports sim: `edge-run` looks this backend up by name (`edge.sim_backend.load_backend`),
+as python-can finds its bus backends, so a bare install without the sim extra still runs
+`--replay` and `--camera` and says what is missing when asked for `--sim`.
+
+    backend = MujocoBackend()
+    scenario = backend.load_scenario("students03_00")        # ConfigError naming the problem
+    result = backend.run(scenario, make_pipeline, SimRun(...))  # one lockstep episode (sim.edge_sim)
+    backend.draw_topdown(path, result, scenario, title)
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from pathlib import Path
+
+from edge.sim_backend import SimRun
+from sim.edge_sim import EdgeSimConfig, EdgeSimResult, run_edge_sim
+from sim.scenario import Scenario, load_scenario
+from sim.topdown import draw_topdown
+
+
+class MujocoBackend:
+    """The MuJoCo Go2, its firmware and the replayed crowd (`sim.edge_sim.run_edge_sim`)."""
+
+    name = "mujoco"
+
+    def load_scenario(self, name: str) -> Scenario:
+        return load_scenario(name)
+
+    def run(
+        self,
+        scenario: Scenario,
+        make_pipeline: Callable,
+        run: SimRun,
+        stop: threading.Event,
+        on_frame: Callable | None = None,
+    ) -> EdgeSimResult:
+        cfg = EdgeSimConfig(
+            fps=run.fps,
+            duration_s=run.duration_s,
+            render=run.render,
+            bus_channel=run.bus_channel,
+            require_feedback=run.require_feedback,
+        )
+        return run_edge_sim(scenario, make_pipeline, cfg, run.can_log_path, stop, on_frame)
+
+    def draw_topdown(self, path: Path, result: EdgeSimResult, scenario: Scenario, title: str) -> None:
+        draw_topdown(path, result.trace, scenario.start_m, scenario.goal_m, result.person_rgb, title)
