@@ -81,21 +81,24 @@ bench: setup
 	$(BIN)/sgnav bench budget --cores 2 --fps 30 --minutes 10 --replay runs/rec_students03 --perception detector \
 		--json runs/bench_budget_detector.json
 
-# MuJoCo: gait tracking bench, the 5-scene x 10-episode closed-loop suite, then the suite through edge-run's
-# pipeline with ground-truth and with camera-detector perception side by side
+# MuJoCo: gait tracking bench, the 5-scene x 10-episode suite (edge-run's pipeline, SG-LSTM, ground-truth
+# perception), then ground-truth and camera-detector perception side by side. Episodes run in SIM_WORKERS
+# local processes (results per episode as a serial run's while the overrun policy never acted).
+SIM_WORKERS ?= 2
 EDGE_SUITE_EPISODES ?= 2
 sim: setup
 	$(BIN)/sgnav sim --bench gait --json runs/sim_gait.json
-	$(BIN)/sgnav sim --suite --json runs/sim_suite.json
+	$(BIN)/sgnav sim --suite --workers $(SIM_WORKERS) --json runs/sim_suite.json
 	$(BIN)/sgnav sim --suite --perception truth,detector --episodes-per-scene $(EDGE_SUITE_EPISODES) \
-		--json runs/sim_edge_suite.json
+		--workers $(SIM_WORKERS) --json runs/sim_edge_suite.json
 
 # Fault injection (not in `make test`): the suite once per fault class, fuzzing, a simulated-hour soak.
 # FAULT_EPISODES crossings per scene per fault class (the full 10 takes hours on a 2-core board).
-FAULT_EPISODES ?= 2
+FAULT_EPISODES ?= 1
 SOAK_MINUTES ?= 60
 faults: setup
-	$(BIN)/sgnav sim --suite --faults all --episodes-per-scene $(FAULT_EPISODES) --json runs/sim_faults.json
+	$(BIN)/sgnav sim --suite --faults all --episodes-per-scene $(FAULT_EPISODES) --workers $(SIM_WORKERS) \
+		--json runs/sim_faults.json
 	$(BIN)/sgnav bench fuzz --json runs/bench_fuzz.json
 
 soak: setup
@@ -104,6 +107,8 @@ soak: setup
 fuzz: setup
 	$(BIN)/sgnav bench fuzz --json runs/bench_fuzz.json
 
+# results/RESULTS.md, written whole (the quick commands rerun, the long runs read from their runs/*.json),
+# and the headline block of README.md
 readme: setup
 	$(BIN)/python -m training.readme_tables --models $(EVAL_MODELS)
 

@@ -32,12 +32,14 @@ import time
 import traceback
 from pathlib import Path
 
+from edge.errors import StartupError
 from edge.paths import DETECTOR_FILE, model_path
 
 BLAS_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 DEFAULT_THREADS = 1  # BLAS/OpenMP threads per process on a 2-core board (see the module docstring)
 DEFAULT_OUT = Path("runs") / "edge"
-DEFAULT_MODEL = model_path("sg-lstm", "univ", "standard")
+DEFAULT_SPLIT = "univ"  # a model with no scene to hold out (--replay, --camera): the one trained without univ
+DEFAULT_MODEL = model_path("sg-lstm", DEFAULT_SPLIT, "standard")
 DEFAULT_DETECTOR = DETECTOR_FILE
 EXIT_ERROR = 1  # a stage raised: the robot was stopped in order and the run folder holds the error
 
@@ -71,7 +73,12 @@ def _parser() -> argparse.ArgumentParser:
         help="--can/--mavlink: the 50 Hz command stream in its own process (default: perception cannot "
         "delay it) or in a thread of edge-run",
     )
-    p.add_argument("--predictor", choices=("sg-lstm", "cv"), default="sg-lstm")
+    p.add_argument(
+        "--predictor",
+        choices=("sg-lstm", "cv", "lstm", "o-lstm", "s-lstm"),
+        default="sg-lstm",
+        help="trajectory predictor (learned ones load models/standard/NAME_SPLIT.sgm unless --model)",
+    )
     p.add_argument("--model", type=Path, default=None, help="SG-LSTM model file (default: models/standard/...)")
     p.add_argument("--detector-model", type=Path, default=DEFAULT_DETECTOR)
     p.add_argument("--fps", type=float, default=30.0, help="perception frame rate (default 30)")
@@ -188,10 +195,6 @@ def _fail(message: str) -> int:
     return 2
 
 
-class StartupError(RuntimeError):
-    """A model file or an input that `edge-run` refuses to start with; the message says why."""
-
-
 def _main(args: argparse.Namespace) -> int:
     t_main = time.perf_counter()
     stop = StopFlag()
@@ -244,60 +247,19 @@ def _main(args: argparse.Namespace) -> int:
 
 
 # ---- start-up: models, perception, scheduler ---------------------------------------------------------
-def load_predictor(args: argparse.Namespace, model_path: Path):
-    """The predictor the pipeline runs; a bad model file is a StartupError naming the problem."""
-    from edge.gvo_predict import ConstantVelocityPredictor, EdgeModelPredictor
-    from edge.model_file import ModelFileError
+def pipeline_config(args: argparse.Namespace, split: str):
+    """edge-run's flags as the typed config edge.build assembles the pipeline from."""
+    from edge.build import PipelineConfig
 
-    if args.predictor == "cv":
-        return ConstantVelocityPredictor(obs_len=8, pred_len=12, dt_s=0.4), ""
-    if not model_path.is_file():
-        raise StartupError(f"model file {model_path} does not exist (make quantize writes models/)")
-    try:
-        return EdgeModelPredictor(str(model_path)), str(model_path)
-    except (ModelFileError, ValueError) as exc:
-        raise StartupError(f"model file {model_path}: {exc}") from exc
-
-
-def make_perception(args: argparse.Namespace, obs_len: int, dt_s: float, camera_spec: dict | None):
-    from edge.pipeline import DetectorPerception, TruthPerception
-
-    if args.perception == "truth":
-        return TruthPerception(obs_len, dt_s, args.fps), ""
-    try:
-        from edge.detector import Detector
-        from edge.model_file import ModelFileError
-        from edge.projection import BoxProjector, PinholeCamera
-        from edge.tracker import Tracker, TrackerConfig
-    except ImportError as exc:
-        raise StartupError(f"the detector stages are not in this build ({exc}); use --perception truth") from exc
-    path = Path(args.detector_model)
-    if not path.is_file():
-        raise StartupError(f"detector model {path} does not exist")
-    try:
-        detector = Detector.load(path)
-    except (ModelFileError, ValueError) as exc:
-        raise StartupError(f"detector model {path}: {exc}") from exc
-    spec = camera_spec or {}
-    camera = PinholeCamera.from_fov(
-        detector.config.width_px,
-        detector.config.height_px,
-        float(spec.get("fovy_deg", 58.0)),
-        tuple(spec.get("mount_m", (0.34, 0.0, 0.03))),
-        float(spec.get("pitch_down_deg", 0.0)),
+    return PipelineConfig(
+        predictor=args.predictor,
+        split=split,
+        model_file=str(args.model or ""),
+        perception=args.perception,
+        detector_file=str(args.detector_model),
+        group_source=args.group_source,
+        fps=args.fps,
     )
-    tracker = Tracker(TrackerConfig(dt_s=dt_s, obs_len=obs_len, max_frame_hz=max(60.0, args.fps)))
-    return DetectorPerception(detector, BoxProjector(camera), tracker, args.group_source), str(path)
-
-
-def _make_pipeline(args, perception, predictor, sink, goal_m):
-    from edge.gvo import Controller
-    from edge.gvo_config import GVOConfig
-    from edge.pipeline import Pipeline
-    from edge.scheduler import Scheduler, SchedulerConfig
-
-    scheduler = Scheduler(SchedulerConfig(fps=args.fps))
-    return Pipeline(perception, predictor, Controller(GVOConfig()), sink, scheduler, goal_m)
 
 
 def _output_label(args: argparse.Namespace, sim_channel: str = "") -> str:
@@ -381,40 +343,27 @@ def _run_name(args: argparse.Namespace) -> str:
 
 
 # ---- --sim: lockstep in simulated time -----------------------------------------------------------------
-def _run_sim(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main: float) -> int:
-    from edge.replay.crowd import HELD_OUT_SPLIT
-    from edge.run_folder import CAN_LOG, write_run_folder
-    from edge.sim_backend import BackendError, SimRun, load_backend
+def _sim_episode(args: argparse.Namespace, backend, scenario, config, parts, out_dir: Path, stop: StopFlag):
+    """The episode on the simulator backend, with the status line; a refused setting is a StartupError."""
+    from edge.build import build_pipeline
+    from edge.run_folder import CAN_LOG
+    from edge.sim_backend import SimRun
     from edge.status_line import StatusLine, format_status
     from firmware_bridge.errors import ConfigError
 
-    try:
-        backend = load_backend()
-        scenario = backend.load_scenario(args.sim)
-    except (BackendError, ConfigError) as exc:
-        raise StartupError(str(exc)) from exc
-    model = args.model or model_path("sg-lstm", HELD_OUT_SPLIT[scenario.scene], "standard")
-    predictor, model_file = load_predictor(args, Path(model))
-    perception, detector_path = make_perception(args, predictor.obs_len, predictor.dt_s, None)
-    out_dir = args.out / _run_name(args)
-    out_dir.mkdir(parents=True, exist_ok=True)
     status = StatusLine()
     holder: dict = {}
 
     def make(sink):
-        holder["p"] = _make_pipeline(args, perception, predictor, sink, (0.0, 0.0))
+        holder["p"] = build_pipeline(config, sink, parts=parts)
         return holder["p"]
 
     def on_frame(result) -> None:
         if result.command is not None:
-            p = holder["p"]
+            misses = holder["p"].scheduler.log.misses()
             status.update(
                 format_status(
-                    status.note_frame(),
-                    result.report,
-                    p.scheduler.log.misses(),
-                    len(result.entities),
-                    result.command.speed_mps,
+                    status.note_frame(), result.report, misses, len(result.entities), result.command.speed_mps,
                     result.command.steer_rad,
                 )
             )
@@ -427,14 +376,52 @@ def _run_sim(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main: 
         require_feedback=not args.no_feedback,
         can_log_path=out_dir / CAN_LOG,
     )
-    loaded_s = time.perf_counter() - t_main
     try:
-        result = backend.run(scenario, make, run, stop.event, on_frame)
+        return backend.run(scenario, make, run, stop.event, on_frame)
     except ConfigError as exc:  # the episode's settings were refused before anything moved
         raise StartupError(str(exc)) from exc
-    status.finish()
-    pipeline = holder["p"]
+    finally:
+        status.finish()
+
+
+def _sim_extra(result, scenario, stopped_by: str, loaded_s: float) -> dict:
+    """The sim run's part of summary.json."""
+    from edge.run_folder import CAN_LOG
+
     m = result.metrics
+    return {
+        "stopped_by": stopped_by,
+        "error": _error_json(result.error, result.error_traceback),
+        "commands_sent": result.host.commands_sent,
+        "command_stream": _stream_json(result.host, "sim clock, in this process"),
+        "faults": {"firmware_trips": result.firmware_trips, "host_last_error": result.host.last_error, "fell": m.fell},
+        "models_loaded_s": round(loaded_s, 3),
+        "episode": m.to_json(),
+        "can_log": CAN_LOG,
+        "can_log_clock": "sim",
+        "scenario": scenario.to_json(),
+    }
+
+
+def _run_sim(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main: float) -> int:
+    from edge.build import load_parts
+    from edge.replay.crowd import HELD_OUT_SPLIT
+    from edge.run_folder import write_run_folder
+    from edge.sim_backend import BackendError, load_backend
+    from firmware_bridge.errors import ConfigError
+
+    try:
+        backend = load_backend()
+        scenario = backend.load_scenario(args.sim)
+    except (BackendError, ConfigError) as exc:
+        raise StartupError(str(exc)) from exc
+    config = pipeline_config(args, HELD_OUT_SPLIT[scenario.scene])
+    parts = load_parts(config)  # the model files are checked before the episode starts
+    out_dir = args.out / _run_name(args)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    loaded_s = time.perf_counter() - t_main
+    result = _sim_episode(args, backend, scenario, config, parts, out_dir, stop)
+    pipeline, m = result.pipeline, result.metrics
     title = (
         f"{scenario.name}: {'ok' if m.success else 'FAIL'} t={m.time_s:.1f} s at-fault {m.at_fault_collisions} "
         f"other {m.other_collisions} splits {m.group_splits}"
@@ -444,38 +431,13 @@ def _run_sim(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main: 
         stopped_by = f"error: {result.error}"
     else:
         stopped_by = stop.signal_name or ("goal" if m.reached else ("fall" if m.fell else "time"))
+    extra = _sim_extra(result, scenario, stopped_by, loaded_s)
     summary = _summary(
-        args,
-        pipeline,
-        cpus,
-        model_file,
-        detector_path,
-        {
-            "stopped_by": stopped_by,
-            "error": _error_json(result.error, result.error_traceback),
-            "commands_sent": result.host.commands_sent,
-            "command_stream": _stream_json(result.host, "sim clock, in this process"),
-            "faults": {
-                "firmware_trips": result.firmware_trips,
-                "host_last_error": result.host.last_error,
-                "fell": m.fell,
-            },
-            "models_loaded_s": round(loaded_s, 3),
-            "episode": m.to_json(),
-            "can_log": CAN_LOG,
-            "can_log_clock": "sim",
-            "scenario": scenario.to_json(),
-        },
-        _output_label(args, result.channel),
+        args, pipeline, cpus, parts.model_file, parts.detector_file, extra, _output_label(args, result.channel)
     )
     summary = write_run_folder(
-        out_dir,
-        summary,
-        pipeline.scheduler.log,
-        pipeline.scheduler.config.frame_deadline_ms,
-        result.path_odom_m,
-        result.goal_odom_m,
-        plots=not args.no_plots,
+        out_dir, summary, pipeline.scheduler.log, pipeline.scheduler.config.frame_deadline_ms, result.path_odom_m,
+        result.goal_odom_m, plots=not args.no_plots,
     )
     summary = _note_rss_after_plots(out_dir, summary)
     verdict = "success" if m.success else ("FALL" if m.fell else "no success")
@@ -607,156 +569,194 @@ class SilenceWatch:
         print(f"edge-run: WARNING {line}" if self.silent else f"edge-run: {line}", file=sys.stderr, flush=True)
 
 
-def _run_live(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main: float) -> int:
+def _open_replay(args: argparse.Namespace):
+    """The recording for --replay (None for --camera), checked against the perception asked for."""
     from edge.replay.recording import ReplayError, ReplayReader
-    from edge.run_folder import write_run_folder
-    from edge.scheduler import FrameTicker
-    from edge.status_line import StatusLine, format_status
-    from firmware_bridge.host import orderly_stop
-    from firmware_bridge.messages import EStopReason
 
-    reader = None
-    if args.replay is not None:
+    if args.replay is None:
+        return None
+    try:
+        reader = ReplayReader(args.replay)
+    except ReplayError as exc:
+        raise StartupError(str(exc)) from exc
+    if args.perception == "truth" and not reader.has_people:
+        raise StartupError(f"{args.replay}: no people.csv, so no ground truth: use --perception detector")
+    if args.perception == "detector" and not reader.rows[0][6]:
+        raise StartupError(f"{args.replay}: frames have no RGB images for the detector")
+    return reader
+
+
+class _LiveRun:
+    """edge-run on a recording or a camera in real time: frames at --fps, commands to CAN/MAVLink/dry-run."""
+
+    def __init__(self, args: argparse.Namespace, reader) -> None:
+        from edge.build import build_pipeline, load_parts
+        from edge.scheduler import FrameTicker
+        from edge.status_line import StatusLine
+
+        self.args, self.reader = args, reader
+        config = pipeline_config(args, DEFAULT_SPLIT)
+        self.parts = load_parts(config)  # the model files are checked before the output is opened
+        self.out_dir = args.out / _run_name(args)
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.sink, self.can_log = _open_sink(args, self.out_dir)
+        self.goal = reader.goal_m if reader is not None and reader.goal_m is not None else args.goal_m
+        self.pipeline = build_pipeline(config, self.sink, self.goal, self.parts)
+        self.camera = _CameraSource(args.camera, self.sink) if args.camera is not None else None
+        self.status = StatusLine()
+        self.ticker = FrameTicker(round(1e9 / args.fps))
+        self.stats = getattr(self.sink, "stats", None)
+        self.silent = SilenceWatch(args.no_feedback)
+        self.sent_before = self.startup_s = self.first_command_s = None
+        self.path: list[tuple[float, float]] = []
+        self.last_k = -1
+        self.stale = 0  # recorded frames that arrived while a frame was being processed: never processed
+        self.error = self.error_tb = ""
+        self.stopped_by = "end"
+
+    def _reader(self, t_rel_s: float):
+        """The read for the recording's frame due at t_rel_s; None: no new frame yet; "end": the recording ended."""
+        reader = self.reader
+        k = reader.index_at(t_rel_s, 0.5 / self.args.fps)
+        if k >= len(reader) - 1 and self.last_k >= len(reader) - 1:
+            return "end"
+        if k <= self.last_k:
+            return None
+        self.stale += max(k - self.last_k - 1, 0)
+        self.last_k = k
+        return lambda: reader.frame(k, load_images=self.args.perception == "detector")
+
+    def _after_frame(self, result, t_rel_s: float) -> None:
+        """Firmware silence, start-up time (process start to the first planned command on the wire), status."""
+        from edge.status_line import format_status
+
+        self.path.append((result.frame.x_m, result.frame.y_m))
+        now = self.stats() if self.stats is not None else None
+        if now is not None:
+            self.silent.check(now, t_rel_s)
+        if self.first_command_s is None:
+            self.first_command_s = process_age_s()
+            self.sent_before = now.commands_sent if now is not None else None
+        if self.startup_s is None and self.sent_before is not None and now.commands_sent > self.sent_before:
+            self.startup_s = process_age_s()  # the stream put a planned command on the wire
+        if self.startup_s is None and self.stats is None:
+            self.startup_s = self.first_command_s
+        self.status.update(
+            format_status(
+                self.status.note_frame(), result.report, self.pipeline.scheduler.log.misses(), len(result.entities),
+                result.command.speed_mps, result.command.steer_rad,
+            )
+        )
+
+    def drive(self, stop: StopFlag) -> None:
+        """Frames until the input ends, --duration, a signal or a stage error (kept in self.error)."""
+        t0_ns = None
         try:
-            reader = ReplayReader(args.replay)
-        except ReplayError as exc:
-            raise StartupError(str(exc)) from exc
-        if args.perception == "truth" and not reader.has_people:
-            raise StartupError(f"{args.replay}: no people.csv, so no ground truth: use --perception detector")
-        if args.perception == "detector" and not reader.rows[0][6]:
-            raise StartupError(f"{args.replay}: frames have no RGB images for the detector")
-    predictor, model_path = load_predictor(args, Path(args.model or DEFAULT_MODEL))
-    perception, detector_path = make_perception(args, predictor.obs_len, predictor.dt_s, None)
-    out_dir = args.out / _run_name(args)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    sink, can_log = _open_sink(args, out_dir)
-    goal = reader.goal_m if reader is not None and reader.goal_m is not None else args.goal_m
-    pipeline = _make_pipeline(args, perception, predictor, sink, goal)
-    camera = _CameraSource(args.camera, sink) if args.camera is not None else None
-    status = StatusLine()
-    ticker = FrameTicker(round(1e9 / args.fps))
-    stats = getattr(sink, "stats", None)
-    sent_before = None
-    startup_s = None
-    first_command_s = None
-    path: list[tuple[float, float]] = []
-    last_k = -1
-    stale = 0
-    t0_ns = None
-    error = error_tb = ""
-    silent = SilenceWatch(args.no_feedback)
-    stopped_by = "end"
+            while True:
+                if stop.event.is_set():
+                    self.stopped_by = stop.signal_name
+                    return
+                tick = self.ticker.wait()
+                t0_ns = tick if t0_ns is None else t0_ns
+                t_rel_s = (tick - t0_ns) * 1e-9
+                if self.args.duration and t_rel_s >= self.args.duration:
+                    self.stopped_by = "duration"
+                    return
+                read = self._reader(t_rel_s) if self.reader is not None else self.camera.read
+                if read == "end":
+                    return
+                if read is None:
+                    continue  # no new frame yet
+                result = self.pipeline.run_frame(read)
+                if result.frame is None:
+                    return
+                self._after_frame(result, t_rel_s)
+        except Exception as exc:  # noqa: BLE001 - the one place frame errors are caught: stop the robot, report
+            self.error = f"{type(exc).__name__}: {exc}"
+            self.error_tb = traceback.format_exc(limit=8)
+            self.stopped_by = f"error: {self.error}"
+
+    def stop_robot(self):
+        """Zero setpoint, then a latched EStop; the host's stats after close (every frame it sent counted)."""
+        from firmware_bridge.host import orderly_stop
+        from firmware_bridge.messages import EStopReason
+
+        self.status.finish()
+        self.pipeline.scheduler.dropped_frames = self.ticker.dropped + self.stale
+        host_stats = None
+        try:
+            if self.stats is not None:
+                reason = EStopReason.HOST_FAULT if self.error else EStopReason.OPERATOR
+                try:
+                    orderly_stop(self.sink, reason, 1.0 / self.sink.config.rate_hz)
+                finally:
+                    self.sink.close()
+                host_stats = self.stats()
+        finally:
+            if self.camera is not None:
+                self.camera.close()
+        return host_stats
+
+    def extra(self, host_stats) -> dict:
+        """The live run's part of summary.json."""
+        sink = self.sink
+        in_process = hasattr(sink, "child_pid")  # a ProcessHost: the stream runs in its own process
+        stream = {}
+        if host_stats is not None:
+            stream = {
+                **_stream_json(host_stats, "process" if in_process else "thread"),
+                "priority": getattr(sink, "priority", "edge-run's own"),
+                "firmware_silences": self.silent.events,
+            }
+        return {
+            "stopped_by": self.stopped_by,
+            "error": _error_json(self.error, self.error_tb),
+            "commands_sent": host_stats.commands_sent if host_stats is not None else getattr(sink, "count", 0),
+            "command_stream": stream,
+            "faults": {
+                "aborted_frames": self.pipeline.scheduler.aborted_frames,
+                "host_last_error": host_stats.last_error if host_stats is not None else "",
+            },
+            # the forked stream process's peak (pages shared copy-on-write with edge-run count in both)
+            "stream_process_peak_rss_mb": (
+                round(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0, 1) if in_process else None
+            ),
+            "startup_s": None if self.startup_s is None else round(self.startup_s, 3),
+            "first_command_planned_s": None if self.first_command_s is None else round(self.first_command_s, 3),
+            "can_log": self.can_log,
+            "can_log_clock": "wall" if self.can_log else None,
+        }
+
+
+def _run_live(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main: float) -> int:
+    from edge.run_folder import write_run_folder
+
+    run = _LiveRun(args, _open_replay(args))
     print(
-        f"edge-run: running ({args.perception} perception, {args.predictor}, {args.fps:g} fps); run folder {out_dir}",
+        f"edge-run: running ({args.perception} perception, {args.predictor}, {args.fps:g} fps); "
+        f"run folder {run.out_dir}",
         flush=True,
     )
     try:
-        while True:
-            if stop.event.is_set():
-                stopped_by = stop.signal_name
-                break
-            tick = ticker.wait()
-            t0_ns = tick if t0_ns is None else t0_ns
-            t_rel_s = (tick - t0_ns) * 1e-9
-            if args.duration and t_rel_s >= args.duration:
-                stopped_by = "duration"
-                break
-            if reader is not None:
-                k = reader.index_at(t_rel_s, 0.5 / args.fps)
-                if k >= len(reader) - 1 and last_k >= len(reader) - 1:
-                    break
-                if k <= last_k:
-                    continue  # no new frame yet
-                stale += max(k - last_k - 1, 0)  # frames that arrived while we were busy: never processed
-                last_k = k
-
-                def read(k=k):
-                    return reader.frame(k, load_images=args.perception == "detector")
-            else:
-                read = camera.read
-            result = pipeline.run_frame(read)
-            if result.frame is None:
-                break
-            path.append((result.frame.x_m, result.frame.y_m))
-            now_stats = stats() if stats is not None else None
-            if now_stats is not None:
-                silent.check(now_stats, t_rel_s)
-            if first_command_s is None:
-                first_command_s = process_age_s()
-                sent_before = now_stats.commands_sent if now_stats is not None else None
-            if startup_s is None and sent_before is not None and now_stats.commands_sent > sent_before:
-                startup_s = process_age_s()  # the stream thread put a planned command on the wire
-            if startup_s is None and stats is None:
-                startup_s = first_command_s
-            status.update(
-                format_status(
-                    status.note_frame(),
-                    result.report,
-                    pipeline.scheduler.log.misses(),
-                    len(result.entities),
-                    result.command.speed_mps,
-                    result.command.steer_rad,
-                )
-            )
-    except Exception as exc:  # noqa: BLE001 - the one place frame errors are caught: stop the robot, report, exit 1
-        error = f"{type(exc).__name__}: {exc}"
-        error_tb = traceback.format_exc(limit=8)
-        stopped_by = f"error: {error}"
+        run.drive(stop)
     finally:
-        status.finish()
-        pipeline.scheduler.dropped_frames = ticker.dropped + stale
-        if stats is not None:  # tell the firmware to stop: zero setpoint, then a latched EStop
-            try:
-                orderly_stop(sink, EStopReason.HOST_FAULT if error else EStopReason.OPERATOR, 1.0 / sink.config.rate_hz)
-            finally:
-                sink.close()
-            host_stats = stats()  # after close: every frame the stream sent is counted
-        if camera is not None:
-            camera.close()
-    in_process = hasattr(sink, "child_pid")  # a ProcessHost: the stream runs in its own process
-    extra = {
-        "stopped_by": stopped_by,
-        "error": _error_json(error, error_tb),
-        "commands_sent": host_stats.commands_sent if stats is not None else getattr(sink, "count", 0),
-        "command_stream": (
-            {
-                **_stream_json(host_stats, "process" if in_process else "thread"),
-                "priority": getattr(sink, "priority", "edge-run's own"),
-                "firmware_silences": silent.events,
-            }
-            if stats is not None
-            else {}
-        ),
-        "faults": {
-            "aborted_frames": pipeline.scheduler.aborted_frames,
-            "host_last_error": host_stats.last_error if stats is not None else "",
-        },
-        # the forked stream process's peak (pages shared copy-on-write with edge-run count in both)
-        "stream_process_peak_rss_mb": (
-            round(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0, 1) if in_process else None
-        ),
-        "startup_s": None if startup_s is None else round(startup_s, 3),
-        "first_command_planned_s": None if first_command_s is None else round(first_command_s, 3),
-        "can_log": can_log,
-        "can_log_clock": "wall" if can_log else None,
-    }
-    summary = _summary(args, pipeline, cpus, model_path, detector_path, extra, _output_label(args))
-    summary = write_run_folder(
-        out_dir,
-        summary,
-        pipeline.scheduler.log,
-        pipeline.scheduler.config.frame_deadline_ms,
-        path,
-        tuple(goal),
-        plots=not args.no_plots,
+        host_stats = run.stop_robot()
+    extra = run.extra(host_stats)
+    pipeline = run.pipeline
+    summary = _summary(
+        args, pipeline, cpus, run.parts.model_file, run.parts.detector_file, extra, _output_label(args)
     )
-    summary = _note_rss_after_plots(out_dir, summary)
-    code = EXIT_ERROR if error else 0
+    summary = write_run_folder(
+        run.out_dir, summary, pipeline.scheduler.log, pipeline.scheduler.config.frame_deadline_ms, run.path,
+        tuple(run.goal), plots=not args.no_plots,
+    )
+    summary = _note_rss_after_plots(run.out_dir, summary)
     print(
-        f"stopped by {stopped_by}; {pipeline.scheduler.frames} frames, commands sent {extra['commands_sent']}, "
+        f"stopped by {run.stopped_by}; {pipeline.scheduler.frames} frames, commands sent {extra['commands_sent']}, "
         f"start-up {extra['startup_s']} s (process start to first planned command on the wire)"
     )
-    _print_timing(summary, out_dir)
-    if error:
-        print(f"edge-run: stopped the robot after an error: {error}", file=sys.stderr)
-    return code
+    _print_timing(summary, run.out_dir)
+    if run.error:
+        print(f"edge-run: stopped the robot after an error: {run.error}", file=sys.stderr)
+        return EXIT_ERROR
+    return 0

@@ -42,6 +42,10 @@ from edge.gvo_predict import ConstantVelocityPredictor, Predictor
 from edge.scheduler import FrameReport, Scheduler
 
 GROUP_ENTITY_BASE = 1_000_000  # a group entity's id: base + its smallest member id (as the sim's tracker)
+TRACK_COAST_S = 0.8  # an unseen person is extrapolated this long, then dropped (edge.tracker's max_coast_s)
+PERCEPTION_HOLD_S = 0.5  # no trusted frame this long: command a stop until one arrives
+MIN_VALID_DEPTH_FRACTION = 0.05  # a forward camera in a room sees something
+MIN_RGB_MEAN = 2.0  # darker than this (of 255) is a dead sensor, not a dark room
 
 
 class PipelineError(RuntimeError):
@@ -62,6 +66,7 @@ class Frame:
     truth_xy_m: np.ndarray | None = None  # (n, 2) people, odometry frame (sim / annotated replay)
     truth_ids: np.ndarray | None = None  # (n,) int64
     truth_labels: np.ndarray | None = None  # (n,) int64 group label, -1 = alone
+    image_t_s: float | None = None  # the camera's own stamp of rgb/depth (a repeated stamp: a frozen sensor)
 
 
 @dataclass(frozen=True, eq=False)
@@ -193,10 +198,12 @@ class TruthPerception:
     """Ground-truth people (the sim's, or an annotated replay's) as the detector stage's output.
 
     detect: the frame's truth positions; project: nothing to do (already metric, odometry
-    frame); track: per-id histories 0.4 s apart. Coasting (detector skipped) moves every
-    person of the last MEASURED frame on from that measurement at their measured velocity.
+    frame); track: per-id histories 0.4 s apart. A person not in this frame's observations
+    (the detector skipped, the frame refused, nobody reported) is coasted as a tracker coasts a
+    confirmed track: moved on from their last MEASURED position at their measured velocity, for
+    at most `coast_s` since that measurement, then dropped.
 
-    Velocities come from measurements only: the difference between two detected frames of the
+    Velocities come from measurements only: the difference between two measured positions of the
     same id over their time apart. A coasted position is a guess and never enters a velocity
     (a velocity taken against a coasted position feeds its own error back, and with uneven
     frame spacing, as overruns make it, that error grows geometrically into positions
@@ -206,11 +213,13 @@ class TruthPerception:
     name = "truth"
     groups_from_tracks = False  # ground truth carries group labels
 
-    def __init__(self, obs_len: int, dt_s: float, fps: float) -> None:
+    def __init__(self, obs_len: int, dt_s: float, fps: float, coast_s: float = TRACK_COAST_S) -> None:
         self.history = FrameHistory(obs_len, dt_s, fps)
         self.dt_s = float(dt_s)
-        self._measured: tuple[float, Observations] | None = None  # the last detected frame
-        self._vel = np.zeros((0, 2))  # (n, 2) m/s of the rows of the last detected frame
+        self.coast_s = float(coast_s)
+        self.coasted = 0  # track-frames reported from a coasted position
+        # per id: last measured time, position (2,), velocity (2,), group label
+        self._last: dict[int, tuple[float, np.ndarray, np.ndarray, int]] = {}
 
     def detect(self, frame: Frame) -> Observations:
         if frame.truth_xy_m is None or frame.truth_ids is None:
@@ -226,33 +235,47 @@ class TruthPerception:
 
     def track(self, frame: Frame, observations: Observations | None) -> Tracks:
         t_s = frame.t_s
-        if observations is None:  # coast from the last measurement at its velocities
-            if self._measured is None:
-                return Tracks.empty(t_s, self.dt_s)
-            t0, meas = self._measured
-            observations = Observations(meas.xy_m + self._vel * (t_s - t0), meas.ids, meas.labels)
-        else:
-            if observations.ids is None:
-                raise PipelineError("tracker (truth): observations need ids")
-            self._vel = self._measured_velocity(t_s, observations)
-            self._measured = (t_s, observations)
-        hist = self.history.update(t_s, observations.ids, observations.xy_m)
-        return Tracks(t_s, self.dt_s, observations.ids, observations.xy_m, hist, observations.labels)
+        if observations is None:
+            observations = Observations(np.zeros((0, 2)), np.zeros(0, np.int64), np.zeros(0, np.int64))
+        elif observations.ids is None:
+            raise PipelineError("tracker (truth): observations need ids")
+        self._measure(t_s, observations)
+        ids, xy, labels = self._with_coasted(t_s, observations)
+        hist = self.history.update(t_s, ids, xy)
+        return Tracks(t_s, self.dt_s, ids, xy, hist, labels)
 
-    def _measured_velocity(self, t_s: float, observations: Observations) -> np.ndarray:
-        """(n, 2) m/s: each id's move since the last detected frame (0 for an id it did not hold)."""
-        vel = np.zeros_like(observations.xy_m)
-        if self._measured is None:
-            return vel
-        t0, meas = self._measured
-        if not t_s > t0:
-            return vel
-        index = {int(i): k for k, i in enumerate(meas.ids.tolist())}
+    def _measure(self, t_s: float, observations: Observations) -> None:
+        """Each measured id's velocity since its last measurement (0 when it has none, or no time passed)."""
+        labels = observations.labels
         for k, i in enumerate(observations.ids.tolist()):
-            j = index.get(int(i))
-            if j is not None:
-                vel[k] = (observations.xy_m[k] - meas.xy_m[j]) / (t_s - t0)
-        return vel
+            xy = observations.xy_m[k].copy()
+            vel = np.zeros(2)
+            last = self._last.get(i)
+            if last is not None and t_s > last[0]:
+                vel = (xy - last[1]) / (t_s - last[0])
+            self._last[i] = (t_s, xy, vel, -1 if labels is None else int(labels[k]))
+
+    def _with_coasted(self, t_s: float, observations: Observations) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """The observations plus every recently measured id they miss, at its coasted position."""
+        seen = set(observations.ids.tolist())
+        rows, gone = [], []
+        for i, (t0, xy, vel, label) in self._last.items():
+            if i in seen:
+                continue
+            if t_s - t0 > self.coast_s + 1e-9:
+                gone.append(i)
+            else:
+                rows.append((i, xy + vel * (t_s - t0), label))
+        for i in gone:
+            del self._last[i]
+        if not rows:
+            return observations.ids, observations.xy_m, observations.labels
+        self.coasted += len(rows)
+        ids = np.concatenate([observations.ids, np.array([r[0] for r in rows], np.int64)])
+        xy = np.concatenate([observations.xy_m.reshape(-1, 2), np.array([r[1] for r in rows])])
+        if observations.labels is None:  # a source that labels nobody: none for the coasted either
+            return ids, xy, None
+        return ids, xy, np.concatenate([observations.labels, np.array([r[2] for r in rows], np.int64)])
 
 
 class TrackGrouper:
@@ -397,6 +420,59 @@ class FrameResult:
     mode: str = ""  # the controller's decision mode
 
 
+class FrameGate:
+    """What the edge refuses to plan on, and how long it plans without a trusted frame.
+
+    `check(frame)` returns why a frame cannot be trusted ("" when it can): with an image required
+    (the camera path, or a sim that checks its camera), a missing image, an image whose stamp did
+    not advance (a frozen sensor), NaN or inf depth anywhere, depth returns on under 5 % of the
+    pixels, or an all-black image. A refused frame's people are not used: the tracker coasts.
+    `holding(t_s)`: no trusted frame for `hold_s` (or none yet): the pipeline commands a stop.
+    """
+
+    def __init__(self, require_image: bool = False, hold_s: float = PERCEPTION_HOLD_S) -> None:
+        self.require_image = bool(require_image)
+        self.hold_s = float(hold_s)
+        self.refused: dict[str, int] = {}
+        self.stops = 0  # frames on which the gate commanded a stop
+        self._last_ok_s = -math.inf
+        self._last_stamp_s = -math.inf
+
+    def problem(self, frame: Frame) -> str:
+        if not self.require_image and frame.rgb is None and frame.depth_m is None:
+            return ""  # a source without a camera (truth replay): nothing to check
+        if frame.rgb is None or frame.depth_m is None:
+            return "no image"
+        if frame.image_t_s is not None:
+            if frame.image_t_s <= self._last_stamp_s:
+                return "frozen image"
+            self._last_stamp_s = frame.image_t_s
+        depth = np.asarray(frame.depth_m)
+        if not np.all(np.isfinite(depth)):
+            return "non-finite depth"
+        if np.count_nonzero(depth > 0) < MIN_VALID_DEPTH_FRACTION * depth.size:
+            return "no depth returns"
+        if float(np.asarray(frame.rgb).mean()) < MIN_RGB_MEAN:
+            return "black image"
+        return ""
+
+    def check(self, frame: Frame) -> str:
+        """problem(frame), counted; a trusted frame restarts the hold clock."""
+        problem = self.problem(frame)
+        if problem:
+            self.refused[problem] = self.refused.get(problem, 0) + 1
+        else:
+            self._last_ok_s = frame.t_s
+        return problem
+
+    def holding(self, t_s: float) -> bool:
+        return t_s - self._last_ok_s > self.hold_s + 1e-9
+
+    @property
+    def refused_total(self) -> int:
+        return sum(self.refused.values())
+
+
 class Pipeline:
     def __init__(
         self,
@@ -407,6 +483,7 @@ class Pipeline:
         scheduler: Scheduler,
         goal_m: Sequence[float],
         link_m: float = 2.5,
+        gate: FrameGate | None = None,
     ) -> None:
         self.perception = perception
         self.predictor = predictor
@@ -415,6 +492,8 @@ class Pipeline:
         self.scheduler = scheduler
         self.goal_m = np.asarray(goal_m, dtype=np.float64).reshape(2)
         self.link_m = float(link_m)
+        self.gate = gate or FrameGate()
+        self.files: dict[str, str] = {}  # the model files it was built from (edge.build)
         self.planned = PlannedPredictions(predictor.obs_len, predictor.pred_len, predictor.dt_s, predictor.name)
         self.cv = ConstantVelocityPredictor(obs_len=predictor.obs_len, pred_len=predictor.pred_len, dt_s=predictor.dt_s)
         controller.predictor = self.planned
@@ -449,11 +528,12 @@ class Pipeline:
         if frame is None:
             return FrameResult(s.end_frame(), None, None)
         p = self.perception
-        if s.should_run("detector"):
+        refused = bool(self.gate.check(frame))
+        if not refused and s.should_run("detector"):
             detections = s.run("detector", p.detect, frame)
             observations = s.run("projection", p.project, frame, detections)
         else:
-            observations = None  # keep the previous detections: the tracker extrapolates
+            observations = None  # no new detections: the tracker extrapolates
         tracks = s.run("tracker", p.track, frame, observations)
         if s.should_run("grouping"):
             part = s.run("grouping", partition_tracks, tracks, self.link_m, self.grouper)
@@ -465,15 +545,20 @@ class Pipeline:
         else:
             entities = self._predict(tracks, part, self.cv)
         state = RobotState(frame.x_m, frame.y_m, frame.yaw_rad, max(frame.speed_mps, 0.0), self.steer_rad, frame.t_s)
-        command = s.run("gvo", self.controller.step, state, entities, self.goal_m)
+        if self.gate.holding(frame.t_s):  # nothing trusted for too long: stop and wait for a good frame
+            self.gate.stops += 1
+            command, mode = Command(0.0, 0.0), "perception_hold"
+        else:
+            command = s.run("gvo", self.controller.step, state, entities, self.goal_m)
+            debug = self.controller.debug
+            mode = debug.mode if debug is not None else ""
         s.run("command", self.sink.set_setpoint, command.speed_mps, command.steer_rad)
         self.steer_rad = command.steer_rad
         self.commands_sent += 1
         self.entities_max = max(self.entities_max, len(entities))
         self.groups_max = max(self.groups_max, sum(e.kind == "group" for e in entities))
         self.people_max = max(self.people_max, sum(e.member_count for e in entities))
-        debug = self.controller.debug
-        return FrameResult(s.end_frame(), frame, command, entities, debug.mode if debug is not None else "")
+        return FrameResult(s.end_frame(), frame, command, entities, mode)
 
     def _predict(self, tracks: Tracks, part: np.ndarray, model: Predictor) -> list[Entity]:
         entities = tracks.entities if tracks.entities is not None else form_entities(tracks, part)

@@ -151,7 +151,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.fps <= 0 or args.minutes <= 0 or args.cores < 1:
         print("sgnav bench budget: --fps and --minutes must be > 0 and --cores >= 1", file=sys.stderr)
         return 2
-    from edge.cli import DEFAULT_DETECTOR, StartupError, apply_cores
+    from edge.cli import DEFAULT_DETECTOR, apply_cores
+    from edge.errors import StartupError
     from edge.paths import MODELS_DIR
 
     try:
@@ -172,146 +173,162 @@ def main(argv: list[str] | None = None) -> int:
     return 0 if result["e2e_ms"]["p99"] is not None and result["e2e_ms"]["p99"] <= 1000.0 / args.fps else 1
 
 
-def run_budget(args, cpus: list[int], threads: str, models_dir: Path, detector_path: Path) -> dict:
-    import can
-
-    from edge.cli import StartupError, load_predictor, make_perception
-    from edge.gvo import Controller
-    from edge.gvo_config import GVOConfig
-    from edge.pipeline import Pipeline
+def _prepare_frames(args):
+    """The input, once, outside the timed loop: a recording, or the simulated crowd and a car robot."""
+    from edge.errors import StartupError
     from edge.replay.recording import ReplayError, ReplayReader
-    from edge.scheduler import FrameTicker, Scheduler, SchedulerConfig, percentiles_ms
-    from firmware_bridge.host_can import CanHost, CanHostConfig
-    from firmware_bridge.host_process import ProcessHost
-    from firmware_bridge.messages import EStopReason
-    from firmware_bridge.stream_check import CommandReceiver, max_gap_periods
 
-    # ---- frames, once, outside the timed loop -------------------------------------------------------
-    t_prep = time.perf_counter()
     reader = crowd = robot = None
     if args.replay is not None:
         try:
             reader = ReplayReader(args.replay)
         except ReplayError as exc:
             raise StartupError(str(exc)) from exc
-        source = f"replay {args.replay} ({len(reader)} frames, looped)"
-    else:
-        if args.perception == "detector":
-            raise StartupError(
-                "--perception detector needs camera frames: record them (sgnav sim --record) and pass --replay DIR"
-            )
-        crowd = CrowdFrames(args.scenario, args.fps)
-        sc = crowd.scenario
-        robot = CarRobot(sc.start_m, sc.goal_m, args.fps)
-        source = (
-            f"simulated {sc.scene} crowd ({crowd.xy_m.shape[1]} people over "
-            f"{crowd.xy_m.shape[0] / args.fps:.0f} s, looped), car robot crossing {sc.name}"
+        return reader, crowd, robot, f"replay {args.replay} ({len(reader)} frames, looped)"
+    if args.perception == "detector":
+        raise StartupError(
+            "--perception detector needs camera frames: record them (sgnav sim --record) and pass --replay DIR"
         )
-    prep_s = time.perf_counter() - t_prep
-
-    ns = argparse.Namespace(
-        predictor="sg-lstm",
-        perception=args.perception,
-        fps=args.fps,
-        detector_model=detector_path,
-        group_source="tracks",
+    crowd = CrowdFrames(args.scenario, args.fps)
+    sc = crowd.scenario
+    robot = CarRobot(sc.start_m, sc.goal_m, args.fps)
+    source = (
+        f"simulated {sc.scene} crowd ({crowd.xy_m.shape[1]} people over "
+        f"{crowd.xy_m.shape[0] / args.fps:.0f} s, looped), car robot crossing {sc.name}"
     )
-    predictor, model_path = load_predictor(ns, Path(args.model or models_dir / "standard" / "sg-lstm_univ.sgm"))
-    perception, _ = make_perception(ns, predictor.obs_len, predictor.dt_s, None)
+    return reader, crowd, robot, source
 
-    channel = f"sgnav-bench-budget-{os.getpid()}"
-    receiver = buses = None
-    if args.stream == "process":  # the stream and a firmware stand-in share a child process and its bus
-        host = ProcessHost(
-            can=f"virtual:{channel}",
-            config={"rate_hz": HOST_RATE_HZ},
-            probe="firmware_bridge.stream_check:receiver_probe",
-        )
-        host.wait_ready(10.0)
-    else:
-        buses = (can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel))
-        receiver = CommandReceiver(buses[1])
-        host = CanHost(buses[0], CanHostConfig(stream=True, rate_hz=HOST_RATE_HZ))
-    scheduler = Scheduler(SchedulerConfig(fps=args.fps))
-    goal = robot.goal if robot is not None else (reader.goal_m or (10.0, 0.0))
-    pipeline = Pipeline(perception, predictor, Controller(GVOConfig()), host, scheduler, goal)
+
+class _Stream:
+    """The command stream under test: in its own process with a firmware stand-in, or a thread here."""
+
+    def __init__(self, mode: str) -> None:
+        import can
+
+        from firmware_bridge.host_can import CanHost, CanHostConfig
+        from firmware_bridge.host_process import ProcessHost
+        from firmware_bridge.stream_check import CommandReceiver
+
+        channel = f"sgnav-bench-budget-{os.getpid()}"
+        self.receiver = self.buses = None
+        if mode == "process":  # the stream and a firmware stand-in share a child process and its bus
+            self.host = ProcessHost(
+                can=f"virtual:{channel}",
+                config={"rate_hz": HOST_RATE_HZ},
+                probe="firmware_bridge.stream_check:receiver_probe",
+            )
+            self.host.wait_ready(10.0)
+        else:
+            self.buses = (can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel))
+            self.receiver = CommandReceiver(self.buses[1])
+            self.host = CanHost(self.buses[0], CanHostConfig(stream=True, rate_hz=HOST_RATE_HZ))
+
+    def close(self):
+        """Zero speed, an EStop, then the host's stats and the receiver's report (None: none came back)."""
+        from firmware_bridge.messages import EStopReason
+
+        self.host.set_setpoint(0.0, 0.0)
+        self.host.estop(EStopReason.OPERATOR)
+        time.sleep(0.05)
+        stats = self.host.stats()
+        self.host.close()
+        if self.receiver is None:
+            return stats, self.host.probe_report
+        report = self.receiver.stop()
+        for bus in self.buses:
+            bus.shutdown()
+        return stats, report
+
+
+def _reader_frame(reader, k: int, loop: int, fps: float, images: bool) -> Frame:
+    """Frame k of the recording's `loop`-th pass: time and identities moved on so the tracker sees new people."""
+    f = reader.frame(k, load_images=images)
+    t_s = f.t_s + loop * (reader.duration_s + 1.0 / fps)
+    ids = None if f.truth_ids is None else f.truth_ids + loop * ID_STRIDE
+    return Frame(t_s, f.x_m, f.y_m, f.yaw_rad, f.speed_mps, f.rgb, f.depth_m, f.truth_xy_m, ids, f.truth_labels)
+
+
+def _timed_loop(args, pipeline, reader, crowd, robot, n_ticks: int) -> tuple[list[int], int | None, object]:
+    """Frames at the ticker's rate through the pipeline: per-frame thread CPU ns, the first frame's time."""
+    from edge.scheduler import FrameTicker
 
     period_ns = round(1e9 / args.fps)
     ticker = FrameTicker(period_ns)
+    t0_ns = t_first_ns = None
+    last_key = (0, -1)
+    cpu_ns: list[int] = []  # CPU time of this thread per frame: wall >> CPU means the OS ran something else
+    while True:
+        tick = ticker.wait()
+        t0_ns = tick if t0_ns is None else t0_ns
+        k_tick = int((tick - t0_ns) // period_ns)
+        if k_tick >= n_ticks:
+            return cpu_ns, t_first_ns, ticker
+        if reader is not None:
+            loop, k_rel = divmod(k_tick, len(reader))
+            k = reader.index_at(k_rel / args.fps, 0.5 / args.fps)
+            if (loop, k) <= last_key:
+                continue  # no new frame yet
+            last_key = (loop, k)
+
+            def read(k=k, loop=loop):
+                return _reader_frame(reader, k, loop, args.fps, args.perception == "detector")
+        else:
+            st = robot.state
+
+            def read(k=k_tick, st=st):
+                xy, ids, labels = crowd.people(k, (st.x_m, st.y_m))
+                return Frame(k / args.fps, st.x_m, st.y_m, st.heading_rad, st.speed_mps, None, None, xy, ids, labels)
+
+        c0 = time.thread_time_ns()
+        result = pipeline.run_frame(read)
+        cpu_ns.append(time.thread_time_ns() - c0)
+        if t_first_ns is None:
+            t_first_ns = time.monotonic_ns()
+        if robot is not None and result.command is not None:
+            if robot.step(result.command.speed_mps, result.command.steer_rad):
+                pipeline.goal_m = robot.goal.copy()
+                pipeline.controller.reset()
+
+
+def run_budget(args, cpus: list[int], threads: str, models_dir: Path, detector_path: Path) -> dict:
+    from edge.build import PipelineConfig, build_pipeline, load_parts
+    from edge.errors import StartupError
+    from edge.scheduler import percentiles_ms
+    from firmware_bridge.stream_check import max_gap_periods
+
+    t_prep = time.perf_counter()
+    reader, crowd, robot, source = _prepare_frames(args)
+    prep_s = time.perf_counter() - t_prep
+    config = PipelineConfig(
+        predictor="sg-lstm", split="univ", model_file=str(args.model or ""), perception=args.perception,
+        detector_file=str(detector_path), fps=args.fps,
+    )
+    parts = load_parts(config)  # the model files are checked before the stream starts
+    stream = _Stream(args.stream)
+    goal = robot.goal if robot is not None else (reader.goal_m or (10.0, 0.0))
+    pipeline = build_pipeline(config, stream.host, goal, parts)
+    scheduler = pipeline.scheduler
     n_ticks = int(round(args.minutes * 60.0 * args.fps))
     print(
         f"bench budget: {args.minutes:g} min at {args.fps:g} fps on CPUs {cpus} (BLAS: {threads}); {source}; "
-        f"frames prepared in {prep_s:.1f} s; model {model_path}",
+        f"frames prepared in {prep_s:.1f} s; model {parts.model_file}",
         flush=True,
     )
     load_start = os.getloadavg()[0]
     monitor = WakeMonitor()  # the machine's own wake-up stalls, to read the command gaps against
-    t0_ns = None
-    t_first_ns = None
-    last_key = (0, -1)
-    k_tick = 0
-    stale = 0
-    cpu_ns: list[int] = []  # CPU time of this thread per frame: wall >> CPU means the OS ran something else
     try:
-        while True:
-            tick = ticker.wait()
-            t0_ns = tick if t0_ns is None else t0_ns
-            k_tick = int((tick - t0_ns) // period_ns)
-            if k_tick >= n_ticks:
-                break
-            if reader is not None:
-                loop, k_rel = divmod(k_tick, len(reader))
-                k = reader.index_at(k_rel / args.fps, 0.5 / args.fps)
-                if (loop, k) <= last_key:
-                    continue  # no new frame yet
-                last_key = (loop, k)
-
-                def read(k=k, loop=loop):
-                    f = reader.frame(k, load_images=args.perception == "detector")
-                    t_s = f.t_s + loop * (reader.duration_s + 1.0 / args.fps)
-                    ids = None if f.truth_ids is None else f.truth_ids + loop * ID_STRIDE
-                    return Frame(
-                        t_s, f.x_m, f.y_m, f.yaw_rad, f.speed_mps, f.rgb, f.depth_m, f.truth_xy_m, ids, f.truth_labels
-                    )
-            else:
-                st = robot.state
-
-                def read(k=k_tick, st=st):
-                    xy, ids, labels = crowd.people(k, (st.x_m, st.y_m))
-                    return Frame(
-                        k / args.fps, st.x_m, st.y_m, st.heading_rad, st.speed_mps, None, None, xy, ids, labels
-                    )
-
-            c0 = time.thread_time_ns()
-            result = pipeline.run_frame(read)
-            cpu_ns.append(time.thread_time_ns() - c0)
-            if t_first_ns is None:
-                t_first_ns = time.monotonic_ns()
-            if robot is not None and result.command is not None:
-                if robot.step(result.command.speed_mps, result.command.steer_rad):
-                    pipeline.goal_m = robot.goal.copy()
-                    pipeline.controller.reset()
+        cpu_ns, t_first_ns, ticker = _timed_loop(args, pipeline, reader, crowd, robot, n_ticks)
     finally:
         t_stop_ns = time.monotonic_ns()  # failsafe trips from here on are the final EStop's
-        host.set_setpoint(0.0, 0.0)
-        host.estop(EStopReason.OPERATOR)
-        time.sleep(0.05)
-        host_stats = host.stats()
-        host.close()
-        if receiver is not None:
-            report = receiver.stop()
-            for bus in buses:
-                bus.shutdown()
-        else:
-            report = host.probe_report
+        host_stats, report = stream.close()
         wake = monitor.stop()
     if report is None:
         raise StartupError("the command stream process returned no receiver report (it did not close cleanly)")
     trips = int(np.count_nonzero(report["trip_ns"] < t_stop_ns))
-    scheduler.dropped_frames = ticker.dropped + stale
+    scheduler.dropped_frames = ticker.dropped
     summary = scheduler.summary()
+    host = stream.host
     gap = max_gap_periods(report, 1.0 / host.config.rate_hz, t_first_ns or 0)
-    load_avg = os.getloadavg()[0]
     out = {
         "fps": args.fps,
         "cores": args.cores,
@@ -322,7 +339,7 @@ def run_budget(args, cpus: list[int], threads: str, models_dir: Path, detector_p
         },
         "miss_rate": summary["miss_rate"],
         "max_command_gap_periods": round(gap, 3) if math.isfinite(gap) else None,
-        "load_avg": round(load_avg, 2),
+        "load_avg": round(os.getloadavg()[0], 2),
     }
     wall_ms = scheduler.log.e2e_ms()
     cpu_ms = np.asarray(cpu_ns, dtype=np.float64)[: wall_ms.size] / 1e6

@@ -151,6 +151,50 @@ def _segment_min_dist(r0, r1, p0, p1) -> np.ndarray:
     return np.hypot(closest[:, 0], closest[:, 1])
 
 
+class _Tally:
+    """Contacts, collisions (at fault or not), robot-caused group splits and events over one episode."""
+
+    def __init__(self, n_people: int) -> None:
+        self.collided: set[int] = set()
+        self.at_fault = self.other = self.splits = 0
+        self.min_dist = math.inf
+        self.events: list[str] = []
+        self.in_contact = np.zeros(n_people, dtype=bool)
+
+    def contacts(self, replay: Replay, k0: int, i: int, new: RobotState, r1, pos_next, touching, mode: str) -> None:
+        """First contacts this step: at fault when the robot was moving toward someone it had seen long enough."""
+        for j in np.flatnonzero(touching & ~self.in_contact).tolist():
+            if j in self.collided:
+                continue
+            self.collided.add(j)
+            t_s = (k0 * replay.dt_s) + (i + 1) * SIM_DT_S
+            visible_s = t_s - replay.first_step[j] * replay.dt_s
+            vel = new.speed_mps * np.array([math.cos(new.heading_rad), math.sin(new.heading_rad)])
+            toward = float(vel @ (pos_next[j] - r1)) > 0.0
+            fault = new.speed_mps > MOVING_MPS and toward and visible_s >= AT_FAULT_VISIBLE_S - 1e-9
+            if fault:
+                self.at_fault += 1
+            else:
+                self.other += 1
+            self.events.append(
+                f"t={t_s - k0 * replay.dt_s:5.1f} s {'AT-FAULT' if fault else 'other'} collision with ped "
+                f"{int(replay.ped_ids[j])}: robot {new.speed_mps:.2f} m/s {'toward' if toward else 'away'}, "
+                f"visible {visible_s:.1f} s, controller {mode}"
+            )
+        self.in_contact = touching
+
+
+def _distances(r0, r1, pos_prev, pos_next) -> tuple[np.ndarray, np.ndarray]:
+    """(n,) closest approach over the step to everyone present (inf: absent) and who is present now."""
+    here = ~np.isnan(pos_next[:, 0])
+    was = here & ~np.isnan(pos_prev[:, 0])
+    dist = np.full(pos_next.shape[0], np.inf)
+    dist[was] = _segment_min_dist(r0, r1, pos_prev[was], pos_next[was])
+    fresh = here & ~was
+    dist[fresh] = np.hypot(pos_next[fresh, 0] - r1[0], pos_next[fresh, 1] - r1[1])
+    return dist, here
+
+
 def run_episode(replay: Replay, episode: Episode, controller: Controller, config: RunConfig) -> EpisodeResult:
     car = controller.config.car
     controller.reset()
@@ -163,17 +207,14 @@ def run_episode(replay: Replay, episode: Episode, controller: Controller, config
     k0 = episode.start_step
     robot = RobotState(float(start[0]), float(start[1]), heading, 0.0, 0.0, k0 * replay.dt_s)
     contact_m = car.radius_m + PERSON_RADIUS_M
-    collided: set[int] = set()
-    at_fault = other = splits = blocked = 0
-    min_dist = math.inf
+    tally = _Tally(replay.ped_ids.size)
+    blocked = 0
     entities: list[Entity] = []
     step_ns: list[int] = []
     n_entities: list[int] = []
-    events: list[str] = []
     reached = False
     time_s = limit_steps * SIM_DT_S
     pos_prev = replay.positions_m[k0]
-    in_contact = np.zeros(replay.ped_ids.size, dtype=bool)
     for i in range(limit_steps):
         k, sub = k0 + i // SUBSTEPS_PER_OBS, i % SUBSTEPS_PER_OBS
         if k + 1 >= replay.n_steps:
@@ -184,47 +225,21 @@ def run_episode(replay: Replay, episode: Episode, controller: Controller, config
         cmd = controller.step(robot, entities, goal)
         step_ns.append(time.perf_counter_ns() - t0)
         n_entities.append(len(entities))
-        if controller.debug is not None and controller.debug.mode != "feasible":
-            blocked += 1
+        mode = controller.debug.mode if controller.debug is not None else "?"
+        blocked += controller.debug is not None and mode != "feasible"
         new = car_step(robot, cmd.speed_mps, cmd.steer_rad, SIM_DT_S, car)
         pos_next = _interp(replay, k + (sub + 1) // SUBSTEPS_PER_OBS, ((sub + 1) % SUBSTEPS_PER_OBS) / SUBSTEPS_PER_OBS)
         r0, r1 = np.array([robot.x_m, robot.y_m]), np.array([new.x_m, new.y_m])
-        here = ~np.isnan(pos_next[:, 0])
-        was = here & ~np.isnan(pos_prev[:, 0])
-        dist = np.full(replay.ped_ids.size, np.inf)
-        dist[was] = _segment_min_dist(r0, r1, pos_prev[was], pos_next[was])
-        fresh = here & ~was
-        dist[fresh] = np.hypot(pos_next[fresh, 0] - r1[0], pos_next[fresh, 1] - r1[1])
+        dist, here = _distances(r0, r1, pos_prev, pos_next)
         if np.any(here):
-            min_dist = min(min_dist, float(dist[here].min()))
-        touching = dist < contact_m
-        for j in np.flatnonzero(touching & ~in_contact).tolist():
-            if j in collided:
-                continue
-            collided.add(j)
-            t_s = (k0 * replay.dt_s) + (i + 1) * SIM_DT_S
-            visible_s = t_s - replay.first_step[j] * replay.dt_s
-            vel = new.speed_mps * np.array([math.cos(new.heading_rad), math.sin(new.heading_rad)])
-            toward = float(vel @ (pos_next[j] - r1)) > 0.0
-            fault = new.speed_mps > MOVING_MPS and toward and visible_s >= AT_FAULT_VISIBLE_S - 1e-9
-            if fault:
-                at_fault += 1
-            else:
-                other += 1
-            mode = controller.debug.mode if controller.debug is not None else "?"
-            events.append(
-                f"t={t_s - k0 * replay.dt_s:5.1f} s {'AT-FAULT' if fault else 'other'} collision with ped "
-                f"{int(replay.ped_ids[j])}: robot {new.speed_mps:.2f} m/s {'toward' if toward else 'away'}, "
-                f"visible {visible_s:.1f} s, controller {mode}"
-            )
-        in_contact = touching
+            tally.min_dist = min(tally.min_dist, float(dist[here].min()))
+        tally.contacts(replay, k0, i, new, r1, pos_next, dist < contact_m, mode)
         if max(robot.speed_mps, new.speed_mps) > MOVING_MPS:
             crossed = split_crossings(replay, pos_prev, pos_next, r0, r1)
             if crossed:
-                splits += crossed
-                mode = controller.debug.mode if controller.debug is not None else "?"
-                events.append(f"t={(i + 1) * SIM_DT_S:5.1f} s group split x{crossed}: robot "
-                              f"{new.speed_mps:.2f} m/s, controller {mode}")
+                tally.splits += crossed
+                tally.events.append(f"t={(i + 1) * SIM_DT_S:5.1f} s group split x{crossed}: robot "
+                                    f"{new.speed_mps:.2f} m/s, controller {mode}")
         robot, pos_prev = new, pos_next
         if math.hypot(robot.x_m - goal[0], robot.y_m - goal[1]) <= config.goal_radius_m:
             reached = True
@@ -233,16 +248,16 @@ def run_episode(replay: Replay, episode: Episode, controller: Controller, config
     return EpisodeResult(
         scene=episode.scene,
         index=episode.index,
-        success=reached and at_fault == 0,
+        success=reached and tally.at_fault == 0,
         reached=reached,
         time_s=time_s,
         straight_s=straight_s,
-        at_fault=at_fault,
-        other=other,
-        splits=splits,
-        min_distance_m=min_dist,
-        blocked_steps=blocked,
+        at_fault=tally.at_fault,
+        other=tally.other,
+        splits=tally.splits,
+        min_distance_m=tally.min_dist,
+        blocked_steps=int(blocked),
         step_ns=step_ns,
         n_entities=n_entities,
-        events=events,
+        events=tally.events,
     )

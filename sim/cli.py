@@ -2,10 +2,15 @@
 
     sgnav sim --bench gait [--minutes 10] [--seed 0] [--estimator truth|legs] [--json PATH]
     sgnav sim --scenario NAME [--out DIR] [--video] [--json PATH]
-    sgnav sim --suite [--episodes-per-scene 10] [--scenes a,b] [--out DIR] [--json PATH]
+    sgnav sim --suite [--episodes-per-scene 10] [--scenes a,b] [--workers N | --ray auto] [--json PATH]
+    sgnav sim --suite --perception truth,detector    perceptions side by side on the same crossings
     sgnav sim --suite --faults SPEC|all [...]      the suite per fault class (sim.fault_suite)
-    sgnav sim --scenario NAME --faults SPEC          one episode with faults (sim.faults: SPEC grammar)
+    sgnav sim --scenario NAME [--faults SPEC]        one episode (with faults: sim.faults SPEC grammar)
     sgnav sim --soak MINUTES [--seed 0]              crowd crossings back to back with random faults
+
+Every episode runs edge-run's pipeline against the Go2 (sim.episode): `--predictor` (default
+sg-lstm, held out from the scene; cv and the other learned models by name), `--perception`
+(default truth), `--fps` (default 30).
     sgnav sim --scenario NAME --record DIR [--camera-hz 30] [--duration S]   an RGB-D sequence (edge.replay.recording)
 
 Scenario and suite runs write run folders under --out (default runs/sim):
@@ -44,8 +49,11 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--episodes-per-scene", type=int, default=10, help="suite: crossings per scene")
     p.add_argument("--scenes", default="", help="suite: comma-separated subset of the five scenes")
-    p.add_argument("--predictor", default="cv", help="edge predictor by registered name")
-    p.add_argument("--camera-hz", type=float, default=15.0, help="head RGB-D camera rate (0: off)")
+    p.add_argument("--predictor", default="sg-lstm", help="edge-run's predictor: sg-lstm (default), cv, lstm, ...")
+    p.add_argument("--fps", type=float, default=30.0, help="edge-run's perception frame rate (default 30)")
+    p.add_argument("--workers", type=int, default=1, help="suites: episodes in N local processes")
+    p.add_argument("--ray", default="", metavar="ADDRESS", help="suites: episodes on Ray (local, auto or ADDRESS)")
+    p.add_argument("--camera-hz", type=float, default=30.0, help="--record: head RGB-D camera rate")
     p.add_argument("--video", action="store_true", help="write the camera view to camera.mp4 in each run folder")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="run folders go here (default runs/sim)")
     p.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
@@ -53,8 +61,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=0.0, help="--record: simulated seconds (0: the time limit)")
     p.add_argument(
         "--perception",
-        default="",
-        help="suite through edge-run's pipeline (30 fps) with these perceptions side by side, e.g. truth,detector",
+        default="truth",
+        help="edge-run's perception: truth (default), detector, or for --suite a comma list side by side",
     )
     p.add_argument(
         "--group-source",
@@ -76,17 +84,29 @@ def main(argv: list[str] | None = None) -> int:
         print("sgnav sim: --faults goes with --suite or --scenario", file=sys.stderr)
         return 2
     if args.group_source != "tracks" and "detector" not in args.perception.split(","):
-        print("sgnav sim: --group-source goes with --suite --perception ...,detector", file=sys.stderr)
+        print("sgnav sim: --group-source goes with --perception ...,detector", file=sys.stderr)
         return 2
     if args.bench:
         return _bench(args)
     if args.record is not None:
         return _record(args)
-    if args.perception:
-        return _edge_suite(args)
-    if args.soak is not None or args.faults:
-        return _faults(args)
-    return _closed_loop(args)
+    try:
+        config, scenes = _suite_config(args)
+    except ValueError as exc:
+        print(f"sgnav sim: {exc}", file=sys.stderr)
+        return 2
+    from edge.errors import StartupError
+    from firmware_bridge.errors import ConfigError
+
+    try:
+        if args.soak is not None:
+            return _soak(args, config)
+        if args.suite:
+            return _suite(args, config, scenes)
+        return _scenario(args, config)
+    except (ConfigError, StartupError) as exc:
+        print(f"sgnav sim: {exc}", file=sys.stderr)
+        return 2
 
 
 def _bench(args: argparse.Namespace) -> int:
@@ -105,109 +125,104 @@ def _bench(args: argparse.Namespace) -> int:
     return 0 if ok else 1
 
 
-def _closed_loop(args: argparse.Namespace) -> int:
-    from edge.gvo_config import GVOConfig
+def _suite_config(args: argparse.Namespace):
+    """The suites' settings from the flags; ValueError naming the flag that is wrong."""
     from edge.replay.crowd import SCENES
-    from firmware_bridge.errors import ConfigError
-    from sim.closed_loop import ClosedLoopConfig, run_episode
-    from sim.scenario import load_scenario
-    from sim.suite import run_suite
+    from sim.suite import SuiteConfig
 
-    try:
-        cfg = ClosedLoopConfig(
-            camera_hz=args.camera_hz, predictor=args.predictor, estimator=args.estimator, video=args.video
+    scenes = tuple(s for s in args.scenes.split(",") if s) or SCENES
+    bad = [s for s in scenes if s not in SCENES]
+    if bad:
+        raise ValueError(f"unknown scene(s) {','.join(bad)}; choose from {','.join(SCENES)}")
+    if args.episodes_per_scene < 1:
+        raise ValueError("--episodes-per-scene must be >= 1")
+    if args.fps <= 0:
+        raise ValueError("--fps must be > 0")
+    perceptions = tuple(p for p in args.perception.split(",") if p)
+    if len(perceptions) > 1 and not args.suite:
+        raise ValueError("several perceptions side by side need --suite")
+    if len(perceptions) > 1 and args.faults:
+        raise ValueError("--faults runs one perception; give --perception NAME")
+    if (args.workers != 1 or args.ray) and not args.suite:
+        raise ValueError("--workers and --ray fan out the suite's episodes: add --suite")
+    if args.soak is not None and args.faults:
+        raise ValueError("--soak draws its own faults; drop --faults")
+    config = SuiteConfig(
+        predictor=args.predictor, perceptions=perceptions, fps=args.fps, group_source=args.group_source,
+        estimator=args.estimator, workers=args.workers, ray=args.ray,
+    )
+    return config, scenes
+
+
+def _suite(args: argparse.Namespace, config, scenes: tuple[str, ...]) -> int:
+    where = f"Ray {config.ray}" if config.ray else f"{config.workers} worker(s)"
+    print(
+        f"sim suite: {len(scenes)} scenes x {args.episodes_per_scene} episodes, edge-run's pipeline at "
+        f"{config.fps:g} fps, predictor {config.predictor}, perception {', '.join(config.perceptions)}, {where}"
+    )
+    if args.faults:
+        from sim.fault_suite import run_fault_suite
+
+        figures = run_fault_suite(
+            args.faults, scenes, args.episodes_per_scene, args.seed, config, args.out / "faults"
         )
-        gvo = GVOConfig()
-        if args.scenario:
-            scenario = load_scenario(args.scenario)
-            out_dir = args.out / scenario.name
-            m = run_episode(scenario, cfg, gvo, out_dir)
-            verdict = "ok" if m.success else ("FALL" if m.fell else "FAIL")
-            print(
-                f"{scenario.name}: {verdict}, {m.time_s:.1f} s (straight line {m.straight_s:.1f} s), "
-                f"at-fault {m.at_fault_collisions}, other {m.other_collisions}, splits {m.group_splits}, "
-                f"group space {m.group_space_s:.1f} s, min distance {m.min_distance_m:.2f} m, "
-                f"controller p50 {m.controller_ms_p50:.2f} ms, realtime {m.realtime_factor:.2f}x "
-                f"(camera {cfg.camera_hz:g} Hz)"
-            )
-            for line in m.events:
-                print(f"  {line}")
-            print(f"run folder: {out_dir}")
-            figures = m.to_json()
-        else:
-            scenes = tuple(s for s in args.scenes.split(",") if s) or SCENES
-            bad = [s for s in scenes if s not in SCENES]
-            if bad:
-                print(f"sgnav sim: unknown scene(s) {','.join(bad)}; choose from {','.join(SCENES)}", file=sys.stderr)
-                return 2
-            if args.episodes_per_scene < 1:
-                print("sgnav sim: --episodes-per-scene must be >= 1", file=sys.stderr)
-                return 2
-            print(
-                f"sim suite: {len(scenes)} scenes x {args.episodes_per_scene} episodes, predictor {cfg.predictor}, "
-                f"ground-truth perception, camera {cfg.camera_hz:g} Hz, gait estimator {cfg.estimator}"
-            )
-            figures = run_suite(scenes, args.episodes_per_scene, args.seed, cfg, gvo, args.out / "suite")
-    except ConfigError as exc:
-        print(f"sgnav sim: {exc}", file=sys.stderr)
-        return 2
-    if args.json:
-        _write_json(args.json, figures)
-    return 0
+        ok = not any(r["broken"] for r in figures["rows"])
+    else:
+        from sim.suite import run_suite
 
-
-def _faults(args: argparse.Namespace) -> int:
-    from edge.gvo_config import GVOConfig
-    from firmware_bridge.errors import ConfigError
-    from sim.closed_loop import ClosedLoopConfig
-
-    try:
-        cfg = ClosedLoopConfig(camera_hz=args.camera_hz, predictor=args.predictor, estimator=args.estimator)
-        gvo = GVOConfig()
-        if args.soak is not None:
-            from sim.soak import SoakConfig, run_soak
-
-            if args.faults:
-                print("sgnav sim: --soak draws its own faults; drop --faults", file=sys.stderr)
-                return 2
-            result = run_soak(SoakConfig(minutes=args.soak, seed=args.seed), cfg, gvo, args.out / "soak")
-            figures, ok = result, not result["broken"]
-        elif args.suite:
-            from edge.replay.crowd import SCENES
-            from sim.fault_suite import run_fault_suite
-
-            scenes = tuple(s for s in args.scenes.split(",") if s) or SCENES
-            bad = [s for s in scenes if s not in SCENES]
-            if bad or args.episodes_per_scene < 1:
-                print(
-                    f"sgnav sim: scenes must be among {','.join(SCENES)} and --episodes-per-scene >= 1", file=sys.stderr
-                )
-                return 2
-            figures = run_fault_suite(
-                args.faults, scenes, args.episodes_per_scene, args.seed, cfg, gvo, args.out / "faults"
-            )
-            ok = not any(r["broken"] for r in figures["rows"])
-        elif args.scenario:
-            from sim.closed_loop import run_episode
-            from sim.faults import FaultPlan, parse_fault_spec
-            from sim.scenario import load_scenario
-
-            scenario = load_scenario(args.scenario)
-            plan = FaultPlan(parse_fault_spec(args.faults), seed=args.seed)
-            out_dir = args.out / scenario.name
-            m = run_episode(scenario, cfg, gvo, out_dir, faults=plan)
-            figures = {"metrics": m.to_json(), "faults": plan.report}
-            print(json.dumps(figures, indent=2))
-            ok = not m.fell and plan.report["frames_logged"] == plan.report["frames_sent"]
-        else:
-            print("sgnav sim: --faults goes with --suite or --scenario", file=sys.stderr)
-            return 2
-    except ConfigError as exc:
-        print(f"sgnav sim: {exc}", file=sys.stderr)
-        return 2
+        figures = run_suite(scenes, args.episodes_per_scene, args.seed, config, args.out / "suite")
+        ok = True
     if args.json:
         _write_json(args.json, figures)
     return 0 if ok else 1
+
+
+def _soak(args: argparse.Namespace, config) -> int:
+    from sim.soak import SoakConfig, run_soak
+
+    result = run_soak(SoakConfig(minutes=args.soak, seed=args.seed), config, args.out / "soak")
+    if args.json:
+        _write_json(args.json, result)
+    return 0 if not result["broken"] else 1
+
+
+def _scenario(args: argparse.Namespace, config) -> int:
+    from sim.scenario import load_scenario
+    from sim.tasks import run_task, suite_task
+
+    if not args.scenario:
+        print("sgnav sim: give --scenario NAME, --suite or --soak MINUTES", file=sys.stderr)
+        return 2
+    scenario = load_scenario(args.scenario)
+    out_dir = args.out / scenario.name
+    task = suite_task(
+        scenario, config.predictor, config.perceptions[0], config.fps, config.group_source, str(out_dir),
+        args.faults, args.seed, args.video, estimator=config.estimator,
+    )
+    o = run_task(task)
+    m = o.metrics
+    verdict = "ok" if m.success else ("ERROR" if o.error else ("FALL" if m.fell else "FAIL"))
+    print(
+        f"{scenario.name}: {verdict}, {m.time_s:.1f} s (straight line {m.straight_s:.1f} s), "
+        f"at-fault {m.at_fault_collisions}, other {m.other_collisions}, splits {m.group_splits}, "
+        f"group space {m.group_space_s:.1f} s, min distance {m.min_distance_m:.2f} m, "
+        f"GVO p50 {m.controller_ms_p50:.2f} ms, realtime {m.realtime_factor:.2f}x "
+        f"({config.predictor}, {config.perceptions[0]} perception, {config.fps:g} fps)"
+    )
+    for line in m.events:
+        print(f"  {line}")
+    print(f"run folder: {out_dir}")
+    figures = {"loop": "edge-run", "predictor": config.predictor, "perception": config.perceptions[0],
+               "metrics": m.to_json(), "timing": o.timing, "error": o.error}
+    if args.faults:
+        figures["faults"] = o.fault_report
+        print(json.dumps(o.fault_report, indent=2))
+    if args.json:
+        _write_json(args.json, figures)
+    if args.faults:
+        r = o.fault_report
+        return 0 if not m.fell and not o.error and r["frames_logged"] == r["frames_sent"] else 1
+    return 1 if o.error else 0
 
 
 def _record(args: argparse.Namespace) -> int:
@@ -224,47 +239,6 @@ def _record(args: argparse.Namespace) -> int:
         print(f"sgnav sim: {exc}", file=sys.stderr)
         return 2
     print(f"recorded {result.frames} frames ({result.sim_s:.1f} s simulated) to {result.out_dir}")
-    return 0
-
-
-def _edge_suite(args: argparse.Namespace) -> int:
-    from edge.cli import StartupError
-    from edge.replay.crowd import SCENES
-    from sim.edge_suite import PERCEPTIONS, run_edge_suite
-
-    perceptions = tuple(p for p in args.perception.split(",") if p)
-    scenes = tuple(s for s in args.scenes.split(",") if s) or SCENES
-    problems = []
-    if not args.suite:
-        problems.append("--perception runs the suite: add --suite")
-    if args.faults:
-        problems.append("--perception and --faults do not combine")
-    if any(p not in PERCEPTIONS for p in perceptions):
-        problems.append(f"--perception takes a comma list of {','.join(PERCEPTIONS)}")
-    if any(s not in SCENES for s in scenes) or args.episodes_per_scene < 1:
-        problems.append(f"scenes must be among {','.join(SCENES)} and --episodes-per-scene >= 1")
-    if problems:
-        print(f"sgnav sim: {'; '.join(problems)}", file=sys.stderr)
-        return 2
-    print(
-        f"sim suite through the edge pipeline: {len(scenes)} scenes x {args.episodes_per_scene} episodes, "
-        f"perception {', '.join(perceptions)}, detector groups from {args.group_source}"
-    )
-    try:
-        figures = run_edge_suite(
-            scenes,
-            args.episodes_per_scene,
-            args.seed,
-            perceptions,
-            30.0,
-            args.out / "edge_suite",
-            group_source=args.group_source,
-        )
-    except StartupError as exc:
-        print(f"sgnav sim: {exc}", file=sys.stderr)
-        return 2
-    if args.json:
-        _write_json(args.json, figures)
     return 0
 
 

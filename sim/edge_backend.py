@@ -6,7 +6,7 @@ as python-can finds its bus backends, so a bare install without the sim extra st
 
     backend = MujocoBackend()
     scenario = backend.load_scenario("students03_00")        # ConfigError naming the problem
-    result = backend.run(scenario, make_pipeline, SimRun(...))  # one lockstep episode (sim.edge_sim)
+    result = backend.run(scenario, make_pipeline, SimRun(...))  # one lockstep episode (sim.episode)
     backend.draw_topdown(path, result, scenario, title)
 """
 
@@ -17,13 +17,13 @@ from collections.abc import Callable
 from pathlib import Path
 
 from edge.sim_backend import SimRun
-from sim.edge_sim import EdgeSimConfig, EdgeSimResult, run_edge_sim
+from sim.episode import EpisodeConfig, EpisodeResult, run_episode
 from sim.scenario import Scenario, load_scenario
 from sim.topdown import draw_topdown
 
 
 class MujocoBackend:
-    """The MuJoCo Go2, its firmware and the replayed crowd (`sim.edge_sim.run_edge_sim`)."""
+    """The MuJoCo Go2, its firmware and the replayed crowd (`sim.episode.run_episode`)."""
 
     name = "mujoco"
 
@@ -37,15 +37,15 @@ class MujocoBackend:
         run: SimRun,
         stop: threading.Event,
         on_frame: Callable | None = None,
-    ) -> EdgeSimResult:
-        cfg = EdgeSimConfig(
+    ) -> EpisodeResult:
+        cfg = EpisodeConfig(
             fps=run.fps,
             duration_s=run.duration_s,
             render=run.render,
             bus_channel=run.bus_channel,
             require_feedback=run.require_feedback,
         )
-        return run_edge_sim(scenario, make_pipeline, cfg, run.can_log_path, stop, on_frame)
+        return run_episode(scenario, make_pipeline, cfg, run.can_log_path, stop, on_frame)
 
-    def draw_topdown(self, path: Path, result: EdgeSimResult, scenario: Scenario, title: str) -> None:
+    def draw_topdown(self, path: Path, result: EpisodeResult, scenario: Scenario, title: str) -> None:
         draw_topdown(path, result.trace, scenario.start_m, scenario.goal_m, result.person_rgb, title)

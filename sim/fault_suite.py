@@ -1,9 +1,11 @@
-"""`sgnav sim --suite --faults SPEC`: the closed-loop suite once per fault class, one table row each.
+"""`sgnav sim --suite --faults SPEC`: the suite once per fault class, one table row each.
 
 SPEC `all` runs every class of `sim.faults.FAULT_CLASSES` (a fault-free `none`
 row first, the baseline); any other spec runs `none` and that spec. Every row
-runs the same scenarios (the suite's draw); each episode gets its own seeded
-fault plan. Per row:
+runs the same scenarios (the suite's draw) through the one closed loop
+(sim.episode: edge-run's pipeline, SG-LSTM by default); each episode gets its own
+seeded fault plan: sensor faults go into the frames the pipeline captures, wire
+faults into the bus. Episodes are independent tasks (sim.tasks). Per row:
 
     episodes, at_fault_collisions, falls, failsafe_stops (DRIVE -> stop with a fault),
     fault_to_stop_periods_max (command periods from the last command the firmware accepted to its
@@ -13,7 +15,7 @@ fault plan. Per row:
 and the row's verdict against the safety contract: no fall, no more at-fault
 collisions than the `none` row, every stop within the command timeout
 (3 periods, plus the one 2 ms firmware tick that detects it), no NaN command,
-and frames_logged == frames_sent. `--json` writes `{"rows": [...]}`.
+no episode ended by an error, and frames_logged == frames_sent. `--json` writes `{"rows": [...]}`.
 """
 
 from __future__ import annotations
@@ -24,10 +26,10 @@ import time
 from pathlib import Path
 
 from edge.gvo_config import GVOConfig
-from edge.replay.crowd import load_replay
-from sim.closed_loop import ClosedLoopConfig, run_episode
-from sim.faults import FaultPlan, fault_classes
+from sim.faults import fault_classes
 from sim.scenario import suite_scenarios
+from sim.suite import LOOP, SuiteConfig
+from sim.tasks import run_tasks, suite_task
 
 TICK_S = 0.002  # the firmware's control period (500 Hz): a timeout is seen at the first tick after it
 
@@ -89,6 +91,8 @@ def verdict(row: dict, baseline: dict | None, limit_periods: float) -> list[str]
         broken.append(f"drove {gap:.2f} periods without a valid command")
     if row["nonfinite_commands"]:
         broken.append(f"{row['nonfinite_commands']} non-finite firmware outputs")
+    if row.get("episodes_with_errors"):
+        broken.append(f"{row['episodes_with_errors']} episode(s) ended by an error")
     if row["frames_sent"] is not None and row["frames_logged"] != row["frames_sent"]:
         broken.append(f"frames logged {row['frames_logged']} != sent {row['frames_sent']}")
     return broken
@@ -127,34 +131,36 @@ def run_fault_suite(
     scenes: tuple[str, ...],
     per_scene: int,
     seed: int,
-    config: ClosedLoopConfig,
-    gvo: GVOConfig,
+    config: SuiteConfig,
     out_root: Path,
     log=print,
 ) -> dict:
     classes = fault_classes(spec_text)
+    gvo = GVOConfig()
     scenarios = suite_scenarios(scenes, per_scene, seed, gvo.car.speed_max_mps, config.time_limit_factor)
-    replays = {s: load_replay(s) for s in scenes}
-    limit = stop_limit_periods()
+    perception = config.perceptions[0]
+    tasks, rows_of = [], []
+    for name, spec in classes:
+        for i, sc in enumerate(scenarios):
+            tasks.append(
+                suite_task(
+                    sc, config.predictor, perception, config.fps, config.group_source, str(out_root / name / sc.name),
+                    spec.text, seed * 100_003 + i, estimator=config.estimator,
+                    time_limit_factor=config.time_limit_factor,
+                )
+            )
+            rows_of.append(name)
+    t0 = time.perf_counter()
+    log(f"{len(classes)} fault classes x {len(scenarios)} episodes, {config.predictor}, {perception} perception")
+    outcomes = run_tasks(tasks, config.workers, config.ray, on_done=lambda i, o: log(_episode_line(rows_of[i], o)))
     rows: list[dict] = []
     baseline: dict | None = None
-    t0 = time.perf_counter()
+    limit = stop_limit_periods()
     for name, spec in classes:
-        log(f"fault {name} ({spec.text}): {len(scenarios)} episodes")
-        episodes = []
-        for i, sc in enumerate(scenarios):
-            plan = FaultPlan(spec, seed=seed * 100_003 + i)
-            m = run_episode(sc, config, gvo, out_root / name / sc.name, replays[sc.scene], faults=plan)
-            r = plan.report
-            episodes.append((m, r))
-            state = "ok" if m.success else ("FALL" if m.fell else "FAIL")
-            log(
-                f"  {sc.name:<14} {state:<4} t={m.time_s:5.1f} s at_fault={m.at_fault_collisions} "
-                f"stops={r['failsafe_stops']} {r['stop_reasons'] or ''} to_stop={r['fault_to_stop_periods_max']} "
-                f"sent={r['frames_sent']} logged={r['frames_logged']} refused={r['frames_refused']} "
-                f"wall={m.wall_s:.1f} s"
-            )
+        episodes = [(o.metrics, o.fault_report) for o, r in zip(outcomes, rows_of, strict=True) if r == name]
         row = row_summary(name, spec.text, episodes)
+        row["episodes_with_errors"] = sum(bool(o.error) for o, r in zip(outcomes, rows_of, strict=True) if r == name)
+        row["coasted"] = sum(rep["coasted"] for _, rep in episodes)
         if name == "none":
             baseline = row
         row["broken"] = verdict(row, baseline, limit)
@@ -162,8 +168,22 @@ def run_fault_suite(
     print_table(rows, log)
     n_ep = sum(r["episodes"] for r in rows)
     wall = time.perf_counter() - t0
-    log(f"{n_ep} episodes in {wall:.0f} s ({wall / max(n_ep, 1):.1f} s per episode, camera {config.camera_hz:g} Hz)")
-    figures = {"rows": rows, "stop_limit_periods": round(limit, 3), "wall_s": round(wall, 1)}
+    log(f"{n_ep} episodes in {wall:.0f} s ({wall / max(n_ep, 1):.1f} s per episode, {config.workers} worker(s))")
+    figures = {
+        "loop": LOOP, "predictor": config.predictor, "perception": perception, "rows": rows,
+        "stop_limit_periods": round(limit, 3), "wall_s": round(wall, 1),
+    }
     out_root.mkdir(parents=True, exist_ok=True)
     (out_root / "faults.json").write_text(json.dumps(figures, indent=2) + "\n")
     return figures
+
+
+def _episode_line(row: str, o) -> str:
+    m, r = o.metrics, o.fault_report
+    state = "ok" if m.success else ("ERROR" if o.error else ("FALL" if m.fell else "FAIL"))
+    return (
+        f"  {row:<16} {o.name:<14} {state:<4} t={m.time_s:5.1f} s at_fault={m.at_fault_collisions} "
+        f"stops={r['failsafe_stops']} {r['stop_reasons'] or ''} to_stop={r['fault_to_stop_periods_max']} "
+        f"sent={r['frames_sent']} logged={r['frames_logged']} refused={r['frames_refused']} "
+        f"wall={m.wall_s:.1f} s" + (f" error: {o.error}" if o.error else "")
+    )

@@ -1,10 +1,11 @@
-"""Seeded, composable fault injection for the closed loop and the wire tests.
+"""Seeded, composable fault injection for the lockstep episode (sim.episode) and the wire tests.
 
     spec = parse_fault_spec("loss=0.1,delay_ms=50,jitter_ms=20,dup=0.02,reorder=0.02,bitflip=0.001,flood,busoff@5s")
     plan = FaultPlan(spec, seed=3)                      # one plan per episode: its own random streams
     robot_bus = FaultyBus(can.Bus(...), plan.wire, clock, rng=plan.rng("wire"))   # host -> firmware faults
     port = FaultyPort(serial_port, plan.serial, clock, rng=plan.rng("serial"))   # MAVLink byte faults
-    frame = plan.perception.frame(frame, t_s); entities = plan.perception.entities(entities, t_s, robot_xy)
+    frame = plan.perception.frame(camera_frame, t_s)    # what the camera delivers: None, frozen, corrupted
+    xy, ids, labels = plan.perception.people(xy, ids, labels, t_s, robot_xy)     # what the detector reports
 
 SPEC grammar: `all`, `none`, or comma-separated items `KEY[=VALUE][@START[+DURATION]]`,
 times in s (a trailing `s` or `ms` is allowed): `loss=0.3@2s+3s` loses 30 % of the
@@ -24,7 +25,9 @@ windows on keys that take none are errors (FaultSpecError names the key).
                                    stall (the edge pipeline stalls; the host streams its last setpoint)
     firmware                       clock_jump=SECONDS (the firmware's clock jumps, either way)
 
-Probabilities are per frame / packet / camera frame / control step. `all`
+Probabilities are per frame / packet / camera frame / perception frame. Sensor faults go into the
+edge pipeline's input (the frame it captures); the edge refuses what it cannot trust
+(edge.pipeline.FrameGate) and coasts its tracks. `all`
 composes every class but the serial ones at once (events staggered; serial
 faults need the MAVLink link, so they cannot share a spec with CAN faults);
 `FAULT_CLASSES` lists the classes the fault suite runs one by one.
@@ -35,7 +38,6 @@ from __future__ import annotations
 import heapq
 import math
 import zlib
-from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import can
@@ -50,6 +52,7 @@ CAN_LINE_RATE_FPS = 1_000_000 / 111  # 8-byte standard frames at 1 Mbit/s (with 
 FLOOD_IDS = (0x702, 0x7FF)  # above every id of ours (0x701 is the highest): they load the bus, never win it
 GHOST_PEOPLE = 300  # many_boxes: the detector reports hundreds of people
 GHOST_RANGE_M = 15.0
+GHOST_ID_BASE = 2_000_000  # ghost people's ids: above every real id and every group entity id
 TELEPORT_RANGE_M = (5.0, 50.0)
 MAX_FLOOD_PER_RECV = 4096
 
@@ -95,6 +98,8 @@ KEYS: dict[str, KeySpec] = {
     "stall": KeySpec("host", "event", 0.0, 0.0, 0.0, 3.0, 1.0, "a pipeline stage stalls"),
     "clock_jump": KeySpec("firmware", "seconds", -10.0, 10.0, 0.5, 3.0, 0.0, "firmware clock jumps"),
 }
+
+CAMERA_KEYS = ("drop_frames", "freeze", "depth_nan", "depth_inf", "depth_zero", "black")
 
 # The fault suite's rows: one class each (`sgnav sim --suite --faults all`).
 FAULT_CLASSES: dict[str, str] = {
@@ -161,6 +166,10 @@ class FaultSpec:
 
     def needs_mavlink(self) -> bool:
         return bool(self.group("serial"))
+
+    def needs_camera(self) -> bool:
+        """Camera faults: the episode renders the head camera and the edge checks every image."""
+        return any(i.key in CAMERA_KEYS for i in self.items)
 
 
 def _parse_time_s(text: str, item: str) -> float:
@@ -279,7 +288,7 @@ class FaultPlan:
         self.stall = spec.get("stall")
         self.clock_jump = spec.get("clock_jump")
         self.counters: dict[str, int] = {}
-        self.report: dict = {}  # filled by sim.closed_loop.run_episode
+        self.report: dict = {}  # filled by sim.episode.run_episode
 
     def rng(self, stream: str) -> np.random.Generator:
         """An independent random stream per fault family, fixed by (seed, name)."""
@@ -611,53 +620,29 @@ class PerceptionFaults:
         self._last_frame = frame
         return out
 
-    def entities(self, entities: list, t_s: float, robot_xy_m: np.ndarray, make_ghost: Callable) -> list:
-        """The tracker's entity list -> what a faulty detector/tracker reports.
-
-        make_ghost(i, xy (2,)) builds one ghost person entity at xy (the caller knows the Entity type)."""
+    def people(
+        self, xy_m: np.ndarray, ids: np.ndarray, labels: np.ndarray, t_s: float, robot_xy_m: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The people a frame carries ((n, 2) positions, (n,) ids, (n,) group labels) -> what a faulty
+        detector reports: nobody, one person jumped 5-50 m (an identity swap), or hundreds of ghosts
+        (ids from GHOST_ID_BASE, in no group) within 15 m of the robot."""
         if self._p("no_detections", t_s):
             self.counters.no_detections += 1
-            return []
-        out = list(entities)
-        if self._p("teleport", t_s) and out:
-            j = int(self._rng.integers(0, len(out)))
+            return xy_m[:0], ids[:0], labels[:0]
+        if self._p("teleport", t_s) and len(ids):
+            j = int(self._rng.integers(0, len(ids)))
             angle = self._rng.uniform(-math.pi, math.pi)
             dist = self._rng.uniform(*TELEPORT_RANGE_M)
-            out[j] = teleported(out[j], np.array([math.cos(angle), math.sin(angle)]) * dist)
+            xy_m = xy_m.copy()
+            xy_m[j] += np.array([math.cos(angle), math.sin(angle)]) * dist
             self.counters.teleports += 1
         if self._p("many_boxes", t_s):
             offsets = self._rng.uniform(-GHOST_RANGE_M, GHOST_RANGE_M, (GHOST_PEOPLE, 2))  # (300, 2)
-            out += [make_ghost(k, robot_xy_m + offsets[k]) for k in range(GHOST_PEOPLE)]
+            xy_m = np.concatenate([xy_m, np.asarray(robot_xy_m, np.float64)[None, :] + offsets])
+            ids = np.concatenate([ids, GHOST_ID_BASE + np.arange(GHOST_PEOPLE, dtype=np.int64)])
+            labels = np.concatenate([labels, np.full(GHOST_PEOPLE, -1, np.int64)])
             self.counters.many_boxes += 1
-        return out
-
-
-def teleported(entity, jump_m: np.ndarray):
-    """The same entity with its latest position moved by jump_m (2,): a tracker's identity swap."""
-    hist = np.array(entity.history_m, dtype=np.float64)
-    hist[-1] += jump_m
-    return replace(entity, history_m=hist)
-
-
-# ---- frames the edge must refuse ------------------------------------------------------------------------
-
-MIN_VALID_DEPTH_FRACTION = 0.05  # a forward camera in a room sees something
-MIN_RGB_MEAN = 2.0  # darker than this (of 255) is a dead sensor, not a dark room
-
-
-def frame_problem(frame) -> str:
-    """Why the edge must not trust this camera frame ("" when it may). Finite depth is required
-    where there is a return; NaN / inf anywhere, no return at all, or an all-black image refuse it."""
-    if frame is None:
-        return "no frame"
-    depth = np.asarray(frame.depth_m)
-    if not np.all(np.isfinite(depth)):
-        return "non-finite depth"
-    if np.count_nonzero(depth > 0) < MIN_VALID_DEPTH_FRACTION * depth.size:
-        return "no depth returns"
-    if float(np.asarray(frame.rgb).mean()) < MIN_RGB_MEAN:
-        return "black image"
-    return ""
+        return xy_m, ids, labels
 
 
 # ---- firmware clock ---------------------------------------------------------------------------------------

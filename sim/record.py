@@ -13,13 +13,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from edge.gvo import Controller
-from edge.gvo_config import GVOConfig
-from edge.gvo_predict import ConstantVelocityPredictor, EdgeModelPredictor
-from edge.pipeline import Pipeline, TruthPerception
+from edge.build import PipelineConfig, build_pipeline, load_parts
+from edge.replay.crowd import HELD_OUT_SPLIT
 from edge.replay.recording import ReplayWriter
-from edge.scheduler import Scheduler, SchedulerConfig
-from sim.edge_sim import EdgeSimConfig, run_edge_sim
+from sim.episode import EpisodeConfig, run_episode
 from sim.scenario import Scenario
 
 
@@ -40,15 +37,15 @@ def record_scenario(
     model_path: Path | None = None,
 ) -> RecordResult:
     """Drive `scenario` and write every frame to `out_dir`; duration_s 0: the scenario's time limit."""
-    model = ConstantVelocityPredictor(obs_len=8, pred_len=12, dt_s=0.4)
-    if predictor == "sg-lstm":
-        model = EdgeModelPredictor(str(model_path or model_path("sg-lstm", "univ", "standard")))
-    cfg = EdgeSimConfig(fps=fps, duration_s=duration_s, render=True)
+    config = PipelineConfig(
+        predictor=predictor, split=HELD_OUT_SPLIT[scenario.scene], model_file=str(model_path or ""), fps=fps
+    )
+    parts = load_parts(config)  # a bad model file fails before anything is written
+    cfg = EpisodeConfig(fps=fps, duration_s=duration_s, render=True)
     writer_box: dict = {}
 
     def make(sink):
-        perception = TruthPerception(model.obs_len, model.dt_s, fps)
-        return Pipeline(perception, model, Controller(GVOConfig()), sink, Scheduler(SchedulerConfig(fps=fps)), (0, 0))
+        return build_pipeline(config, sink, parts=parts)
 
     def on_frame(result) -> None:
         frame = result.frame
@@ -60,7 +57,7 @@ def record_scenario(
         writer_box["w"].write(frame)
 
     try:
-        result = run_edge_sim(scenario, make, cfg, on_frame=on_frame)
+        result = run_episode(scenario, make, cfg, on_frame=on_frame)
     finally:
         if "w" in writer_box:
             writer_box["w"].close()

@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from edge.paths import RUNS_DIR
 from edge.replay.ethucy import RAW_SCENES, SPLITS, DataFormatError, data_root, load_raw_scene, load_split_tables
 from training.protocols import PROTOCOLS, sample_windows
 
@@ -57,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", type=Path)
     p.add_argument("--detector", action="store_true",
                    help="render the detector's labelled RGB-D frames from crowd replays (needs mujoco)")
-    p.add_argument("--out", type=Path, default=Path("runs/detector_data"), help="with --detector: dataset folder")
+    p.add_argument("--out", type=Path, default=RUNS_DIR / "detector_data", help="with --detector: dataset folder")
     p.add_argument("--frames", type=int, default=7000, help="with --detector: frames to plan (about 2/3 are kept)")
     p.add_argument("--seed", type=int, default=0, help="with --detector: random seed")
     p.add_argument("--no-progress", action="store_true", help="with --detector: no progress bar")

@@ -13,15 +13,12 @@ by distance alone, detected ones must also move together, as in
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 
-from edge.paths import MODELS_DIR, model_path
+from edge.paths import model_path, models_dir
 from edge.predictor import Predictor
-
-MODELS_ROOT_ENV = "SGNAV_MODELS"
 
 
 def predict_windows_edge(predictor: Predictor, ws) -> np.ndarray:
@@ -44,7 +41,7 @@ def predict_windows_edge(predictor: Predictor, ws) -> np.ndarray:
 def load_edge_predictor(name: str, split: str, protocol, root: Path | None = None):
     """A `training.evaluate` predictor running the int8 model file of (name, split, protocol)."""
     protocol_name = getattr(protocol, "name", protocol)
-    root = Path(root or os.environ.get(MODELS_ROOT_ENV, MODELS_DIR))
+    root = Path(root or models_dir())
     path = model_path(name, split, protocol_name, root)
     if not path.is_file():
         raise FileNotFoundError(f"no edge model file {path}; make it with: sgnav quantize --models {name} "

@@ -15,13 +15,12 @@ read the data on a bare install. Every malformed input raises
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from edge.paths import DATA_DIR
+from edge.paths import data_dir
 
 SPLITS: tuple[str, ...] = ("eth", "hotel", "univ", "zara1", "zara2")
 PARTS: tuple[str, ...] = ("train", "val", "test")
@@ -52,11 +51,8 @@ class DataFormatError(ValueError):
 
 
 def data_root() -> Path:
-    """The project's data folder (override with SGNAV_DATA)."""
-    env = os.environ.get("SGNAV_DATA")
-    if env:
-        return Path(env)
-    return DATA_DIR
+    """The project's data folder: $SGNAV_DATA, else the checkout's data/, else the installed copy (edge.paths)."""
+    return data_dir()
 
 
 def _read_lines(path: Path) -> list[str]:

@@ -248,11 +248,10 @@ def test_trap_goal_straight_behind_turns_around_instead_of_driving_away():
 
 def test_sg_lstm_model_file_plugs_into_the_controller():
     """The shipped int8 SG-LSTM file behind the GVO predictor interface: finite, shaped, used by step()."""
-    from pathlib import Path
-
     from edge.gvo_predict import make_predictor
+    from edge.paths import model_path
 
-    path = Path(__file__).resolve().parents[2] / "models" / "standard" / "sg-lstm_eth.sgm"
+    path = model_path("sg-lstm", "eth", "standard")
     predictor = make_predictor("sg-lstm", model_path=str(path))
     assert (predictor.obs_len, predictor.pred_len) == (8, 12)
     obs = np.stack([np.stack([np.arange(8) * 0.5, np.full(8, y)], axis=1) for y in (0.0, 3.0)])  # (2, 8, 2)

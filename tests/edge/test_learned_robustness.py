@@ -5,8 +5,6 @@ and the controller that consumes them (edge.gvo.Controller), on: positions 1 km 
 of one row and of zero rows, 500 entities, NaN / inf positions, and absurdly far positions.
 """
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -14,9 +12,10 @@ from edge.entities import PERSON_RADIUS_M, Entity, EntityError
 from edge.gvo import Controller
 from edge.gvo_kinematics import RobotState
 from edge.gvo_predict import EdgeModelPredictor, make_predictor
+from edge.paths import model_path
 from edge.predictor import MAX_ABS_POSITION_M, Predictor
 
-MODEL = Path(__file__).resolve().parents[2] / "models" / "standard" / "sg-lstm_eth.sgm"
+MODEL = model_path("sg-lstm", "eth", "standard")
 pytestmark = pytest.mark.skipif(not MODEL.is_file(), reason="the shipped int8 models are not in this checkout")
 
 

@@ -14,8 +14,10 @@ from edge.gvo_config import GVOConfig
 from edge.gvo_predict import ConstantVelocityPredictor
 from edge.pipeline import (
     GROUP_ENTITY_BASE,
+    TRACK_COAST_S,
     DryRunSink,
     Frame,
+    FrameGate,
     FrameHistory,
     Observations,
     Pipeline,
@@ -106,7 +108,7 @@ def test_frame_history_cuts_a_track_at_its_gap():
 
 def test_truth_pipeline_forms_groups_and_sends_a_command_every_frame():
     predictor = CountingPredictor()
-    pipeline, sink = make_pipeline(predictor)
+    pipeline, sink = make_pipeline(predictor, FakeClock())  # the test's clock: no stage ever overruns
     results = [pipeline.run_frame(lambda k=k: scene_frame(k)) for k in range(45)]
     assert sink.count == 45 == pipeline.commands_sent
     last = results[-1]
@@ -169,6 +171,72 @@ def test_coasting_never_feeds_back_into_the_velocity():
     assert worst_m < 0.25  # 2/30 s of coasting on a velocity 1/10 s old, acceleration <= 2.7 m/s^2
 
 
+def test_a_person_nobody_reports_is_coasted_then_dropped():
+    """A tracker keeps a confirmed track through a miss: at its measured velocity, for TRACK_COAST_S."""
+    perc = TruthPerception(8, 0.4, FPS)
+    for k in range(3):
+        f = scene_frame(k)
+        perc.track(f, perc.detect(f))
+    k = 3
+    while (k - 2) / FPS <= TRACK_COAST_S:  # person 12 is no longer reported from frame 3 on
+        f = scene_frame(k)
+        seen = Observations(f.truth_xy_m[:2], f.truth_ids[:2], f.truth_labels[:2])
+        tracks = perc.track(f, seen)
+        assert tracks.ids.tolist() == [10, 11, 12] and tracks.labels.tolist() == [7, 7, -1]
+        np.testing.assert_allclose(tracks.xy_m[2], f.truth_xy_m[2], atol=1e-9)  # on its path
+        k += 1
+    f = scene_frame(k)
+    tracks = perc.track(f, Observations(f.truth_xy_m[:2], f.truth_ids[:2], f.truth_labels[:2]))
+    assert tracks.ids.tolist() == [10, 11] and perc.coasted == k - 3
+
+
+def _camera_frame(t_s: float, stamp: float | None = None, rgb=None, depth=None) -> Frame:
+    rng = np.random.default_rng(int(t_s * 1000))
+    rgb = rng.integers(20, 200, (24, 32, 3), dtype=np.uint8) if rgb is None else rgb
+    depth = rng.uniform(0.5, 8.0, (24, 32)).astype(np.float32) if depth is None else depth
+    return Frame(t_s, 0.0, 0.0, 0.0, 0.0, rgb, depth, image_t_s=t_s if stamp is None else stamp)
+
+
+def test_the_frame_gate_refuses_what_the_edge_must_not_trust():
+    gate = FrameGate(require_image=True)
+    good = _camera_frame(1.0)
+    assert gate.check(good) == ""
+    assert gate.check(_camera_frame(1.1, stamp=1.0)) == "frozen image"  # the sensor repeated its last image
+    nan = good.depth_m.copy()
+    nan[3, 4] = np.nan
+    assert gate.check(_camera_frame(1.2, depth=nan)) == "non-finite depth"
+    assert gate.check(_camera_frame(1.3, depth=np.full((24, 32), np.inf, np.float32))) == "non-finite depth"
+    assert gate.check(_camera_frame(1.4, depth=np.zeros((24, 32), np.float32))) == "no depth returns"
+    assert gate.check(_camera_frame(1.5, rgb=np.zeros((24, 32, 3), np.uint8))) == "black image"
+    assert gate.check(Frame(1.6, 0.0, 0.0, 0.0, 0.0)) == "no image"
+    assert gate.refused_total == 6 and not gate.holding(1.5) and gate.holding(1.0 + 0.5 + 0.01)
+    assert FrameGate().check(Frame(1.0, 0.0, 0.0, 0.0, 0.0)) == ""  # no camera expected: nothing to check
+
+
+def test_refused_frames_coast_the_tracks_then_the_pipeline_commands_a_stop():
+    predictor = CountingPredictor()
+    sink = DryRunSink()
+    perception = TruthPerception(predictor.obs_len, predictor.dt_s, FPS)
+    pipeline = Pipeline(
+        perception, predictor, Controller(GVOConfig()), sink, Scheduler(SchedulerConfig(fps=FPS)), (10.0, 0.0),
+        gate=FrameGate(require_image=True),
+    )
+    modes = []
+    for k in range(30):
+        truth = scene_frame(k)
+        cam = _camera_frame(truth.t_s, rgb=np.zeros((24, 32, 3), np.uint8) if k >= 5 else None)  # dead from 5 on
+        frame = Frame(truth.t_s, 0.0, 0.0, 0.0, 0.0, cam.rgb, cam.depth_m, truth.truth_xy_m, truth.truth_ids,
+                      truth.truth_labels, cam.image_t_s)
+        result = pipeline.run_frame(lambda frame=frame: frame)
+        modes.append(result.mode)
+        if result.mode == "perception_hold":
+            assert sink.last == (0.0, 0.0)
+    hold_from = next(k for k, m in enumerate(modes) if m == "perception_hold")
+    assert (hold_from - 4) / FPS == pytest.approx(0.5, abs=1.5 / FPS)  # 0.5 s after the last trusted frame
+    assert all(m == "perception_hold" for m in modes[hold_from:]) and pipeline.gate.stops == 30 - hold_from
+    assert pipeline.gate.refused == {"black image": 25}
+
+
 def test_grouping_fallback_keeps_the_previous_partition_by_id():
     tracks = Tracks(0.0, 0.4, np.array([3, 4, 9]), np.zeros((3, 2)), [np.zeros((1, 2))] * 3)
     part = reuse_partition(tracks, np.array([4, 3, 5]), np.array([0, 0, 1]))
@@ -185,7 +253,7 @@ def test_predictor_input_pads_short_histories_backward():
 
 
 def test_a_stage_that_raises_aborts_only_its_frame():
-    pipeline, sink = make_pipeline(CountingPredictor())
+    pipeline, sink = make_pipeline(CountingPredictor(), FakeClock())  # no overrun skips the detector
     pipeline.run_frame(lambda: scene_frame(0))
     with pytest.raises(PipelineError, match="no ground-truth"):
         pipeline.run_frame(lambda: Frame(0.5, 0, 0, 0, 0))  # a frame the truth detector cannot use
@@ -252,9 +320,10 @@ def test_detector_path_hands_group_ownership_to_the_tracker():
     from edge.tracker import Tracker, TrackerConfig
 
     depth = np.zeros((240, 320), np.float32)
+    depth[200:, :] = 1.5  # the floor in front of the robot (a frame with almost no returns is refused)
     depth[80:160, 100:120] = 4.0
     depth[80:160, 130:150] = 4.2
-    rgb = np.zeros((240, 320, 3), np.uint8)
+    rgb = np.full((240, 320, 3), 90, np.uint8)
     camera = PinholeCamera.from_fov(320, 240, 58.0, (0.34, 0.0, 0.03))
     perception = DetectorPerception(StubDetector(), BoxProjector(camera), Tracker(TrackerConfig()), "boxes")
     pipeline = Pipeline(
@@ -262,7 +331,7 @@ def test_detector_path_hands_group_ownership_to_the_tracker():
         CountingPredictor(),
         Controller(GVOConfig()),
         DryRunSink(),
-        Scheduler(SchedulerConfig(fps=FPS)),
+        Scheduler(SchedulerConfig(fps=FPS), clock_ns=FakeClock()),  # the test's clock: nothing is skipped
         (10.0, 0.0),
     )
     for k in range(20):
@@ -271,9 +340,9 @@ def test_detector_path_hands_group_ownership_to_the_tracker():
     assert len(groups) == 1 and groups[0].member_count == 2 and len(result.entities) == 1
     assert 4.0 < groups[0].position_m[0] < 5.0  # ahead of the robot, at the depth of the two
     assert perception.frames_without_depth == 0
-    # no depth: nothing can be projected, and the frame is counted
+    # no depth: the frame gate refuses it before the detector runs, and counts it
     pipeline.run_frame(lambda: Frame(1.0, 0.0, 0.0, 0.0, 0.0, rgb, None))
-    assert perception.frames_without_depth == 1
+    assert pipeline.gate.refused == {"no image": 1} and perception.frames_without_depth == 0
 
 
 def walkers(k: int) -> Tracks:

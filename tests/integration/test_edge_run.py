@@ -15,6 +15,7 @@ import can
 import numpy as np
 import pytest
 
+from edge.paths import model_path
 from edge.pipeline import Frame
 from edge.replay.recording import ReplayWriter
 from edge.run_folder import CAN_LOG
@@ -99,7 +100,7 @@ def test_no_torch_or_mujoco_without_sim_and_startup_figures(tmp_path):
 
 def test_a_bad_model_file_is_refused_with_the_reason(tmp_path):
     replay = crowd_replay(tmp_path / "seq", seconds=0.5)
-    good = (ROOT / "models" / "standard" / "sg-lstm_univ.sgm").read_bytes()
+    good = model_path("sg-lstm", "univ", "standard").read_bytes()
     bad = tmp_path / "bad.sgm"
     bad.write_bytes(good[:-100] + bytes(100))
     res = subprocess.run(
@@ -142,7 +143,8 @@ def test_short_sim_run_reports_the_episode_and_timing(tmp_path):
     summary = json.loads((out / "students03_00" / "summary.json").read_text())
     ep = summary["episode"]
     assert ep["scene"] == "students03" and not ep["fell"]
-    assert summary["timing"]["frames"] == pytest.approx(60, abs=2)  # 2 s at 30 fps, in sim time
+    timing = summary["timing"]  # 2 s at 30 fps in sim time: each frame ran, or was dropped behind an overrun
+    assert timing["frames"] + timing["dropped_frames"] == pytest.approx(60, abs=2) and timing["frames"] > 10
     assert summary["commands_sent"] >= 150  # 50 Hz over the stand-up and the run
     assert summary["predictions_mismatched"] == 0
     assert "group splits" in res.stdout and "per-stage p99" in res.stdout

@@ -77,7 +77,8 @@ def test_sim_stage_that_raises_stops_in_order_writes_the_folder_and_exits_1(tmp_
     assert summary["error"]["message"] == "RuntimeError: stage made to raise on purpose"
     assert "broken" in summary["error"]["traceback"]
     assert summary["stopped_by"].startswith("error: RuntimeError")
-    assert summary["timing"]["frames"] == pytest.approx(30, abs=2)  # frames up to 1 s ran
+    timing = summary["timing"]  # frames up to 1 s ran (or were dropped behind an overrun on a loaded machine)
+    assert timing["frames"] + timing["dropped_frames"] == pytest.approx(30, abs=2)
     for name in ("topdown.png", "latency.png", "path.png", CAN_LOG):
         assert (folder / name).is_file(), name
     sent = host_frames(folder)

@@ -18,7 +18,7 @@ from edge.gvo_predict import EdgeModelPredictor
 from edge.paths import model_path
 from edge.pipeline import Pipeline, TruthPerception
 from edge.scheduler import Scheduler, SchedulerConfig
-from sim.edge_sim import EdgeSimConfig, run_edge_sim
+from sim.episode import EpisodeConfig, run_episode
 from sim.scenario import load_scenario
 
 SLOW_DETECTOR_NS = 34_000_000
@@ -52,7 +52,7 @@ def test_overruns_with_truth_perception_keep_positions_sane():
         holder["p"] = Pipeline(perception, predictor, Controller(GVOConfig()), sink, scheduler, (0.0, 0.0))
         return holder["p"]
 
-    result = run_edge_sim(load_scenario("students03_00"), make, EdgeSimConfig(fps=30.0, duration_s=6.0))
+    result = run_episode(load_scenario("students03_00"), make, EpisodeConfig(fps=30.0, duration_s=6.0))
     assert result.error == "", result.error_traceback
     sched = holder["p"].scheduler
     assert sched.skips["detector"] > 40 and sched.dropped_frames > 20  # the overrun pattern really ran

@@ -11,7 +11,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from edge.entities import PERSON_RADIUS_M, Entity
 from edge.run_folder import CAN_LOG
 from firmware_bridge.byte_port import BytePort
 from firmware_bridge.clock import SimClock, s_to_ns
@@ -21,6 +20,7 @@ from sim.faults import (
     CAN_LINE_RATE_FPS,
     FAULT_CLASSES,
     FLOOD_IDS,
+    GHOST_ID_BASE,
     GHOST_PEOPLE,
     KEYS,
     FaultPlan,
@@ -31,7 +31,6 @@ from sim.faults import (
     PerceptionFaults,
     StopMonitor,
     fault_classes,
-    frame_problem,
     parse_fault_spec,
 )
 
@@ -261,26 +260,24 @@ def _good_frame() -> Frame:
     return Frame(rng.integers(20, 200, (24, 32, 3), dtype=np.uint8), rng.uniform(0.5, 8, (24, 32)).astype(np.float32))
 
 
-def test_frame_problem_refuses_what_the_edge_must_not_trust():
-    good = _good_frame()
-    assert frame_problem(good) == ""
-    assert frame_problem(None) == "no frame"
-    nan = good.depth_m.copy()
-    nan[3, 4] = np.nan
-    assert frame_problem(Frame(good.rgb, nan)) == "non-finite depth"
-    assert frame_problem(Frame(good.rgb, np.full_like(good.depth_m, np.inf))) == "non-finite depth"
-    assert frame_problem(Frame(good.rgb, np.zeros_like(good.depth_m))) == "no depth returns"
-    assert frame_problem(Frame(np.zeros_like(good.rgb), good.depth_m)) == "black image"
+def _problem(frame) -> str:
+    """What edge-run's frame gate says about a camera frame (None: it never arrived)."""
+    from edge.pipeline import Frame as EdgeFrame
+    from edge.pipeline import FrameGate
+
+    rgb, depth = (None, None) if frame is None else (frame.rgb, frame.depth_m)
+    return FrameGate(require_image=True).problem(EdgeFrame(1.0, 0.0, 0.0, 0.0, 0.0, rgb, depth))
 
 
 @pytest.mark.parametrize(
     ("key", "expect"),
     [("depth_nan", "non-finite depth"), ("depth_inf", "non-finite depth"), ("black", "black image")],
 )
-def test_frame_faults_produce_frames_the_check_refuses(key, expect):
+def test_frame_faults_produce_frames_the_edge_refuses(key, expect):
+    assert _problem(_good_frame()) == ""
     pf = PerceptionFaults(parse_fault_spec(f"{key}=1").items, np.random.default_rng(1))
     got = pf.frame(_good_frame(), 1.0)
-    assert frame_problem(got) == expect and getattr(pf.counters, key) == 1
+    assert _problem(got) == expect and getattr(pf.counters, key) == 1
 
 
 def test_dropped_and_frozen_frames():
@@ -290,31 +287,27 @@ def test_dropped_and_frozen_frames():
     assert pf.frame(second, 0.1) is first and pf.counters.frozen == 1
     pd = PerceptionFaults(parse_fault_spec("drop_frames=1").items, np.random.default_rng(1))
     assert pd.frame(first, 0.0) is None and pd.counters.dropped == 1
+    assert _problem(None) == "no image"
 
 
-def _people(n: int) -> list[Entity]:
-    return [Entity(k, "person", 1, np.array([[k, 0.0], [k + 0.4, 0.0]]), PERSON_RADIUS_M, 1.0, 0.4) for k in range(n)]
+def _people(n: int):
+    return np.stack([np.arange(n, dtype=np.float64), np.zeros(n)], axis=1), np.arange(n), np.full(n, -1)
 
 
-def _ghost(k, xy):
-    return Entity(10_000 + k, "person", 1, xy[None, :], PERSON_RADIUS_M, 1.0, 0.4)
-
-
-def test_entity_faults_nothing_hundreds_and_teleports():
+def test_people_faults_nobody_hundreds_of_ghosts_and_a_jump():
     robot = np.array([1.0, 2.0])
     none = PerceptionFaults(parse_fault_spec("no_detections=1").items, np.random.default_rng(0))
-    assert none.entities(_people(5), 1.0, robot, _ghost) == []
+    xy, ids, labels = none.people(*_people(5), 1.0, robot)
+    assert xy.shape == (0, 2) and ids.size == 0 and labels.size == 0
     many = PerceptionFaults(parse_fault_spec("many_boxes=1").items, np.random.default_rng(0))
-    got = many.entities(_people(5), 1.0, robot, _ghost)
-    assert len(got) == 5 + GHOST_PEOPLE
-    ghosts = np.array([e.position_m for e in got[5:]])
-    assert np.all(np.abs(ghosts - robot) <= 15.0 + 1e-9)
+    xy, ids, labels = many.people(*_people(5), 1.0, robot)
+    assert xy.shape == (5 + GHOST_PEOPLE, 2) and np.all(ids[5:] >= GHOST_ID_BASE) and np.all(labels[5:] == -1)
+    assert np.all(np.abs(xy[5:] - robot) <= 15.0 + 1e-9)
     tp = PerceptionFaults(parse_fault_spec("teleport=1").items, np.random.default_rng(0))
     before = _people(5)
-    after = tp.entities(before, 1.0, robot, _ghost)
-    jumps = [float(np.hypot(*(a.position_m - b.position_m))) for a, b in zip(after, before, strict=True)]
-    assert sum(j > 0 for j in jumps) == 1 and 5.0 <= max(jumps) <= 50.0
-    assert all(np.array_equal(a.history_m[:-1], b.history_m[:-1]) for a, b in zip(after, before, strict=True))
+    xy, ids, _ = tp.people(*before, 1.0, robot)
+    jumps = np.hypot(*(xy - before[0]).T)
+    assert np.count_nonzero(jumps) == 1 and 5.0 <= jumps.max() <= 50.0 and np.array_equal(ids, before[1])
 
 
 # ---- clock and monitor -----------------------------------------------------------------------------------
@@ -350,21 +343,23 @@ def test_jump_clock_and_stop_monitor():
 # ---- one closed-loop episode -----------------------------------------------------------------------------
 
 
-def test_closed_loop_episode_with_faults_keeps_the_contract(tmp_path):
+def test_episode_with_faults_keeps_the_contract(tmp_path):
     pytest.importorskip("mujoco")
-    from sim.closed_loop import ClosedLoopConfig, run_episode
     from sim.scenario import Scenario, load_scenario
+    from sim.tasks import run_task, suite_task
 
     base = load_scenario("zara01_00")
     sc = Scenario(base.name, base.scene, base.start_step, base.start_m, base.goal_m, time_limit_s=5.0)
-    plan = FaultPlan(parse_fault_spec("loss=0.1,dup=0.05,host_restart@1.5s+0.5s,drop_frames=0.3"), seed=2)
-    m = run_episode(sc, ClosedLoopConfig(camera_hz=10.0), out_dir=tmp_path / "ep", faults=plan)
-    r = plan.report
-    assert not m.fell and r["host_restarts"] == 1 and r["nonfinite_outputs"] == 0
+    spec = "loss=0.1,dup=0.05,host_restart@1.5s+0.5s,drop_frames=0.3,no_detections=0.2"
+    outcome = run_task(suite_task(sc, "sg-lstm", "truth", out_dir=str(tmp_path / "ep"), fault_spec=spec, fault_seed=2))
+    m, r = outcome.metrics, outcome.fault_report
+    assert outcome.error == "" and not m.fell and r["host_restarts"] == 1 and r["nonfinite_outputs"] == 0
     assert r["frames_sent"] > 500 and r["frames_logged"] == r["frames_sent"]
     assert r["failsafe_stops"] >= 1 and r["fault_to_stop_periods_max"] <= 3.1 + 1e-6
     assert r["max_drive_gap_periods"] <= 3.1 + 1e-6
-    assert r["perception"]["dropped"] > 0 and r["frames_refused"] >= r["perception"]["dropped"]
+    # every dropped camera frame reached edge-run's gate as a frame without an image and was refused
+    assert r["perception"]["dropped"] > 0 and r["refused_by_reason"]["no image"] == r["perception"]["dropped"]
+    assert r["perception"]["no_detections"] > 0 and r["coasted"] > 0  # nobody reported: the tracks coasted
     assert (tmp_path / "ep" / CAN_LOG).is_file()
 
 

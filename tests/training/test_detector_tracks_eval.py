@@ -1,12 +1,11 @@
 """Runtime-path group AP: the group-box rule, the AP wiring, the runtime cut, one tiny real render."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from edge.detector_config import Detections
 from edge.detector_decode import DecodeConfig
+from edge.paths import DETECTOR_FILE
 from firmware_bridge.errors import ConfigError
 from training.detector_data import FrameLabels
 from training.detector_eval import EvalConfig
@@ -25,7 +24,7 @@ from training.detector_tracks_eval import (
     tracks_report,
 )
 
-MODEL = Path(__file__).resolve().parents[2] / "models" / "detector.sgm"
+MODEL = DETECTOR_FILE
 
 
 def test_a_group_box_is_the_union_of_its_members_matched_this_frame_scored_by_their_mean():

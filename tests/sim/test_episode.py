@@ -1,4 +1,4 @@
-"""Crowd replay, ground-truth perception, episode metrics and one closed-loop episode through CAN."""
+"""Crowd replay, episode metrics and one episode of the closed loop (edge-run's pipeline, SG-LSTM) through CAN."""
 
 import json
 import math
@@ -12,13 +12,14 @@ from edge.run_folder import CAN_LOG
 mujoco = pytest.importorskip("mujoco")
 
 from edge.replay.crowd import load_replay  # noqa: E402
+from firmware_bridge.host import STOP_PERIODS  # noqa: E402
 from firmware_bridge.messages import Command, StatePose  # noqa: E402
 from firmware_bridge.protocol_can import decode_can_message  # noqa: E402
-from sim.closed_loop import ClosedLoopConfig, run_episode  # noqa: E402
 from sim.crowd import CrowdReplay  # noqa: E402
-from sim.crowd_perception import GroundTruthTracker  # noqa: E402
+from sim.episode import STOP_TICKS  # noqa: E402
 from sim.episode_metrics import EpisodeMetrics, MetricsRecorder, point_hull_distance  # noqa: E402
 from sim.scenario import Scenario, load_scenario, scenario_names  # noqa: E402
+from sim.tasks import run_task, suite_task  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -43,18 +44,6 @@ def _ids(replay, crowd):
     """Column of each windowed person in the full replay."""
     column = {int(p): j for j, p in enumerate(replay.ped_ids)}
     return np.array([column[int(p)] for p in crowd.ped_ids])
-
-
-def test_ground_truth_tracker_reports_people_and_linked_groups(zara01):
-    crowd = CrowdReplay.window(zara01, 0, 400)
-    tracker = GroundTruthTracker(crowd, sense_range_m=30.0)
-    found_group = False
-    for k in range(20, 400, 20):
-        ents = tracker.observe(k * crowd.dt_s, np.array([5.0, 8.0]))
-        for e in ents:
-            assert e.stamp_s == pytest.approx(k * crowd.dt_s) and 1 <= e.history_m.shape[0] <= 8
-        found_group |= any(e.kind == "group" and e.member_count >= 2 for e in ents)
-    assert found_group
 
 
 def test_point_hull_distance():
@@ -130,14 +119,19 @@ def test_scenario_files_load():
         )
 
 
-def test_ten_second_closed_loop_episode_writes_its_run_folder(tmp_path, zara01):
+def test_ten_second_episode_writes_its_run_folder(tmp_path):
     base = load_scenario("zara01_00")
     scenario = Scenario("zara01_10s", base.scene, base.start_step, base.start_m, base.goal_m, time_limit_s=10.0)
-    m = run_episode(scenario, ClosedLoopConfig(camera_hz=15.0), out_dir=tmp_path, replay=zara01)
-    assert not m.fell and m.sim_s == pytest.approx(11.0, abs=0.01)  # 1 s stand-up + 10 s
-    assert m.camera_frames == pytest.approx(11.0 * 15, abs=2)
+    outcome = run_task(suite_task(scenario, "sg-lstm", "truth", out_dir=str(tmp_path)))
+    m = outcome.metrics
+    assert not m.fell and outcome.error == ""
+    stop_s = STOP_PERIODS / 50.0 + STOP_TICKS * 0.002  # edge-run's orderly stop after the episode
+    assert m.reached or m.sim_s == pytest.approx(11.0 + stop_s, abs=0.01)  # 1 s stand-up + 10 s, or the goal first
+    t = outcome.timing  # every 1/30 s after the stand-up a frame ran, or was dropped behind an overrun
+    assert t["frames"] + t["dropped_frames"] == pytest.approx(30 * (m.sim_s - 1.0 - stop_s), abs=2)
     assert m.controller_ms_p50 > 0
     doc = json.loads((tmp_path / "metrics.json").read_text())
+    assert doc["predictor"] == "sg-lstm" and doc["model_files"]["model"].endswith("sg-lstm_zara1.sgm")
     for key in (
         "success",
         "at_fault_collisions",

@@ -1,0 +1,153 @@
+"""The one assembly point of the edge pipeline: a typed config in, a `Pipeline` out.
+
+    config = PipelineConfig(predictor="sg-lstm", split="univ", perception="truth", fps=30)
+    pipeline = build_pipeline(config, sink)          # fresh perception state, models loaded and checked
+
+`edge-run`, the budget bench, the MuJoCo suites (clean, faults, soak, perception comparison) and
+the detector evaluation all build their pipeline here, so what they measure is what the robot runs.
+A model file that is missing or refused is a `StartupError` naming the file and the problem.
+
+Predictors by name: `cv` (constant velocity, no file) or a learned model (`lstm`, `o-lstm`,
+`s-lstm`, `sg-lstm`) read from its int8 file: `model_file`, or else the shipped one for `split`
+and `protocol` (`edge.paths.model_path`). Perception: `truth` (ground-truth people carried by the
+frame) or `detector` (the head camera's RGB-D through the int8 detector, projection and tracker).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from edge.errors import StartupError
+from edge.gvo import Controller
+from edge.gvo_config import GVOConfig
+from edge.gvo_predict import ConstantVelocityPredictor, EdgeModelPredictor, Predictor
+from edge.model_file import ModelFileError
+from edge.paths import DETECTOR_FILE, model_path
+from edge.pipeline import DetectorPerception, FrameGate, Perception, Pipeline, TruthPerception
+from edge.scheduler import Scheduler, SchedulerConfig
+from firmware_bridge.robot import HEAD_CAMERA_FOVY_DEG, HEAD_CAMERA_MOUNT_M
+
+LEARNED_PREDICTORS = ("lstm", "o-lstm", "s-lstm", "sg-lstm")
+PREDICTOR_NAMES = ("cv", *LEARNED_PREDICTORS)
+PERCEPTIONS = ("truth", "detector")
+GROUP_SOURCES = DetectorPerception.GROUP_SOURCES
+CV_HORIZON = (8, 12, 0.4)  # obs_len, pred_len, dt_s: the learned models' windows
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    predictor: str = "sg-lstm"
+    split: str = "univ"  # the held-out split whose model a learned predictor loads (no model_file)
+    protocol: str = "standard"
+    model_file: str = ""  # a learned predictor's int8 file; "": the shipped one for split/protocol
+    perception: str = "truth"
+    detector_file: str = str(DETECTOR_FILE)
+    group_source: str = "tracks"  # detector perception: groups from the tracks' motion or the boxes
+    fps: float = 30.0
+    camera: dict | None = None  # detector perception: {"fovy_deg", "mount_m", "pitch_down_deg"}
+    require_image: bool = False  # refuse frames without a trustworthy camera image (edge.pipeline.FrameGate)
+    gvo: GVOConfig = field(default_factory=GVOConfig)
+
+    def __post_init__(self) -> None:
+        if self.predictor not in PREDICTOR_NAMES:
+            raise StartupError(f"unknown predictor {self.predictor!r}; choose from {', '.join(PREDICTOR_NAMES)}")
+        if self.perception not in PERCEPTIONS:
+            raise StartupError(f"unknown perception {self.perception!r}; choose from {', '.join(PERCEPTIONS)}")
+        if self.group_source not in GROUP_SOURCES:
+            raise StartupError(f"group source must be one of {', '.join(GROUP_SOURCES)}, got {self.group_source!r}")
+        if not self.fps > 0:
+            raise StartupError(f"fps must be > 0, got {self.fps}")
+
+    def model_path(self) -> Path | None:
+        """The learned predictor's int8 file (None for cv)."""
+        if self.predictor == "cv":
+            return None
+        if self.model_file:
+            return Path(self.model_file)
+        return model_path(self.predictor, self.split, self.protocol)
+
+
+def load_predictor(config: PipelineConfig) -> tuple[Predictor, str]:
+    """The predictor and the file it came from ("" for cv)."""
+    path = config.model_path()
+    if path is None:
+        obs_len, pred_len, dt_s = CV_HORIZON
+        return ConstantVelocityPredictor(obs_len=obs_len, pred_len=pred_len, dt_s=dt_s), ""
+    if not path.is_file():
+        raise StartupError(f"model file {path} does not exist (make quantize writes models/)")
+    try:
+        return EdgeModelPredictor(str(path)), str(path)
+    except (ModelFileError, ValueError) as exc:
+        raise StartupError(f"model file {path}: {exc}") from exc
+
+
+def make_perception(config: PipelineConfig, obs_len: int, dt_s: float) -> tuple[Perception, str]:
+    """Fresh perception state and the detector file it loaded ("" for truth)."""
+    if config.perception == "truth":
+        return TruthPerception(obs_len, dt_s, config.fps), ""
+    try:  # the camera path's stages are an optional part of a robot build
+        from edge.detector import Detector
+        from edge.projection import BoxProjector, PinholeCamera
+        from edge.tracker import Tracker, TrackerConfig
+    except ImportError as exc:
+        raise StartupError(f"the detector stages are not in this build ({exc}); use --perception truth") from exc
+    path = Path(config.detector_file)
+    if not path.is_file():
+        raise StartupError(f"detector model {path} does not exist")
+    try:
+        detector = Detector.load(path)
+    except (ModelFileError, ValueError) as exc:
+        raise StartupError(f"detector model {path}: {exc}") from exc
+    spec = config.camera or {}
+    camera = PinholeCamera.from_fov(
+        detector.config.width_px,
+        detector.config.height_px,
+        float(spec.get("fovy_deg", HEAD_CAMERA_FOVY_DEG)),
+        tuple(spec.get("mount_m", HEAD_CAMERA_MOUNT_M)),
+        float(spec.get("pitch_down_deg", 0.0)),
+    )
+    tracker = Tracker(TrackerConfig(dt_s=dt_s, obs_len=obs_len, max_frame_hz=max(60.0, config.fps)))
+    return DetectorPerception(detector, BoxProjector(camera), tracker, config.group_source), str(path)
+
+
+@dataclass
+class Parts:
+    """What a pipeline is built from, loaded (and checked) before anything is opened; used once."""
+
+    predictor: Predictor
+    perception: Perception
+    model_file: str  # "" for cv
+    detector_file: str  # "" for truth
+
+
+def load_parts(config: PipelineConfig, predictor: Predictor | None = None) -> Parts:
+    """Load and check the model files; `predictor` replaces the configured one (e.g. a float model)."""
+    model_file = ""
+    if predictor is None:
+        predictor, model_file = load_predictor(config)
+    perception, detector_file = make_perception(config, predictor.obs_len, predictor.dt_s)
+    return Parts(predictor, perception, model_file, detector_file)
+
+
+def build_pipeline(
+    config: PipelineConfig,
+    sink,
+    goal_m: tuple[float, float] = (0.0, 0.0),
+    parts: Parts | None = None,
+) -> Pipeline:
+    """A ready pipeline: the predictor, fresh perception (or `parts` loaded before the sink was opened),
+    the GVO controller, the scheduler at config.fps and the frame gate."""
+    parts = parts or load_parts(config)
+    require_image = config.require_image or config.perception == "detector"
+    pipeline = Pipeline(
+        parts.perception,
+        parts.predictor,
+        Controller(config.gvo),
+        sink,
+        Scheduler(SchedulerConfig(fps=config.fps)),
+        goal_m,
+        gate=FrameGate(require_image=require_image),
+    )
+    pipeline.files = {"model": parts.model_file, "detector": parts.detector_file}
+    return pipeline
