@@ -67,24 +67,15 @@ class CollisionCheck:
         first sample time it comes within radius + soft_extra_m, and how many obstacles
         survived the reach filter.
         """
-        s1, k = self.n_samples, self.n_controls
+        k = self.n_controls
         ttc = np.full(k, np.inf)
         soft = np.full(k, np.inf)
         self.kept = np.zeros(0, dtype=np.int64)  # rows that survived the reach filter, last run
         if centres_m.shape[0] == 0:
             return ttc, soft, 0
-
-        # Reach filter: an obstacle farther than any control can get, in every interval, is dropped.
         robot_x, robot_y = robot_rel_m[..., 0], robot_rel_m[..., 1]  # (S+1, K)
         robot_sq = robot_x * robot_x + robot_y * robot_y
-        reach = np.sqrt(robot_sq.max(axis=1))  # (S+1,)
-        reach_seg = np.maximum(reach[:-1], reach[1:])  # (S,)
-        cdist = np.hypot(centres_m[..., 0], centres_m[..., 1])  # (M, S+1)
-        cstep = centres_m[:, 1:] - centres_m[:, :-1]  # (M, S, 2)
-        cmove = np.hypot(cstep[..., 0], cstep[..., 1])  # (M, S)
-        rseg = np.maximum(radii_m[:, :-1], radii_m[:, 1:])  # (M, S)
-        gap = np.minimum(cdist[:, :-1], cdist[:, 1:]) - cmove - rseg - soft_extra_m - reach_seg[None, :]
-        keep = np.flatnonzero(np.any(gap < 0.0, axis=1))
+        keep, cdist, cmove, rseg = self._reach_filter(robot_sq, centres_m, radii_m, soft_extra_m)
         self.kept = keep
         m = keep.size
         if m == 0:
@@ -93,57 +84,11 @@ class CollisionCheck:
             self._alloc(max(m, 2 * self.capacity))
         cen = centres_m[keep]  # (m, S+1, 2)
         rad = radii_m[keep]  # (m, S+1)
-
-        # Stage 1: squared distances at every sample, one matrix product per sample.
-        fr = self._feat_robot
-        fr[:, 0] = robot_x
-        fr[:, 1] = robot_y
-        fr[:, 3] = robot_sq
-        fo = np.empty((s1, m, 4), dtype=np.float32)  # (S+1, m, 4)
-        fo[..., 0:2] = -2.0 * cen.transpose(1, 0, 2)
-        fo[..., 2] = (cdist[keep] ** 2).T
-        fo[..., 3] = 1.0
-        sq = self._sq[: s1 * m * k].reshape(s1, m, k)
-        np.matmul(fo, fr, out=sq)  # (S+1, m, K)
-        mask = self._mask[: s1 * m * k].reshape(s1, m, k)
-
-        r2 = (rad * rad).T.astype(np.float32)[:, :, None]  # (S+1, m, 1)
-        np.less(sq, r2, out=mask)
-        hit_sample = np.logical_or.reduce(mask, axis=1)  # (S+1, K)
-        rs = rad + soft_extra_m
-        np.less(sq, (rs * rs).T.astype(np.float32)[:, :, None], out=mask)
-        soft_sample = np.logical_or.reduce(mask, axis=1)  # (S+1, K)
-
-        # Intervals whose endpoints are both outside but whose middle may dip inside.
-        rstep = robot_rel_m[1:] - robot_rel_m[:-1]  # (S, K, 2)
-        chord = np.sqrt((rstep[..., 0] ** 2 + rstep[..., 1] ** 2).max(axis=1))  # (S,) longest robot chord
-        rlow = np.minimum(rad[:, :-1], rad[:, 1:])  # (m, S)
-        bound = rseg[keep] + 0.5 * (cmove[keep] + chord[None, :])  # (m, S)
-        amin = self._amin[: (s1 - 1) * m * k].reshape(s1 - 1, m, k)
-        np.minimum(sq[:-1], sq[1:], out=amin)
-        cand = mask[:-1]
-        np.less(amin, (bound * bound).T.astype(np.float32)[:, :, None], out=cand)
-        outside = self._mask2[: (s1 - 1) * m * k].reshape(s1 - 1, m, k)
-        np.greater_equal(amin, (rlow * rlow).T.astype(np.float32)[:, :, None], out=outside)
-        cand &= outside
-        flat = np.flatnonzero(cand)
-
-        # Stage 2: the exact minimum inside each candidate interval (float64).
+        sq = self._sample_distances(robot_x, robot_y, robot_sq, cen, cdist[keep])
+        mask, hit_sample, soft_sample = self._sample_hits(sq, rad, soft_extra_m)
+        flat = self._candidate_intervals(robot_rel_m, sq, mask, rad, rseg[keep], cmove[keep])
         if flat.size:
-            si, rest = np.divmod(flat, m * k)
-            ji, ki = np.divmod(rest, k)
-            p0 = robot_rel_m[si, ki]  # (c, 2)
-            c0 = cen[ji, si]
-            d0 = p0 - c0
-            e = (robot_rel_m[si + 1, ki] - p0) - (cen[ji, si + 1] - c0)
-            ee = np.maximum(np.einsum("ij,ij->i", e, e), 1e-12)
-            tau = np.clip(-np.einsum("ij,ij->i", d0, e) / ee, 0.0, 1.0)
-            dmin = d0 + tau[:, None] * e
-            r_hit = np.maximum(rad[ji, si], rad[ji, si + 1])
-            hit = np.einsum("ij,ij->i", dmin, dmin) < r_hit * r_hit
-            if np.any(hit):
-                dt_s = times_s[1] - times_s[0]
-                np.minimum.at(ttc, ki[hit], times_s[si[hit]] + tau[hit] * dt_s)
+            self._exact_interval_hits(flat, robot_rel_m, cen, rad, times_s, ttc)
 
         # A first hit at sample s entered during (t_{s-1}, t_s]: report the earliest possible time.
         any_hit = hit_sample.any(axis=0)
@@ -152,6 +97,97 @@ class CollisionCheck:
         any_soft = soft_sample.any(axis=0)
         soft = np.where(any_soft, times_s[np.argmax(soft_sample, axis=0)], soft)
         return ttc, soft, m
+
+    @staticmethod
+    def _reach_filter(
+        robot_sq: np.ndarray, centres_m: np.ndarray, radii_m: np.ndarray, soft_extra_m: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The obstacles some control can reach in some interval (an obstacle farther than any control
+        can get, in every interval, is dropped): their rows (m,), and for all M obstacles the centre
+        distances (M, S+1), the centres' motion per interval (M, S) and the interval radii (M, S)."""
+        reach = np.sqrt(robot_sq.max(axis=1))  # (S+1,)
+        reach_seg = np.maximum(reach[:-1], reach[1:])  # (S,)
+        cdist = np.hypot(centres_m[..., 0], centres_m[..., 1])  # (M, S+1)
+        cstep = centres_m[:, 1:] - centres_m[:, :-1]  # (M, S, 2)
+        cmove = np.hypot(cstep[..., 0], cstep[..., 1])  # (M, S)
+        rseg = np.maximum(radii_m[:, :-1], radii_m[:, 1:])  # (M, S)
+        gap = np.minimum(cdist[:, :-1], cdist[:, 1:]) - cmove - rseg - soft_extra_m - reach_seg[None, :]
+        return np.flatnonzero(np.any(gap < 0.0, axis=1)), cdist, cmove, rseg
+
+    def _sample_distances(
+        self, robot_x: np.ndarray, robot_y: np.ndarray, robot_sq: np.ndarray, cen: np.ndarray, cdist: np.ndarray
+    ) -> np.ndarray:
+        """Stage 1: squared distances (S+1, m, K) float32 at every sample, one matrix product per sample
+        (a view of the reused buffer)."""
+        s1, k, m = self.n_samples, self.n_controls, cen.shape[0]
+        fr = self._feat_robot
+        fr[:, 0] = robot_x
+        fr[:, 1] = robot_y
+        fr[:, 3] = robot_sq
+        fo = np.empty((s1, m, 4), dtype=np.float32)  # (S+1, m, 4)
+        fo[..., 0:2] = -2.0 * cen.transpose(1, 0, 2)
+        fo[..., 2] = (cdist**2).T
+        fo[..., 3] = 1.0
+        sq = self._sq[: s1 * m * k].reshape(s1, m, k)
+        np.matmul(fo, fr, out=sq)  # (S+1, m, K)
+        return sq
+
+    def _sample_hits(
+        self, sq: np.ndarray, rad: np.ndarray, soft_extra_m: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Which controls are within the radius, and within radius + soft_extra_m, at each sample (S+1, K)
+        each; also the (S+1, m, K) mask buffer, which holds the soft-zone test afterwards."""
+        s1, k, m = self.n_samples, self.n_controls, rad.shape[0]
+        mask = self._mask[: s1 * m * k].reshape(s1, m, k)
+        r2 = (rad * rad).T.astype(np.float32)[:, :, None]  # (S+1, m, 1)
+        np.less(sq, r2, out=mask)
+        hit_sample = np.logical_or.reduce(mask, axis=1)  # (S+1, K)
+        rs = rad + soft_extra_m
+        np.less(sq, (rs * rs).T.astype(np.float32)[:, :, None], out=mask)
+        soft_sample = np.logical_or.reduce(mask, axis=1)  # (S+1, K)
+        return mask, hit_sample, soft_sample
+
+    def _candidate_intervals(
+        self, robot_rel_m: np.ndarray, sq: np.ndarray, mask: np.ndarray, rad: np.ndarray, rseg: np.ndarray,
+        cmove: np.ndarray,
+    ) -> np.ndarray:
+        """Intervals whose endpoints are both outside but whose middle may dip inside: flat indices into
+        (S, m, K). rseg, cmove (m, S) of the kept obstacles; mask is reused as the candidate buffer."""
+        s1, k, m = self.n_samples, self.n_controls, rad.shape[0]
+        rstep = robot_rel_m[1:] - robot_rel_m[:-1]  # (S, K, 2)
+        chord = np.sqrt((rstep[..., 0] ** 2 + rstep[..., 1] ** 2).max(axis=1))  # (S,) longest robot chord
+        rlow = np.minimum(rad[:, :-1], rad[:, 1:])  # (m, S)
+        bound = rseg + 0.5 * (cmove + chord[None, :])  # (m, S)
+        amin = self._amin[: (s1 - 1) * m * k].reshape(s1 - 1, m, k)
+        np.minimum(sq[:-1], sq[1:], out=amin)
+        cand = mask[:-1]
+        np.less(amin, (bound * bound).T.astype(np.float32)[:, :, None], out=cand)
+        outside = self._mask2[: (s1 - 1) * m * k].reshape(s1 - 1, m, k)
+        np.greater_equal(amin, (rlow * rlow).T.astype(np.float32)[:, :, None], out=outside)
+        cand &= outside
+        return np.flatnonzero(cand)
+
+    def _exact_interval_hits(
+        self, flat: np.ndarray, robot_rel_m: np.ndarray, cen: np.ndarray, rad: np.ndarray, times_s: np.ndarray,
+        ttc: np.ndarray,
+    ) -> None:
+        """Stage 2: the exact minimum inside each candidate interval (float64); lowers ttc (K,) in place to
+        the time a control dips inside."""
+        k, m = self.n_controls, rad.shape[0]
+        si, rest = np.divmod(flat, m * k)
+        ji, ki = np.divmod(rest, k)
+        p0 = robot_rel_m[si, ki]  # (c, 2)
+        c0 = cen[ji, si]
+        d0 = p0 - c0
+        e = (robot_rel_m[si + 1, ki] - p0) - (cen[ji, si + 1] - c0)
+        ee = np.maximum(np.einsum("ij,ij->i", e, e), 1e-12)
+        tau = np.clip(-np.einsum("ij,ij->i", d0, e) / ee, 0.0, 1.0)
+        dmin = d0 + tau[:, None] * e
+        r_hit = np.maximum(rad[ji, si], rad[ji, si + 1])
+        hit = np.einsum("ij,ij->i", dmin, dmin) < r_hit * r_hit
+        if np.any(hit):
+            dt_s = times_s[1] - times_s[0]
+            np.minimum.at(ttc, ki[hit], times_s[si[hit]] + tau[hit] * dt_s)
 
 
 def path_clearance_m(path_rel_m: np.ndarray, centres_m: np.ndarray, contact_m: np.ndarray) -> float:

@@ -145,6 +145,121 @@ def hull_ring(points_m: np.ndarray, spacing_m: float) -> tuple[np.ndarray, float
 FAR_ENTITY_M = 1.0e4  # beyond this from the robot an entity is not predicted (it cannot matter to a plan)
 
 
+def _predict_known(
+    entities: Sequence[Entity], predictor: Predictor, robot_xy_m: np.ndarray, known: np.ndarray
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray | None]:
+    """The predictor's mean and sigma (k, P, 2) for the entities with a velocity, with their padded
+    histories (k, obs_len, 2) and indices (k,). Tracks far from the robot and faulty predictions are
+    demoted to new in `known` (updated in place); the arrays are None when no entity is known."""
+    idx_known = np.flatnonzero(known)
+    if not idx_known.size:
+        return idx_known, None, None, None
+    obs_len, dt_s = predictor.obs_len, predictor.dt_s
+    obs = np.empty((idx_known.size, obs_len, 2))  # (n_known, obs_len, 2)
+    for row, i in enumerate(idx_known.tolist()):
+        ent = entities[i]
+        if abs(ent.dt_s - dt_s) > 1e-6:
+            raise ValueError(
+                f"entity {ent.entity_id}: history spacing {ent.dt_s} s differs from the predictor's {dt_s} s"
+            )
+        _padded_history(ent.history_m, obs_len, obs[row])
+    # A track far outside any planning range (a garbage detection, a teleported track) is not predicted:
+    # predictors refuse positions they cannot represent; it stays an obstacle as a new entity, where it is.
+    far = np.abs(obs - np.asarray(robot_xy_m, np.float64)).max(axis=(1, 2)) > FAR_ENTITY_M  # (n_known,)
+    if np.any(far):
+        known[idx_known[far]] = False
+        idx_known, obs = idx_known[~far], obs[~far]
+    if obs.shape[0]:
+        mean_m, sigma_m = predictor.predict(obs)  # (n_known, P, 2) each
+    else:  # every one was far
+        mean_m = sigma_m = np.zeros((0, 1, 2))
+    mean_m, sigma_m = np.asarray(mean_m, np.float64), np.abs(np.asarray(sigma_m, np.float64))
+    if mean_m.ndim != 3 or mean_m.shape[0] != obs.shape[0] or mean_m.shape[2] != 2 or sigma_m.shape != mean_m.shape:
+        raise ValueError(
+            f"predictor {getattr(predictor, 'name', '?')!r} returned mean {mean_m.shape} and sigma "
+            f"{sigma_m.shape}; both must be ({obs.shape[0]}, pred_len, 2)"
+        )
+    bad = ~(np.all(np.isfinite(mean_m), axis=(1, 2)) & np.all(np.isfinite(sigma_m), axis=(1, 2)))
+    if np.any(bad):  # a faulty prediction is no licence to ignore the entity: treat it as new
+        known[idx_known[bad]] = False
+        keep = ~bad
+        idx_known, obs, mean_m, sigma_m = idx_known[keep], obs[keep], mean_m[keep], sigma_m[keep]
+    return idx_known, obs, mean_m, sigma_m
+
+
+def _follow_predictions(
+    centres: np.ndarray,
+    sigma_t: np.ndarray,
+    idx_known: np.ndarray,
+    obs: np.ndarray,
+    mean_m: np.ndarray,
+    sigma_m: np.ndarray,
+    lead_s: np.ndarray,
+    dt_s: float,
+) -> None:
+    """Fill the known entities' rows of centres (n, S+1, 2) and sigma_t (n, S+1): the mean trajectory
+    (step 0 = the last observation) and its isotropic sigma, interpolated at lead_s (k, S+1) = staleness
+    + plan time, extended along the last step past the end."""
+    n_pred = mean_m.shape[1]
+    seq = np.concatenate([obs[:, -1:], mean_m], axis=1)  # (n_known, P+1, 2), step 0 = last observation
+    sig = np.zeros((idx_known.size, n_pred + 1))
+    sig[:, 1:] = np.max(sigma_m, axis=2)  # (n_known, P) isotropic sigma
+    lead = lead_s / dt_s  # (n_known, S+1) in prediction steps
+    i0 = np.minimum(np.floor(lead), n_pred - 1).astype(np.int64)
+    frac = lead - i0  # >= 0; > 1 only past the last step (linear extension)
+    rows = np.arange(idx_known.size)[:, None]
+    p0 = seq[rows, i0]  # (n_known, S+1, 2)
+    centres[idx_known] = p0 + frac[..., None] * (seq[rows, i0 + 1] - p0)
+    s0 = sig[rows, i0]
+    sigma_t[idx_known] = s0 + frac * (sig[rows, i0 + 1] - s0)  # (n_known, S+1)
+
+
+def _hull_footprints(
+    entities: Sequence[Entity], is_group: np.ndarray, radius: np.ndarray, car_radius_m: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[int, np.ndarray]]:
+    """Rows per entity: one per person or compact group, a hull ring per wide group with member positions.
+    Returns the row counts (n,), robot + body radius of each entity's rows (n,), half the ring spacing (n,)
+    and the rings {entity index: offsets from the centroid (q, 2)}."""
+    n = len(entities)
+    counts = np.ones(n, dtype=np.int64)
+    body = car_radius_m + radius  # (n,) robot + body radius of the entity's rows
+    half_spacing = np.zeros(n)
+    rings: dict[int, np.ndarray] = {}
+    for i in np.flatnonzero(is_group).tolist():
+        ent = entities[i]
+        # A compact group (every member within HULL_SPACING_M of the centroid) keeps its disk:
+        # its hull would cover nearly as much with many more rows.
+        if ent.member_offsets_m is not None and ent.radius_m - ent.member_radius_m > HULL_SPACING_M:
+            ring, half_spacing[i] = hull_ring(ent.member_offsets_m, HULL_SPACING_M)
+            rings[i] = ring
+            counts[i] = ring.shape[0]
+            body[i] = car_radius_m + ent.member_radius_m
+    return counts, body, half_spacing, rings
+
+
+def _row_offsets(owner: np.ndarray, counts: np.ndarray, rings: dict[int, np.ndarray]) -> np.ndarray:
+    """Each row's offset (M, 2) from its entity's centre: the ring points of hull rows, else 0."""
+    offsets = np.zeros((owner.size, 2))
+    if rings:
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        for i, ring in rings.items():
+            offsets[starts[i] : starts[i] + ring.shape[0]] = ring
+    return offsets
+
+
+def _inside_walking_group(
+    centres: np.ndarray, is_group: np.ndarray, owner: np.ndarray, dist0: np.ndarray, contact: np.ndarray,
+    horizon_s: float,
+) -> bool:
+    """A walking group that has walked into the robot: hold still until it has passed. A standing
+    one will not pass; the radius caps let the robot back out of it without cutting through."""
+    if not centres.shape[0]:
+        return False
+    walk = np.hypot(*(centres[:, -1] - centres[:, 0]).T) >= GROUP_WALKING_MPS * horizon_s
+    walking_group = is_group & walk
+    return bool(np.any(walking_group[owner] & (dist0 < contact)))
+
+
 def build_obstacles(
     entities: Sequence[Entity],
     predictor: Predictor,
@@ -165,52 +280,11 @@ def build_obstacles(
     is_group = np.array([ent.member_count > 1 for ent in entities], dtype=bool)
     radius = np.array([ent.radius_m for ent in entities], dtype=np.float64)
 
-    idx_known = np.flatnonzero(known)
+    # Motion: known entities follow their predictions, new ones stay where they were seen (and grow).
+    idx_known, obs, mean_m, sigma_m = _predict_known(entities, predictor, robot_xy_m, known)
     if idx_known.size:
-        obs_len, dt_s = predictor.obs_len, predictor.dt_s
-        obs = np.empty((idx_known.size, obs_len, 2))  # (n_known, obs_len, 2)
-        for row, i in enumerate(idx_known.tolist()):
-            ent = entities[i]
-            if abs(ent.dt_s - dt_s) > 1e-6:
-                raise ValueError(
-                    f"entity {ent.entity_id}: history spacing {ent.dt_s} s differs from the predictor's {dt_s} s"
-                )
-            _padded_history(ent.history_m, obs_len, obs[row])
-        # A track far outside any planning range (a garbage detection, a teleported track) is not predicted:
-        # predictors refuse positions they cannot represent; it stays an obstacle as a new entity, where it is.
-        far = np.abs(obs - np.asarray(robot_xy_m, np.float64)).max(axis=(1, 2)) > FAR_ENTITY_M  # (n_known,)
-        if np.any(far):
-            known[idx_known[far]] = False
-            idx_known, obs = idx_known[~far], obs[~far]
-        if obs.shape[0]:
-            mean_m, sigma_m = predictor.predict(obs)  # (n_known, P, 2) each
-        else:  # every one was far
-            mean_m = sigma_m = np.zeros((0, 1, 2))
-        mean_m, sigma_m = np.asarray(mean_m, np.float64), np.abs(np.asarray(sigma_m, np.float64))
-        if mean_m.ndim != 3 or mean_m.shape[0] != obs.shape[0] or mean_m.shape[2] != 2 or sigma_m.shape != mean_m.shape:
-            raise ValueError(
-                f"predictor {getattr(predictor, 'name', '?')!r} returned mean {mean_m.shape} and sigma "
-                f"{sigma_m.shape}; both must be ({obs.shape[0]}, pred_len, 2)"
-            )
-        bad = ~(np.all(np.isfinite(mean_m), axis=(1, 2)) & np.all(np.isfinite(sigma_m), axis=(1, 2)))
-        if np.any(bad):  # a faulty prediction is no licence to ignore the entity: treat it as new
-            known[idx_known[bad]] = False
-            keep = ~bad
-            idx_known, obs, mean_m, sigma_m = idx_known[keep], obs[keep], mean_m[keep], sigma_m[keep]
-    if idx_known.size:
-        n_pred = mean_m.shape[1]
-        seq = np.concatenate([obs[:, -1:], mean_m], axis=1)  # (n_known, P+1, 2), step 0 = last observation
-        sig = np.zeros((idx_known.size, n_pred + 1))
-        sig[:, 1:] = np.max(sigma_m, axis=2)  # (n_known, P) isotropic sigma
-        lead = (stale_s[idx_known, None] + times_s[None, :]) / dt_s  # (n_known, S+1) in prediction steps
-        i0 = np.minimum(np.floor(lead), n_pred - 1).astype(np.int64)
-        frac = lead - i0  # >= 0; > 1 only past the last step (linear extension)
-        rows = np.arange(idx_known.size)[:, None]
-        p0 = seq[rows, i0]  # (n_known, S+1, 2)
-        centres[idx_known] = p0 + frac[..., None] * (seq[rows, i0 + 1] - p0)
-        s0 = sig[rows, i0]
-        sigma_t[idx_known] = s0 + frac * (sig[rows, i0 + 1] - s0)  # (n_known, S+1)
-
+        lead_s = stale_s[idx_known, None] + times_s[None, :]
+        _follow_predictions(centres, sigma_t, idx_known, obs, mean_m, sigma_m, lead_s, predictor.dt_s)
     idx_new = np.flatnonzero(~known)
     if idx_new.size:
         for i in idx_new.tolist():
@@ -220,43 +294,18 @@ def build_obstacles(
     centres -= np.asarray(robot_xy_m, dtype=np.float64)
 
     # Footprints: one row per person, a ring of rows per wide group's hull.
-    counts = np.ones(n, dtype=np.int64)
-    body = config.car.radius_m + radius  # (n,) robot + body radius of the entity's rows
-    half_spacing = np.zeros(n)
-    rings: dict[int, np.ndarray] = {}
-    for i in np.flatnonzero(is_group).tolist():
-        ent = entities[i]
-        # A compact group (every member within HULL_SPACING_M of the centroid) keeps its disk:
-        # its hull would cover nearly as much with many more rows.
-        if ent.member_offsets_m is not None and ent.radius_m - ent.member_radius_m > HULL_SPACING_M:
-            ring, half_spacing[i] = hull_ring(ent.member_offsets_m, HULL_SPACING_M)
-            rings[i] = ring
-            counts[i] = ring.shape[0]
-            body[i] = config.car.radius_m + ent.member_radius_m
+    counts, body, half_spacing, rings = _hull_footprints(entities, is_group, radius, config.car.radius_m)
     owner = np.repeat(np.arange(n, dtype=np.int64), counts)  # (M,)
-    offsets = np.zeros((owner.size, 2))
-    if rings:
-        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        for i, ring in rings.items():
-            offsets[starts[i] : starts[i] + ring.shape[0]] = ring
-    row_centres = centres[owner] + offsets[:, None, :]  # (M, S+1, 2)
+    row_centres = centres[owner] + _row_offsets(owner, counts, rings)[:, None, :]  # (M, S+1, 2)
     hs2 = (half_spacing * half_spacing)[owner]  # (M,)
     contact = np.sqrt(body[owner] ** 2 + hs2)  # (M,)
     dist0 = np.hypot(row_centres[:, 0, 0], row_centres[:, 0, 1])  # (M,)
-    # A walking group that has walked into the robot: hold still until it has passed. A standing
-    # one will not pass; the radius caps let the robot back out of it without cutting through.
-    if n:
-        walk = np.hypot(*(centres[:, -1] - centres[:, 0]).T) >= GROUP_WALKING_MPS * times_s[-1]
-        walking_group = is_group & walk
-        inside_group = bool(np.any(walking_group[owner] & (dist0 < contact)))
-    else:
-        inside_group = False
     rows = Obstacles(
         centres_m=row_centres,
         radii_m=np.empty((owner.size, n_t)),
         contact_m=contact,
         entity_index=owner,
-        inside_group=inside_group,
+        inside_group=_inside_walking_group(centres, is_group, owner, dist0, contact, times_s[-1]),
         inside=np.zeros(owner.size, dtype=bool),
         body_m=body[owner],
         coverage2_m2=hs2,

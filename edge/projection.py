@@ -274,6 +274,32 @@ class BoxProjector:
         h, w = r1 - r0, c1 - c0  # (m,) window of the central columns
         area = h * w
         start = np.cumsum(area) - area  # (m,) first pixel of each box in vals
+        vals = self._central_windows(start, area, r0, r1, c0, c1)
+        sorted_depths = self._ranked_depths(vals, start, area)
+        if sorted_depths is None:
+            empty = np.zeros(0, dtype=np.int64)
+            return empty, np.zeros(0), np.zeros(0)
+        seg_box, ranked, seg_n = sorted_depths
+        a, b = self._main_layers(ranked, seg_n)
+        forward_m = 0.5 * (ranked[a + (b - a - 1) // 2] + ranked[a + (b - a) // 2])  # (s,) median of the layer
+        if self._sin_p:  # the row matters when pitched: the mean row of the layer's returns
+            v_m = self._layer_rows(vals, start, area, h, w, r0, seg_box, ranked, a, b)
+        else:
+            v_m = np.zeros(seg_box.size)
+        u_b = (0.5 * (x0 + x1)[seg_box] - self.camera.cx_px) / self.camera.f_px
+        ahead = self._cos_p - v_m * self._sin_p
+        surface = cfg.surface_to_centre_m
+        out_r, out_b = [], []
+        for f, u, ah in zip(forward_m.tolist(), u_b.tolist(), ahead.tolist(), strict=True):
+            bearing = math.atan2(-u, ah)  # math, not np.arctan2: the pinhole bearing to the last bit
+            out_r.append(f / math.cos(bearing) + surface)
+            out_b.append(bearing)
+        return seg_box, np.array(out_r), np.array(out_b)
+
+    def _central_windows(self, start: np.ndarray, area: np.ndarray, r0: np.ndarray, r1: np.ndarray,
+                         c0: np.ndarray, c1: np.ndarray) -> np.ndarray:
+        """The forward depths of each box's window (rows r0..r1, columns c0..c1), box by box and each
+        window row-major, in the reused buffer: (N,) with box i at start[i] : start[i] + area[i]."""
         n_px = int(start[-1] + area[-1])
         if self._window.size < n_px:
             self._window = np.empty(n_px)
@@ -281,18 +307,26 @@ class BoxProjector:
         spans = zip(start.tolist(), r0.tolist(), r1.tolist(), c0.tolist(), c1.tolist(), strict=True)
         for o, lo, hi, a, e in spans:
             vals[o : o + (hi - lo) * (e - a)].reshape(hi - lo, e - a)[...] = self._fwd_img[lo:hi, a:e]
+        return vals
+
+    def _ranked_depths(self, vals: np.ndarray, start: np.ndarray, area: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The valid depths of each box with enough of them, sorted nearest first: (box of each segment (s,),
+        the segments' depths end to end (sum n,), their lengths (s,)); None when no box has depth.
+
+        Boxes whose depths all fit the integer key sort together (the box's rank in the key's high bits,
+        up to _KEY_BOXES per sort); the others are sorted one by one."""
         valid = vals != np.inf
         rel = vals.view(np.int64) - _KEY_BASE  # (N,) wraps for negative values: out of range like them
         in_key = rel.view(np.uint64) < np.uint64(1 << _KEY_VALUE_BITS)
         n_valid = np.add.reduceat(valid, start, dtype=np.int64)  # (m,)
-        has_depth = n_valid >= cfg.min_valid_pixels
+        has_depth = n_valid >= self.config.min_valid_pixels
         fast = has_depth & (np.add.reduceat(in_key, start, dtype=np.int64) == n_valid)
         slow = np.flatnonzero(has_depth & ~fast)
         boxes_f = np.flatnonzero(fast)
         seg_box = np.concatenate((boxes_f, slow))  # (s,) box of each sorted segment
         if seg_box.size == 0:
-            empty = np.zeros(0, dtype=np.int64)
-            return empty, np.zeros(0), np.zeros(0)
+            return None
         keys = rel[in_key if boxes_f.size == area.size else in_key & np.repeat(fast, area)]  # (n_fast,) box-major
         keys |= np.repeat((np.arange(boxes_f.size) % _KEY_BOXES) << _KEY_VALUE_BITS, n_valid[boxes_f])  # rank
         ends = np.cumsum(n_valid[boxes_f])
@@ -304,10 +338,14 @@ class BoxProjector:
             own = vals[start[i] : start[i] + area[i]]
             parts.append(np.sort(own[own != np.inf]))
         ranked = np.concatenate(parts) if len(parts) > 1 else parts[0]  # (sum n_valid,) each box nearest first
-        seg_n = n_valid[seg_box]  # (s,)
-        seg_start = np.cumsum(seg_n) - seg_n
+        return seg_box, ranked, n_valid[seg_box]
 
-        # depth layers: a new one at each box start and at each gap over cluster_gap_m
+    def _main_layers(self, ranked: np.ndarray, seg_n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per segment, the depth layer that stands for the person: the nearest with at least min_layer_share
+        of the box's returns, else the largest. Depth layers start at each segment start and at each gap
+        over cluster_gap_m. -> (first, end) index into ranked of that layer (s,) each."""
+        cfg = self.config
+        seg_start = np.cumsum(seg_n) - seg_n
         first = np.zeros(ranked.size, dtype=bool)
         first[1:] = np.diff(ranked) > cfg.cluster_gap_m
         first[seg_start] = True
@@ -324,29 +362,21 @@ class BoxProjector:
         largest = np.minimum.reduceat(np.where(share == top[layer_seg], index, layer_start.size), seg_layer0)
         layer = np.where(big < layer_start.size, big, largest)  # (s,)
         a = layer_start[layer]
-        b = a + layer_n[layer]
-        forward_m = 0.5 * (ranked[a + (b - a - 1) // 2] + ranked[a + (b - a) // 2])  # (s,) median of the layer
-        if self._sin_p:  # the row matters when pitched: the mean row of the layer's returns
-            lo_box = np.full(boxes.shape[0], np.inf)
-            hi_box = np.full(boxes.shape[0], -np.inf)
-            lo_box[seg_box], hi_box[seg_box] = ranked[a], ranked[b - 1]  # a layer is a range of values
-            in_layer = (vals >= np.repeat(lo_box, area)) & (vals <= np.repeat(hi_box, area))  # (N,)
-            row_local = np.arange(int(h.sum())) - np.repeat(np.cumsum(h) - h, h)  # (R,) row within its box
-            row_of_px = np.repeat(row_local, np.repeat(w, h))  # (N,)
-            row_sum = np.add.reduceat(np.where(in_layer, row_of_px, 0), start)  # (m,)
-            mean_row = row_sum[seg_box] / (b - a)
-            v_m = self._v[r0[seg_box] + (mean_row + 0.5).astype(np.int64)]
-        else:
-            v_m = np.zeros(seg_box.size)
-        u_b = (0.5 * (x0 + x1)[seg_box] - self.camera.cx_px) / self.camera.f_px
-        ahead = self._cos_p - v_m * self._sin_p
-        surface = cfg.surface_to_centre_m
-        out_r, out_b = [], []
-        for f, u, ah in zip(forward_m.tolist(), u_b.tolist(), ahead.tolist(), strict=True):
-            bearing = math.atan2(-u, ah)  # math, not np.arctan2: the pinhole bearing to the last bit
-            out_r.append(f / math.cos(bearing) + surface)
-            out_b.append(bearing)
-        return seg_box, np.array(out_r), np.array(out_b)
+        return a, a + layer_n[layer]
+
+    def _layer_rows(self, vals: np.ndarray, start: np.ndarray, area: np.ndarray, h: np.ndarray, w: np.ndarray,
+                    r0: np.ndarray, seg_box: np.ndarray, ranked: np.ndarray, a: np.ndarray, b: np.ndarray
+                    ) -> np.ndarray:
+        """The normalised image row v (s,) of each segment's layer: the mean row of its returns."""
+        lo_box = np.full(area.size, np.inf)
+        hi_box = np.full(area.size, -np.inf)
+        lo_box[seg_box], hi_box[seg_box] = ranked[a], ranked[b - 1]  # a layer is a range of values
+        in_layer = (vals >= np.repeat(lo_box, area)) & (vals <= np.repeat(hi_box, area))  # (N,)
+        row_local = np.arange(int(h.sum())) - np.repeat(np.cumsum(h) - h, h)  # (R,) row within its box
+        row_of_px = np.repeat(row_local, np.repeat(w, h))  # (N,)
+        row_sum = np.add.reduceat(np.where(in_layer, row_of_px, 0), start)  # (m,)
+        mean_row = row_sum[seg_box] / (b - a)
+        return self._v[r0[seg_box] + (mean_row + 0.5).astype(np.int64)]
 
     def _groups(self, boxes: np.ndarray, r0: np.ndarray, r1: np.ndarray) -> tuple[np.ndarray, ...]:
         """Group boxes (m, 4) using rows r0..r1 (m,) -> (rows of boxes with a position, range_m, bearing_rad)."""

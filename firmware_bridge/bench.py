@@ -318,7 +318,7 @@ def fuzz(n: int, seed: int) -> dict[str, int]:
     return {"tried": n, "accepted_invalid": accepted}
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sgnav bench bridge", description=__doc__.split("\n\n")[0])
     parser.add_argument(
         "--seconds", type=float, default=60.0, help="length of the stream and logging runs (60)"
@@ -334,21 +334,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", type=Path, help="also write the figures as JSON here")
-    args = parser.parse_args(argv)
-    if args.seconds <= 0 or args.fuzz < 1 or args.latency_n < 1:
-        parser.error("--seconds, --fuzz and --latency-n must be positive")
-    flood_s = min(args.seconds, 10.0) if args.flood_seconds is None else args.flood_seconds
-    if flood_s <= 0:
-        parser.error("--flood-seconds must be positive")
+    return parser
 
-    lat_virtual = latency_virtual(args.latency_n)
-    lat_pty = latency_mavlink_pty(args.latency_n)
-    periods = stream_periods_ms(args.seconds)
-    log = logging_run(args.seconds, args.log_rate, "." + args.log_format)
-    fz = fuzz(args.fuzz, args.seed)
-    fl = flood_run(flood_s)
 
-    result = {
+def _summary(lat_virtual, lat_pty, periods: np.ndarray, log: dict, fz: dict, fl: dict) -> dict:
+    """The figures `--json` writes, from the raw measurements."""
+    return {
         "latency_us": {"virtual": _pct(lat_virtual), "mavlink_pty": _pct(lat_pty)},
         "stream_period_ms": {
             "p50": round(float(np.percentile(periods, 50)), 3),
@@ -359,7 +350,11 @@ def main(argv: list[str] | None = None) -> int:
         "fuzz": fz,
         "flood": {k: fl[k] for k in ("rate_hz", "applied_age_ms", "stale_dropped")},
     }
-    rows = [
+
+
+def _table_rows(result: dict, args, periods: np.ndarray, log: dict, fz: dict, fl: dict) -> list[tuple[str, str, str]]:
+    """(figure, value, note) per printed row."""
+    return [
         (
             "latency virtual bus, p50 / p99",
             f"{result['latency_us']['virtual']['p50']} / {result['latency_us']['virtual']['p99']} us",
@@ -398,11 +393,34 @@ def main(argv: list[str] | None = None) -> int:
             f"{fl['stale_dropped']} stale dropped; limit < {fl['limit_ms']:g} ms",
         ),
     ]
+
+
+def _print_table(rows: list[tuple[str, str, str]]) -> None:
     width = max(len(r[0]) for r in rows)
     vwidth = max(len(r[1]) for r in rows)
     print(f"{'sgnav bench bridge':<{width}}  {'value':<{vwidth}}  note")
     for name, value, note in rows:
         print(f"{name:<{width}}  {value:<{vwidth}}  {note}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.seconds <= 0 or args.fuzz < 1 or args.latency_n < 1:
+        parser.error("--seconds, --fuzz and --latency-n must be positive")
+    flood_s = min(args.seconds, 10.0) if args.flood_seconds is None else args.flood_seconds
+    if flood_s <= 0:
+        parser.error("--flood-seconds must be positive")
+
+    lat_virtual = latency_virtual(args.latency_n)
+    lat_pty = latency_mavlink_pty(args.latency_n)
+    periods = stream_periods_ms(args.seconds)
+    log = logging_run(args.seconds, args.log_rate, "." + args.log_format)
+    fz = fuzz(args.fuzz, args.seed)
+    fl = flood_run(flood_s)
+
+    result = _summary(lat_virtual, lat_pty, periods, log, fz, fl)
+    _print_table(_table_rows(result, args, periods, log, fz, fl))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2) + "\n")

@@ -227,6 +227,8 @@ class TrotGait(Gait):
 
     # ---- STAND and TROT ----------------------------------------------------------------------------
     def _balance(self, command: VelocityCommand, lowstate: LowState, dt: float) -> LowCmd:
+        """One STAND/TROT period: sense the base, switch modes and schedule contacts, then the swing
+        legs' joint references and the stance legs' forces, as one LowCmd."""
         c = self.config
         est = self.estimator.estimate(lowstate)
         rot = quat_to_matrix(lowstate.quaternion_wxyz)  # (3, 3) body -> world
@@ -246,13 +248,29 @@ class TrotGait(Gait):
         vh_x = cy * v_w[0] + sy * v_w[1]  # heading-frame velocity
         vh_y = -sy * v_w[0] + cy * v_w[1]
         vx_cmd, wz_cmd = float(command.vx_mps), float(command.yaw_rate_rps)
-        raw_accel = (vx_cmd - self._prev_vx_cmd) / dt
-        self._prev_vx_cmd = vx_cmd
-        self._accel_cmd += (raw_accel - self._accel_cmd) * min(1.0, dt / c.accel_filter_s)
-
-        # -- mode switches and the contact schedule
+        self._filter_accel_cmd(vx_cmd, dt)
         wants_motion = abs(vx_cmd) > c.start_vx_mps or abs(wz_cmd) > c.start_yaw_rps
         speed = math.hypot(vh_x, vh_y)
+        self._switch_mode(wants_motion, speed, foot_b, w_w, dt)
+        swing, s = self._contact_schedule(foot_b, rot, pos)
+        stance = ~swing
+        q_des, dq_ref = self._joint_references(q, foot_b, jac, rot, pos, v_b, v_w, w_b, w_w, cy, sy, vx_cmd, wz_cmd,
+                                               swing, s)
+        fh_x, fh_y = self._heading_force(vx_cmd - vh_x, -vh_y, vx_cmd, wz_cmd, wants_motion, speed, pos, cy, sy, dt)
+        wrench = self._wrench(fh_x, fh_y, rot, v_w, w_w, est.height_m, wz_cmd, cy, sy, dt)
+        tau_stance = self._stance_torques(wrench, foot_b, rot, jac, stance)
+        return self._trot_cmd(lowstate, swing, q_des, dq_ref, tau_stance)
+
+    def _filter_accel_cmd(self, vx_cmd: float, dt: float) -> None:
+        """Low-pass d(vx_cmd)/dt into `_accel_cmd` (the commanded-acceleration feed-forward)."""
+        raw_accel = (vx_cmd - self._prev_vx_cmd) / dt
+        self._prev_vx_cmd = vx_cmd
+        self._accel_cmd += (raw_accel - self._accel_cmd) * min(1.0, dt / self.config.accel_filter_s)
+
+    def _switch_mode(self, wants_motion: bool, speed: float, foot_b: np.ndarray, w_w: np.ndarray, dt: float) -> None:
+        """STAND -> TROT on a motion command, a push or a foot far from under its hip; in TROT advance the
+        phase and return to STAND at a touchdown once stopped."""
+        c = self.config
         if self.mode == GaitMode.STAND:
             off = foot_b[:, 0:2] - self.kin.shoulder_body_m[:, 0:2]  # (4, 2)
             off_max = math.sqrt(float(np.max(off[:, 0] ** 2 + off[:, 1] ** 2)))
@@ -275,6 +293,10 @@ class TrotGait(Gait):
             ):
                 self.mode = GaitMode.STAND
                 self._int_v[:] = 0.0  # the velocity integral belongs to trotting
+
+    def _contact_schedule(self, foot_b: np.ndarray, rot: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, float]:
+        """The swinging legs (4,) (a shared read-only mask) and the swing progress 0..1; records lift-off
+        positions of legs that start swinging."""
         if self.mode == GaitMode.TROT:
             first_half = self._phase < 0.5
             swing = PAIR_A if first_half else PAIR_B  # (4,) read-only
@@ -286,9 +308,28 @@ class TrotGait(Gait):
         if lifting.any():
             self._lift_w[lifting] = pos + foot_b[lifting] @ rot.T
         self._swing[:] = swing  # our own copy: the pair masks are shared constants
-        stance = ~swing
+        return swing, s
 
-        # -- expected foot velocities in the base frame: planted feet, or the swing trajectory
+    def _joint_references(
+        self,
+        q: np.ndarray,
+        foot_b: np.ndarray,
+        jac: np.ndarray,
+        rot: np.ndarray,
+        pos: np.ndarray,
+        v_b: np.ndarray,
+        v_w: np.ndarray,
+        w_b: np.ndarray,
+        w_w: np.ndarray,
+        cy: float,
+        sy: float,
+        vx_cmd: float,
+        wz_cmd: float,
+        swing: np.ndarray,
+        s: float,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Joint position targets (the swing trajectory's IK, else where the joints are) and the expected
+        joint rates (4, 3) each: planted feet or the swing trajectory, expressed in the base frame."""
         foot_vel_b = -(v_b + cross_rows(w_b, foot_b))  # (4, 3) a planted foot seen from the base
         q_des = q.copy()
         if swing.any():
@@ -299,9 +340,24 @@ class TrotGait(Gait):
             q_des[swing] = q_ik[swing]
             foot_vel_b[swing] = v_des_b[swing]
         dq_ref = np.linalg.solve(jac, foot_vel_b[:, :, None])[:, :, 0]  # (4, 3)
+        return q_des, dq_ref
 
-        # -- stance wrench (world frame, about the CoM)
-        e_vx, e_vy = vx_cmd - vh_x, -vh_y
+    def _heading_force(
+        self,
+        e_vx: float,
+        e_vy: float,
+        vx_cmd: float,
+        wz_cmd: float,
+        wants_motion: bool,
+        speed: float,
+        pos: np.ndarray,
+        cy: float,
+        sy: float,
+        dt: float,
+    ) -> tuple[float, float]:
+        """The stance wrench's horizontal force in the heading frame: velocity loop with its integral
+        (leaking while stopping), feed-forward, centripetal force and, standing at rest, the rest-spot spring."""
+        c = self.config
         iv = self._int_v
         if not wants_motion and self.mode == GaitMode.TROT:  # stopping: what the integrals learnt no longer holds
             leak = 1.0 - dt / c.idle_leak_s
@@ -326,35 +382,62 @@ class TrotGait(Gait):
                 dx, dy = self._hold_xy[0] - pos[0], self._hold_xy[1] - pos[1]
                 fh_x += m * c.kp_hold_ps2 * (cy * dx + sy * dy)
                 fh_y += m * c.kp_hold_ps2 * (-sy * dx + cy * dy)
+        return fh_x, fh_y
+
+    def _wrench(
+        self,
+        fh_x: float,
+        fh_y: float,
+        rot: np.ndarray,
+        v_w: np.ndarray,
+        w_w: np.ndarray,
+        height_m: float,
+        wz_cmd: float,
+        cy: float,
+        sy: float,
+        dt: float,
+    ) -> np.ndarray:
+        """The stance wrench (6,) (world frame, about the CoM): the horizontal force turned out of the
+        heading frame, height spring-damper + weight + integral, roll/pitch spring-damper, yaw loop."""
+        c = self.config
         roll = math.atan2(rot[2, 1], rot[2, 2])
         pitch = math.asin(max(-1.0, min(1.0, -rot[2, 0])))
         wh_x = cy * w_w[0] + sy * w_w[1]
         wh_y = -sy * w_w[0] + cy * w_w[1]
         th_x = -c.kp_tilt_nmprad * roll - c.kd_tilt_nmsprad * wh_x
         th_y = -c.kp_tilt_nmprad * pitch - c.kd_tilt_nmsprad * wh_y
-        e_h = c.height_m - est.height_m
+        e_h = c.height_m - height_m
         ih = self._int_height_n
         ih[self.mode] = min(max(ih[self.mode] + c.ki_height_npms * e_h * dt, -c.int_height_max_n), c.int_height_max_n)
         e_wz = wz_cmd - w_w[2]
         self._int_yaw = min(max(self._int_yaw + e_wz * dt, -c.int_yaw_max_rad), c.int_yaw_max_rad)
-        wrench = np.array(
+        return np.array(
             [
                 cy * fh_x - sy * fh_y,
                 sy * fh_x + cy * fh_y,
-                c.kp_height_npm * e_h - c.kd_height_nspm * v_w[2] + ih[self.mode] + m * GRAVITY_MPS2,
+                c.kp_height_npm * e_h - c.kd_height_nspm * v_w[2] + ih[self.mode] + c.mass_kg * GRAVITY_MPS2,
                 cy * th_x - sy * th_y,
                 sy * th_x + cy * th_y,
                 c.kp_yaw_nmsprad * e_wz + c.ki_yaw_nmprad * self._int_yaw + c.ff_yaw_nms * wz_cmd,
             ]
         )  # (6,)
+
+    def _stance_torques(
+        self, wrench: np.ndarray, foot_b: np.ndarray, rot: np.ndarray, jac: np.ndarray, stance: np.ndarray
+    ) -> np.ndarray:
+        """The wrench split over the stance feet (kept in `last_forces_w`) as joint torques -J^T f (4, 3)."""
         arm_w = (foot_b - self._com_body_m) @ rot.T  # (4, 3)
         arm_w[:, 2] -= self._radius_m
         f_w = self.forces.solve(wrench, arm_w, stance)  # (4, 3)
         self.last_forces_w = f_w
         f_b = f_w @ rot  # (4, 3) world -> base
-        tau_stance = -(f_b[:, None, :] @ jac)[:, 0, :]  # (4, 3) = -J^T f per leg
+        return -(f_b[:, None, :] @ jac)[:, 0, :]  # (4, 3) = -J^T f per leg
 
-        # -- joint-loss feedforward and the command
+    def _trot_cmd(
+        self, lowstate: LowState, swing: np.ndarray, q_des: np.ndarray, dq_ref: np.ndarray, tau_stance: np.ndarray
+    ) -> LowCmd:
+        """The LowCmd: swing legs PD to q_des, stance legs torque-controlled, joint losses fed forward."""
+        c = self.config
         comp = c.joint_damping_nmsprad * dq_ref + c.joint_friction_nm * np.tanh(dq_ref / c.friction_smooth_radps)
         swing3 = np.repeat(swing, 3)  # (12,)
         tau = np.where(swing[:, None], comp, tau_stance + comp).ravel()

@@ -62,34 +62,10 @@ def bench_frames(dataset: Path, config, n: int) -> tuple[np.ndarray, np.ndarray 
     return rgb, (depth if config.in_channels == 4 else None), what
 
 
-def build_detector_runtimes(
-    checkpoint: Path | None, models_root: Path | None, dataset: Path, frames_rgb, frames_depth, which=RUNTIMES
-):
-    """-> (factories {runtime: threads -> callable(rgb, depth) -> Detections}, info dict)."""
-    import torch
-
-    from edge.detector import Detector
-    from edge.detector_decode import decode
-    from edge.model_file import ModelFile, decode_model_bytes
-    from quantize.detector_convert import (
-        DEFAULT_CHECKPOINT,
-        DEFAULT_OUT,
-        calibrate,
-        calibration_frames,
-        config_path,
-        file_sha256,
-        float_tensors,
-        load_float_net,
-        net_bytes,
-    )
-    from quantize.detector_onnx import build_detector_onnx
-    from quantize.runtimes import ort_session
-    from training.models.detector import preprocess_torch
-
-    checkpoint = Path(checkpoint or DEFAULT_CHECKPOINT)
-    shipped = Path(models_root) / "detector.sgm" if models_root else DEFAULT_OUT
-    net, config = load_float_net(checkpoint)
-    ck_sha = file_sha256(checkpoint)
+def _calibration_scales(net, config, dataset: Path, frames_rgb, frames_depth) -> tuple[dict, str]:
+    """Activation scales for the int8-activation runtimes, calibrated on the dataset's frames (or, with no
+    dataset, on the bench frames), and what they were calibrated on."""
+    from quantize.detector_convert import calibrate, calibration_frames
     from training.detector_data import DatasetError
 
     try:
@@ -97,22 +73,46 @@ def build_detector_runtimes(
     except (DatasetError, OSError) as e:  # no dataset: calibrate on the bench frames (said in the output)
         calib_rgb, calib_depth, calib_what = frames_rgb, frames_depth, f"the bench frames ({type(e).__name__})"
     scales, _ = calibrate(net, calib_rgb, calib_depth if config.in_channels == 4 else None, 99.99)
+    return scales, calib_what
+
+
+def _int8_detector_file(net, checkpoint: Path, shipped: Path, ck_sha: str):
+    """The int8 detector file: the shipped one when it was made from this checkpoint (float activations),
+    else the same bytes built in memory. -> (where it came from, ModelFile)."""
+    from edge.detector import Detector
+    from edge.model_file import decode_model_bytes
+    from quantize.detector_convert import config_path, file_sha256, net_bytes
+
     in_memory = net_bytes(net, "float32", {}, ck_sha, file_sha256(config_path(checkpoint)))
     source, blob = "in memory (same bytes as `sgnav quantize --detector` writes)", in_memory
     if shipped.is_file():
         det = Detector.load(shipped)
         if det.meta["source"]["checkpoint_sha256"] == ck_sha and det.activations == "float32":
             source, blob = str(shipped), shipped.read_bytes()
-    int8_file = decode_model_bytes(blob, where=source)
-    edge = {
+    return source, decode_model_bytes(blob, where=source)
+
+
+def _edge_detectors(net, int8_file, scales: dict) -> dict:
+    """The edge runtime's detectors: the int8 file, its weights with int8 activations, float weights."""
+    from edge.detector import Detector
+    from edge.model_file import ModelFile, decode_model_bytes
+    from quantize.detector_convert import float_tensors, net_bytes
+
+    return {
         "edge-int8": Detector(int8_file),
         "edge-int8-act": Detector(decode_model_bytes(net_bytes(net, "int8", scales), where="<int8 activations>")),
         "edge-fp32": Detector(
             ModelFile(meta=int8_file.meta, tensors=float_tensors(net), sha256="", version=1, path="<float32 weights>")
         ),
     }
-    dcfg = edge["edge-int8"].decode_config
-    factories = {name: (lambda d: lambda threads: d.detect)(det) for name, det in edge.items()}
+
+
+def _torch_factories(net, config, dcfg) -> dict:
+    """torch-fp32 (NCHW) and torch-fp32-cl (channels_last weights and input): threads -> run(rgb, depth)."""
+    import torch
+
+    from edge.detector_decode import decode
+    from training.models.detector import preprocess_torch
 
     def torch_run(rgb, depth):
         with torch.no_grad():
@@ -120,7 +120,6 @@ def build_detector_runtimes(
             head = net(preprocess_torch(torch.from_numpy(rgb[None]), d, config))[0].numpy()
         return decode(head, config, dcfg)
 
-    factories["torch-fp32"] = lambda threads: torch_run
     net_cl = copy.deepcopy(net).to(memory_format=torch.channels_last)
 
     def torch_cl_run(rgb, depth):
@@ -130,30 +129,54 @@ def build_detector_runtimes(
             head = net_cl(x)[0].contiguous().numpy()
         return decode(head, config, dcfg)
 
-    factories["torch-fp32-cl"] = lambda threads: torch_cl_run
+    return {"torch-fp32": lambda threads: torch_run, "torch-fp32-cl": lambda threads: torch_cl_run}
 
-    def ort_factory(graph_bytes: bytes):
-        sessions = {}
 
-        def for_threads(threads: int):
-            if threads not in sessions:
-                sessions[threads] = ort_session(graph_bytes, threads)
-            sess = sessions[threads]
-            x = np.empty((1, config.in_channels, config.height_px, config.width_px), np.float32)
+def _ort_factory(graph_bytes: bytes, config, dcfg):
+    """threads -> run(rgb, depth) on an ONNX Runtime session of the graph (one session per thread count)."""
+    from edge.detector_decode import decode
+    from quantize.runtimes import ort_session
 
-            def run(rgb, depth):
-                from edge.detector_input import preprocess_into
+    sessions = {}
 
-                preprocess_into(rgb, depth, config, x[0])
-                return decode(sess.run(["head"], {"x": x})[0][0], config, dcfg)
+    def for_threads(threads: int):
+        if threads not in sessions:
+            sessions[threads] = ort_session(graph_bytes, threads)
+        sess = sessions[threads]
+        x = np.empty((1, config.in_channels, config.height_px, config.width_px), np.float32)
 
-            return run
+        def run(rgb, depth):
+            from edge.detector_input import preprocess_into
 
-        return for_threads
+            preprocess_into(rgb, depth, config, x[0])
+            return decode(sess.run(["head"], {"x": x})[0][0], config, dcfg)
 
-    factories["ort-fp32"] = ort_factory(build_detector_onnx(float_tensors(net), config).SerializeToString())
-    factories["ort-int8"] = ort_factory(
-        build_detector_onnx(dict(int8_file.tensors), config, act_scales=scales).SerializeToString()
+        return run
+
+    return for_threads
+
+
+def build_detector_runtimes(
+    checkpoint: Path | None, models_root: Path | None, dataset: Path, frames_rgb, frames_depth, which=RUNTIMES
+):
+    """-> (factories {runtime: threads -> callable(rgb, depth) -> Detections}, info dict)."""
+    from quantize.detector_convert import DEFAULT_CHECKPOINT, DEFAULT_OUT, file_sha256, float_tensors, load_float_net
+    from quantize.detector_onnx import build_detector_onnx
+
+    checkpoint = Path(checkpoint or DEFAULT_CHECKPOINT)
+    shipped = Path(models_root) / "detector.sgm" if models_root else DEFAULT_OUT
+    net, config = load_float_net(checkpoint)
+    ck_sha = file_sha256(checkpoint)
+    scales, calib_what = _calibration_scales(net, config, dataset, frames_rgb, frames_depth)
+    source, int8_file = _int8_detector_file(net, checkpoint, shipped, ck_sha)
+    edge = _edge_detectors(net, int8_file, scales)
+    dcfg = edge["edge-int8"].decode_config
+    factories = {name: (lambda d: lambda threads: d.detect)(det) for name, det in edge.items()}
+    factories.update(_torch_factories(net, config, dcfg))
+    factories["ort-fp32"] = _ort_factory(build_detector_onnx(float_tensors(net), config).SerializeToString(),
+                                         config, dcfg)
+    factories["ort-int8"] = _ort_factory(
+        build_detector_onnx(dict(int8_file.tensors), config, act_scales=scales).SerializeToString(), config, dcfg
     )
     info = {
         "checkpoint": str(checkpoint),
@@ -164,6 +187,73 @@ def build_detector_runtimes(
         "gflop": conv_gflop(config),
     }
     return {k: v for k, v in factories.items() if k in which}, info
+
+
+def _time_runtimes(fns: dict, runtimes: tuple[str, ...], rgb, depth, reps: int) -> dict[str, list[float]]:
+    """WARMUP untimed calls of each runtime, then reps timed rounds (ms), round-robin over the runtimes
+    (order reversed every other rep), cycling through the frames."""
+    times = {name: [] for name in runtimes}
+    for k in range(WARMUP):
+        for fn in fns.values():
+            fn(rgb[k % len(rgb)], None if depth is None else depth[k % len(rgb)])
+    for r in range(reps):
+        i = r % len(rgb)
+        d = None if depth is None else depth[i]
+        for name in runtimes if r % 2 == 0 else runtimes[::-1]:
+            t0 = time.perf_counter_ns()
+            fns[name](rgb[i], d)
+            times[name].append((time.perf_counter_ns() - t0) / 1e6)
+    return times
+
+
+def _thread_rows(times: dict[str, list[float]], runtimes: tuple[str, ...], threads: int, config, gflop: float,
+                 peaks: dict[int, float] | None) -> list[dict]:
+    """One row per runtime at this thread count: percentiles, GFLOP/s, ratio to the fastest non-edge peer."""
+    peers = [float(np.median(times[n])) for n in runtimes if n not in EDGE_RUNTIMES]
+    best = min(peers) if peers else None
+    rows = []
+    for name in runtimes:
+        t = np.asarray(times[name])
+        p50 = float(np.median(t))
+        row = {
+            "model": "detector",
+            "scene": SCENE,
+            "n": 1,
+            "threads": threads,
+            "runtime": name,
+            "p50_ms": p50,
+            "p99_ms": float(np.percentile(t, 99)),
+            "min_ms": float(t.min()),
+            "width_px": config.width_px,
+            "height_px": config.height_px,
+            "dense_gflop": gflop,
+            "gflops": gflop / (p50 / 1e3),
+            "ratio_to_fastest_peer": p50 / best if best else None,
+        }
+        if peaks and threads in peaks:
+            row["peak_fraction"] = row["gflops"] / peaks[threads]
+        rows.append(row)
+    return rows
+
+
+def _bench_doc(what: str, info: dict, config, decode_ms: dict) -> dict:
+    """The "detector" block: frames, files, calibration, decode time and the matmul paths at the largest conv."""
+    from quantize.runtimes import matmul_paths
+
+    biggest = max(conv_layout(config), key=lambda s: s.k_in)
+    hg, wg = config.grid_hw
+    return {
+        "frames": what,
+        "checkpoint": info["checkpoint"],
+        "edge_int8_file": info["edge_int8_file"],
+        "calibration": info["calibration"],
+        "dense_gflop": info["gflop"],
+        "decode_ms_p50": decode_ms,
+        "config": {k: list(v) if isinstance(v, tuple) else v for k, v in config.to_dict().items()},
+        "matmul_paths": matmul_paths(hg * wg, biggest.k_in, biggest.out_channels, reps=10),
+        "notes": "one call = frame -> Detections (input tensor, net, decode + NMS); ratio = p50 / fastest "
+        "peer's p50 (peers: torch-fp32, torch-fp32-cl, ort-fp32, ort-int8); matmul paths at the largest conv",
+    }
 
 
 def run_detector_bench(
@@ -187,68 +277,19 @@ def run_detector_bench(
     config = read_config(config_path(Path(checkpoint or DEFAULT_CHECKPOINT)))
     rgb, depth, what = bench_frames(dataset, config, n_frames)
     factories, info = build_detector_runtimes(checkpoint, models_root, dataset, rgb, depth, runtimes)
-    gflop = info["gflop"]
     rows, decode_ms = [], {}
     torch_threads = torch.get_num_threads()
     for threads in threads_list:
         torch.set_num_threads(threads)
         with threadpool_limits(limits=threads, user_api="blas"):
             fns = {name: factories[name](threads) for name in runtimes}
-            times = {name: [] for name in runtimes}
-            for k in range(WARMUP):
-                for fn in fns.values():
-                    fn(rgb[k % len(rgb)], None if depth is None else depth[k % len(rgb)])
-            for r in range(reps):
-                i = r % len(rgb)
-                d = None if depth is None else depth[i]
-                for name in runtimes if r % 2 == 0 else runtimes[::-1]:
-                    t0 = time.perf_counter_ns()
-                    fns[name](rgb[i], d)
-                    times[name].append((time.perf_counter_ns() - t0) / 1e6)
+            times = _time_runtimes(fns, runtimes, rgb, depth, reps)
             if "edge-int8" in runtimes:
                 decode_ms[str(threads)] = _decode_time(info["edge"]["edge-int8"], rgb, depth, reps)
-        peers = [float(np.median(times[n])) for n in runtimes if n not in EDGE_RUNTIMES]
-        best = min(peers) if peers else None
-        for name in runtimes:
-            t = np.asarray(times[name])
-            p50 = float(np.median(t))
-            row = {
-                "model": "detector",
-                "scene": SCENE,
-                "n": 1,
-                "threads": threads,
-                "runtime": name,
-                "p50_ms": p50,
-                "p99_ms": float(np.percentile(t, 99)),
-                "min_ms": float(t.min()),
-                "width_px": config.width_px,
-                "height_px": config.height_px,
-                "dense_gflop": gflop,
-                "gflops": gflop / (p50 / 1e3),
-                "ratio_to_fastest_peer": p50 / best if best else None,
-            }
-            if peaks and threads in peaks:
-                row["peak_fraction"] = row["gflops"] / peaks[threads]
-            rows.append(row)
+        rows += _thread_rows(times, runtimes, threads, config, info["gflop"], peaks)
         progress(f"  detector, {threads} thread(s) done")
     torch.set_num_threads(torch_threads)
-    from quantize.runtimes import matmul_paths
-
-    biggest = max(conv_layout(config), key=lambda s: s.k_in)
-    hg, wg = config.grid_hw
-    doc = {
-        "frames": what,
-        "checkpoint": info["checkpoint"],
-        "edge_int8_file": info["edge_int8_file"],
-        "calibration": info["calibration"],
-        "dense_gflop": gflop,
-        "decode_ms_p50": decode_ms,
-        "config": {k: list(v) if isinstance(v, tuple) else v for k, v in config.to_dict().items()},
-        "matmul_paths": matmul_paths(hg * wg, biggest.k_in, biggest.out_channels, reps=10),
-        "notes": "one call = frame -> Detections (input tensor, net, decode + NMS); ratio = p50 / fastest "
-        "peer's p50 (peers: torch-fp32, torch-fp32-cl, ort-fp32, ort-int8); matmul paths at the largest conv",
-    }
-    return {"rows": rows, "detector": doc}
+    return {"rows": rows, "detector": _bench_doc(what, info, config, decode_ms)}
 
 
 def _decode_time(det, rgb, depth, reps: int) -> float:

@@ -104,21 +104,16 @@ def edge_file_bytes(net, ck_meta: dict, checkpoint_sha256: str, config_sha256: s
     return encode_model_bytes(state_to_tensors(net.state_dict(), cfg), meta)
 
 
-def build_runtimes(model: str, split: str, protocol: str, checkpoint_root: Path | None = None,
-                   models_root: Path | None = None, which: tuple[str, ...] = RUNTIMES,
-                   calib_windows: int = 500) -> ModelRuntimes:
+def _load_net(model: str, split: str, protocol: str, checkpoint_root: Path):
+    """The trained checkpoint, or (none there) a seeded untrained model of the protocol's horizon.
+    -> (net, checkpoint meta, "trained" | "untrained", weights sha256, config sha256)."""
     import torch
 
-    from edge.paths import MODELS_DIR, model_path
-    from quantize.calibrate import calibrate, training_windows
     from quantize.convert import file_sha256
-    from quantize.onnx_export import build_onnx, float_tensors, scene_pair_indices
     from training.models import BackboneConfig, build_model
     from training.protocols import get_protocol
-    from training.train import CHECKPOINTS, checkpoint_paths, load_checkpoint
+    from training.train import checkpoint_paths, load_checkpoint
 
-    checkpoint_root = Path(checkpoint_root or CHECKPOINTS)
-    models_root = Path(models_root or MODELS_DIR)
     proto = get_protocol(protocol)
     try:
         net, ck_meta = load_checkpoint(model, split, protocol, checkpoint_root)
@@ -131,72 +126,118 @@ def build_runtimes(model: str, split: str, protocol: str, checkpoint_root: Path 
         ck_meta = {"model": model, "split": split, "protocol": protocol, "obs_len": proto.obs_len,
                    "pred_len": proto.pred_len, "train_data_sha256": "0" * 64}
         weights, ck_sha, cfg_sha = "untrained", "0" * 64, "0" * 64
-    cfg = NetConfig.from_dict(net.config.to_dict())
+    return net, ck_meta, weights, ck_sha, cfg_sha
+
+
+def _int8_model_file(net, ck_meta: dict, ck_sha: str, cfg_sha: str, shipped: Path, trained: bool, where: str
+                     ) -> tuple[ModelFile, ModelFile, str]:
+    """The int8 model file edge-int8 runs: the shipped one when it was made from this checkpoint, else the
+    same bytes built in memory (with a warning when a shipped file is from another checkpoint).
+    -> (the in-memory file, the file to run, where it came from)."""
     in_memory = decode_model_bytes(edge_file_bytes(net, ck_meta, ck_sha, cfg_sha, 0.4),
-                                   where=f"<{model}_{split} int8, in memory>")
+                                   where=f"<{where} int8, in memory>")
     int8_file, edge_source = in_memory, "in memory (same bytes as `sgnav quantize` writes)"
-    shipped = model_path(model, split, protocol, models_root)
-    if shipped.is_file() and weights == "trained":
+    if shipped.is_file() and trained:
         loaded = Predictor.load(shipped)
         if loaded.meta["source"]["checkpoint_sha256"] == ck_sha:
             int8_file, edge_source = decode_model_bytes(shipped.read_bytes(), where=str(shipped)), str(shipped)
         else:
             warnings.warn(f"{shipped} was made from another checkpoint; timing the in-memory int8 model",
-                          stacklevel=2)
+                          stacklevel=3)  # the caller of build_runtimes
+    return in_memory, int8_file, edge_source
+
+
+def _edge_factory(pr: Predictor) -> Callable[[int], Runtime]:
+    return lambda threads: (lambda obs, labels, dt: pr.predict(obs, labels, dt)[0])
+
+
+def _torch_factory(module, model: str, cfg: NetConfig, pred_len: int) -> Callable[[int], Runtime]:
+    """The PyTorch module (float or dynamically quantised) on the scene's agents or entities."""
+    import torch
+
+    def run(obs, labels, dt):
+        agents, ent, offset = _members(model, cfg, obs, labels, dt)
+        with torch.no_grad():
+            out = module(torch.from_numpy(agents.astype(np.float32)),
+                         torch.zeros(agents.shape[0], dtype=torch.long), pred_len)
+        return _expand(out["pred"].numpy().astype(np.float64), ent, offset)
+    return lambda threads: run
+
+
+def _dynamic_int8(net):
+    """torch.ao.quantization.quantize_dynamic of Linear and LSTMCell to qint8 (its deprecation warnings muted)."""
+    import torch
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        from torch.ao.quantization import quantize_dynamic
+
+        return quantize_dynamic(net, {torch.nn.Linear, torch.nn.LSTMCell}, dtype=torch.qint8)
+
+
+def _ort_factory(blob: bytes, model: str, cfg: NetConfig) -> Callable[[int], Runtime]:
+    """ONNX Runtime on the serialised graph (one session per thread count), the pair indices computed in
+    NumPy inside the call."""
+    from quantize.onnx_export import scene_pair_indices
+
+    sessions: dict[int, object] = {}
+
+    def for_threads(threads: int) -> Runtime:
+        if threads not in sessions:
+            sessions[threads] = ort_session(blob, threads)
+        sess = sessions[threads]
+
+        def run(obs, labels, dt):
+            agents, ent, offset = _members(model, cfg, obs, labels, dt)
+            feeds = {"obs": agents.astype(np.float32)}
+            if cfg.pooling != "none":
+                feeds["pair_i"], feeds["pair_j"] = scene_pair_indices(agents.shape[0])
+            pred = sess.run(["pred"], feeds)[0]
+            return _expand(pred.astype(np.float64), ent, offset)
+        return run
+    return for_threads
+
+
+def _ort_int8_scales(net, model: str, split: str, protocol: str, trained: bool, calib_windows: int) -> dict:
+    """Activation scales of the int8 QDQ graph: calibrated on training windows (trained weights), else 1/127."""
+    from quantize.calibrate import calibrate, training_windows
+
+    if trained:
+        scales, _ = calibrate(net, model, training_windows(split, protocol), calib_windows, 99.99)
+        return scales
+    return {k: 1.0 / 127 for k in ("e", "a", "h", "grid_h", "grid_m", "occ")}
+
+
+def build_runtimes(model: str, split: str, protocol: str, checkpoint_root: Path | None = None,
+                   models_root: Path | None = None, which: tuple[str, ...] = RUNTIMES,
+                   calib_windows: int = 500) -> ModelRuntimes:
+    from edge.paths import MODELS_DIR, model_path
+    from quantize.onnx_export import build_onnx, float_tensors
+    from training.protocols import get_protocol
+    from training.train import CHECKPOINTS
+
+    checkpoint_root = Path(checkpoint_root or CHECKPOINTS)
+    models_root = Path(models_root or MODELS_DIR)
+    proto = get_protocol(protocol)
+    net, ck_meta, weights, ck_sha, cfg_sha = _load_net(model, split, protocol, checkpoint_root)
+    trained = weights == "trained"
+    cfg = NetConfig.from_dict(net.config.to_dict())
+    in_memory, int8_file, edge_source = _int8_model_file(
+        net, ck_meta, ck_sha, cfg_sha, model_path(model, split, protocol, models_root), trained, f"{model}_{split}")
     float_file = ModelFile(meta=in_memory.meta, tensors=float_tensors(net.state_dict(), cfg), sha256="",
                            version=in_memory.version, path=f"<{model}_{split} float32 weights>")
     edge = {"edge-int8": Predictor(int8_file), "edge-fp32": Predictor(float_file)}
-    factories: dict[str, Callable[[int], Runtime]] = {}
-    for name in EDGE_RUNTIMES:
-        factories[name] = (lambda pr: (lambda threads: (lambda obs, labels, dt: pr.predict(obs, labels, dt)[0])))(
-            edge[name])
-
-    def torch_factory(module) -> Callable[[int], Runtime]:
-        def run(obs, labels, dt):
-            agents, ent, offset = _members(model, cfg, obs, labels, dt)
-            with torch.no_grad():
-                out = module(torch.from_numpy(agents.astype(np.float32)),
-                             torch.zeros(agents.shape[0], dtype=torch.long), proto.pred_len)
-            return _expand(out["pred"].numpy().astype(np.float64), ent, offset)
-        return lambda threads: run
-
-    factories["torch-fp32"] = torch_factory(net)
+    factories: dict[str, Callable[[int], Runtime]] = {name: _edge_factory(edge[name]) for name in EDGE_RUNTIMES}
+    factories["torch-fp32"] = _torch_factory(net, model, cfg, proto.pred_len)
     if "torch-dynamic-int8" in which:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            from torch.ao.quantization import quantize_dynamic
-
-            qnet = quantize_dynamic(net, {torch.nn.Linear, torch.nn.LSTMCell}, dtype=torch.qint8)
-        factories["torch-dynamic-int8"] = torch_factory(qnet)
-
-    def ort_factory(blob: bytes) -> Callable[[int], Runtime]:
-        sessions: dict[int, object] = {}
-
-        def for_threads(threads: int) -> Runtime:
-            if threads not in sessions:
-                sessions[threads] = ort_session(blob, threads)
-            sess = sessions[threads]
-
-            def run(obs, labels, dt):
-                agents, ent, offset = _members(model, cfg, obs, labels, dt)
-                feeds = {"obs": agents.astype(np.float32)}
-                if cfg.pooling != "none":
-                    feeds["pair_i"], feeds["pair_j"] = scene_pair_indices(agents.shape[0])
-                pred = sess.run(["pred"], feeds)[0]
-                return _expand(pred.astype(np.float64), ent, offset)
-            return run
-        return for_threads
-
+        factories["torch-dynamic-int8"] = _torch_factory(_dynamic_int8(net), model, cfg, proto.pred_len)
     if "ort-fp32" in which:
         graph = build_onnx(float_tensors(net.state_dict(), cfg), cfg, proto.obs_len, f"{model}_fp32")
-        factories["ort-fp32"] = ort_factory(graph.SerializeToString())
+        factories["ort-fp32"] = _ort_factory(graph.SerializeToString(), model, cfg)
     if "ort-int8" in which:
-        if weights == "trained":
-            scales, _ = calibrate(net, model, training_windows(split, protocol), calib_windows, 99.99)
-        else:
-            scales = {k: 1.0 / 127 for k in ("e", "a", "h", "grid_h", "grid_m", "occ")}
+        scales = _ort_int8_scales(net, model, split, protocol, trained, calib_windows)
         graph = build_onnx(dict(int8_file.tensors), cfg, proto.obs_len, f"{model}_int8", act_scales=scales)
-        factories["ort-int8"] = ort_factory(graph.SerializeToString())
+        factories["ort-int8"] = _ort_factory(graph.SerializeToString(), model, cfg)
     factories = {k: v for k, v in factories.items() if k in which}
     return ModelRuntimes(model, cfg, proto.obs_len, proto.pred_len, weights, edge_source, factories, edge,
                          int8_file, net)

@@ -213,11 +213,9 @@ class _NullPort:
         return None
 
 
-def fuzz_mavlink(n: int, seed: int = 0, hang_s: float = 60.0) -> dict[str, Any]:
-    from firmware_bridge.clock import SimClock
-    from firmware_bridge.firmware_link import FirmwareMavlinkLink
-    from firmware_bridge.firmware_node import FirmwareNode
-    from firmware_bridge.host_mavlink import MavlinkHost, MavlinkHostConfig
+def _mavlink_pool(rng: np.random.Generator) -> tuple[list[bytes], set[tuple[float, float]]]:
+    """400 valid MAVLink messages of both directions (setpoints, heartbeats, e-stops, state), and the
+    setpoints a correct decoder may apply: exactly the pool's values."""
     from firmware_bridge.messages import Fault, Mode, Odometry
     from firmware_bridge.protocol_mavlink import (
         FIRMWARE_COMPONENT_ID,
@@ -227,7 +225,6 @@ def fuzz_mavlink(n: int, seed: int = 0, hang_s: float = 60.0) -> dict[str, Any]:
         MavlinkCodec,
     )
 
-    rng = np.random.default_rng([seed, 2])
     host_codec = MavlinkCodec(HOST_SYSTEM_ID, HOST_COMPONENT_ID)
     fw_codec = MavlinkCodec(FIRMWARE_SYSTEM_ID, FIRMWARE_COMPONENT_ID)
     pool: list[bytes] = []
@@ -244,9 +241,39 @@ def fuzz_mavlink(n: int, seed: int = 0, hang_s: float = 60.0) -> dict[str, Any]:
             )
         else:
             pool.append(fw_codec.encode_state(i, Odometry(float(rng.uniform(-50, 50)), 1.0, 0.5, 0.3, 0.1)))
-    # the setpoints a correct decoder may apply: exactly the pool's values
     check = MavlinkCodec(FIRMWARE_SYSTEM_ID, FIRMWARE_COMPONENT_ID)
     valid = {(e.vx_mps, e.yaw_rate_rps) for e in check.decode(b"".join(pool)) if hasattr(e, "vx_mps")}
+    return pool, valid
+
+
+def _mutate_mavlink(blob: bytearray, kind: int, rng: np.random.Generator) -> bytearray:
+    """Damage of kind 0..5 to a byte stream: bit flips, inserted noise, a cut-out, truncation, all noise,
+    or none (kind 5: valid bytes, the decoder must take them)."""
+    if kind == 0:
+        for bit in rng.integers(0, 8 * len(blob), size=int(rng.integers(1, 6))).tolist():
+            blob[bit // 8] ^= 1 << (bit % 8)
+    elif kind == 1:
+        pos = int(rng.integers(0, len(blob) + 1))
+        blob[pos:pos] = rng.integers(0, 256, int(rng.integers(1, 40)), dtype=np.uint8).tobytes()
+    elif kind == 2:
+        a = int(rng.integers(0, len(blob)))
+        del blob[a : a + int(rng.integers(1, 20))]
+    elif kind == 3:
+        blob = blob[: int(rng.integers(0, len(blob)))]
+    elif kind == 4:
+        blob = bytearray(rng.integers(0, 256, int(rng.integers(0, 300)), dtype=np.uint8).tobytes())
+    return blob
+
+
+def fuzz_mavlink(n: int, seed: int = 0, hang_s: float = 60.0) -> dict[str, Any]:
+    from firmware_bridge.clock import SimClock
+    from firmware_bridge.firmware_link import FirmwareMavlinkLink
+    from firmware_bridge.firmware_node import FirmwareNode
+    from firmware_bridge.host_mavlink import MavlinkHost, MavlinkHostConfig
+    from firmware_bridge.messages import Odometry
+
+    rng = np.random.default_rng([seed, 2])
+    pool, valid = _mavlink_pool(rng)
     clock = SimClock()
     node = FirmwareNode(clock=clock)
     applied: list[tuple[float, float]] = []
@@ -266,21 +293,7 @@ def fuzz_mavlink(n: int, seed: int = 0, hang_s: float = 60.0) -> dict[str, Any]:
         k = int(rng.integers(1, 5))
         blob = bytearray(b"".join(pool[int(j)] for j in rng.integers(0, len(pool), k)))
         kind = i % 6
-        if kind == 0:
-            for bit in rng.integers(0, 8 * len(blob), size=int(rng.integers(1, 6))).tolist():
-                blob[bit // 8] ^= 1 << (bit % 8)
-        elif kind == 1:
-            pos = int(rng.integers(0, len(blob) + 1))
-            blob[pos:pos] = rng.integers(0, 256, int(rng.integers(1, 40)), dtype=np.uint8).tobytes()
-        elif kind == 2:
-            a = int(rng.integers(0, len(blob)))
-            del blob[a : a + int(rng.integers(1, 20))]
-        elif kind == 3:
-            blob = blob[: int(rng.integers(0, len(blob)))]
-        elif kind == 4:
-            blob = bytearray(rng.integers(0, 256, int(rng.integers(0, 300)), dtype=np.uint8).tobytes())
-        else:  # valid bytes: the decoder must take them
-            pass
+        blob = _mutate_mavlink(blob, kind, rng)
         clock.advance(20_000_000)
         before = len(applied)
         try:

@@ -222,27 +222,22 @@ def part_steps(n_steps: int, part: str, cfg: DatasetConfig) -> tuple[int, int]:
     return 0, n_steps
 
 
-def render_episode(replay, part: str, episode: int, cfg: DatasetConfig) -> dict | None:
-    """Render one episode: dict of arrays for the .npz (None when no frame was kept)."""
-    from sim.camera import RgbdCamera
-    from sim.crowd import CrowdReplay, parked
-    from sim.go2_world import Go2World
-    from sim.mujoco_gl import mujoco
-
-    rng = np.random.default_rng([cfg.seed, SCENES.index(replay.scene), PARTS.index(part), episode])
+def _episode_window(replay, part: str, cfg: DatasetConfig, rng: np.random.Generator) -> tuple[int, int]:
+    """(first step, length in steps) of the episode's replay window inside the part, drawn weighted by how
+    many people are present at its start."""
     lo, hi = part_steps(replay.n_steps, part, cfg)
     span_steps = int(math.ceil(cfg.frames_per_episode * cfg.frame_spacing_s * 1.5 / replay.dt_s)) + 2
     if hi - lo <= span_steps + 1:
         raise DatasetError(f"{replay.scene} {part}: steps [{lo}, {hi}) are too few for an episode of {span_steps}")
     count = replay.present[lo : hi - span_steps].sum(axis=1).astype(np.float64)  # (k,)
     k0 = lo + int(rng.choice(count.size, p=(count + 0.5) / (count + 0.5).sum()))
-    crowd = CrowdReplay.window(replay, k0, k0 + span_steps)
-    rgba, radius, height = random_appearance(rng, crowd.n_people, cfg)
-    world = Go2World(persons=crowd.person_bodies(rgba=rgba, radius_m=radius, height_m=height))
-    randomise_lighting(world.model, rng)
-    camera = RgbdCamera(world)
-    t = k0 * replay.dt_s
-    now = crowd.positions_at(t)
+    return k0, span_steps
+
+
+def _robot_start(replay, crowd, k0: int, span_steps: int, cfg: DatasetConfig, rng: np.random.Generator):
+    """The robot's start near someone present at the window's start (else the crowd's median), facing
+    roughly toward them, and its motion. -> (xy (2,), yaw, speed, yaw rate, base height)."""
+    now = crowd.positions_at(k0 * replay.dt_s)
     here = np.flatnonzero(~np.isnan(now[:, 0]))
     if here.size:
         anchor = now[rng.choice(here)]
@@ -257,10 +252,83 @@ def render_episode(replay, part: str, episode: int, cfg: DatasetConfig) -> dict 
     speed = rng.uniform(*cfg.robot_speed_mps)
     yaw_rate = rng.normal(0.0, 0.12)
     base_z = rng.uniform(*cfg.base_height_m)
+    return xy, yaw, speed, yaw_rate, base_z
+
+
+def _shoot(world, camera, crowd, people: np.ndarray, xy: np.ndarray, z: float, yaw: float, q, cfg: DatasetConfig,
+           rng: np.random.Generator):
+    """Robot at (xy, z, yaw) with orientation q, people at their positions: (frame, labels) rendered when
+    the camera sees someone (a frame with nobody only with probability empty_keep), else None."""
+    from sim.crowd import parked
+    from sim.mujoco_gl import mujoco
+
+    world.data.qpos[0:3] = (xy[0], xy[1], z)
+    world.data.qpos[3:7] = q
+    world.set_person_xy(parked(people))
+    mujoco.mj_forward(world.model, world.data)
+    gt = camera.ground_truth_boxes()
+    if not (gt.person_ids.size or rng.uniform() < cfg.empty_keep):
+        return None
+    frame = camera.render()
+    labels = frame_labels(
+        gt.person_ids, gt.person_boxes_px, gt.person_pixels, crowd.ped_ids, people, crowd.labels, xy, yaw
+    )
+    return frame, labels
+
+
+class _EpisodeFrames:
+    """The kept frames of one episode and their label rows, gathered for the .npz."""
+
+    def __init__(self) -> None:
+        self.rgbs, self.depths, self.poses, self.times = [], [], [], []
+        self.tables: dict[str, list] = {k: [] for k in FrameLabels.__dataclass_fields__}
+        self.frame_of: dict[str, list] = {"person": [], "group": []}
+
+    def add(self, frame, labels: FrameLabels, pose: tuple[float, float, float, float], t: float) -> None:
+        i = len(self.rgbs)
+        self.rgbs.append(frame.rgb.copy())
+        self.depths.append(np.clip(np.rint(frame.depth_m * 1000.0), 0, 65535).astype(np.uint16))
+        self.poses.append(pose)
+        self.times.append(t)
+        for k in self.tables:
+            self.tables[k].append(getattr(labels, k))
+        self.frame_of["person"].append(np.full(labels.person_ids.size, i, np.int64))
+        self.frame_of["group"].append(np.full(labels.group_ids.size, i, np.int64))
+
+    def arrays(self) -> dict | None:
+        """The .npz arrays (None when no frame was kept)."""
+        if not self.rgbs:
+            return None
+        out = {
+            "rgb": np.stack(self.rgbs),  # (f, H, W, 3) uint8
+            "depth_mm": np.stack(self.depths),  # (f, H, W) uint16, 0 = no return
+            "robot_pose": np.asarray(self.poses, np.float64),  # (f, 4) x, y, z, yaw (world)
+            "t_s": np.asarray(self.times, np.float64),  # (f,) replay time
+            "person_frame": np.concatenate(self.frame_of["person"]),  # (n,) frame index of each person row
+            "group_frame": np.concatenate(self.frame_of["group"]),
+        }
+        for k, rows in self.tables.items():
+            out[k] = np.concatenate(rows)
+        return out
+
+
+def render_episode(replay, part: str, episode: int, cfg: DatasetConfig) -> dict | None:
+    """Render one episode: dict of arrays for the .npz (None when no frame was kept)."""
+    from sim.camera import RgbdCamera
+    from sim.crowd import CrowdReplay
+    from sim.go2_world import Go2World
+
+    rng = np.random.default_rng([cfg.seed, SCENES.index(replay.scene), PARTS.index(part), episode])
+    k0, span_steps = _episode_window(replay, part, cfg, rng)
+    crowd = CrowdReplay.window(replay, k0, k0 + span_steps)
+    rgba, radius, height = random_appearance(rng, crowd.n_people, cfg)
+    world = Go2World(persons=crowd.person_bodies(rgba=rgba, radius_m=radius, height_m=height))
+    randomise_lighting(world.model, rng)
+    camera = RgbdCamera(world)
+    t = k0 * replay.dt_s
+    xy, yaw, speed, yaw_rate, base_z = _robot_start(replay, crowd, k0, span_steps, cfg, rng)
     cam_x = world.camera_config.pos_body_m[0]
-    rgbs, depths, poses, times = [], [], [], []
-    tables: dict[str, list] = {k: [] for k in FrameLabels.__dataclass_fields__}
-    frame_of: dict[str, list] = {"person": [], "group": []}
+    kept = _EpisodeFrames()
     for _ in range(cfg.frames_per_episode):
         dt = cfg.frame_spacing_s * rng.uniform(0.5, 1.5)
         people = crowd.positions_at(t)  # (n, 2)
@@ -271,44 +339,16 @@ def render_episode(replay, part: str, episode: int, cfg: DatasetConfig) -> dict 
         gap = np.hypot(people[:, 0] - cam_xy[0], people[:, 1] - cam_xy[1]) - radius
         inside = bool(np.any(np.nan_to_num(gap, nan=np.inf) < CAMERA_CLEAR_M))
         if not inside:
-            world.data.qpos[0:3] = (xy[0], xy[1], z)
-            world.data.qpos[3:7] = q
-            world.set_person_xy(parked(people))
-            mujoco.mj_forward(world.model, world.data)
-            gt = camera.ground_truth_boxes()
-            if gt.person_ids.size or rng.uniform() < cfg.empty_keep:
-                frame = camera.render()
-                labels = frame_labels(
-                    gt.person_ids, gt.person_boxes_px, gt.person_pixels, crowd.ped_ids, people, crowd.labels, xy, yaw
-                )
-                i = len(rgbs)
-                rgbs.append(frame.rgb.copy())
-                depths.append(np.clip(np.rint(frame.depth_m * 1000.0), 0, 65535).astype(np.uint16))
-                poses.append((xy[0], xy[1], z, yaw))
-                times.append(t)
-                for k in tables:
-                    tables[k].append(getattr(labels, k))
-                frame_of["person"].append(np.full(labels.person_ids.size, i, np.int64))
-                frame_of["group"].append(np.full(labels.group_ids.size, i, np.int64))
+            shot = _shoot(world, camera, crowd, people, xy, z, yaw, q, cfg, rng)
+            if shot is not None:
+                kept.add(*shot, (xy[0], xy[1], z, yaw), t)
         t += dt
         yaw += yaw_rate * dt
         xy = xy + speed * dt * np.array([math.cos(yaw), math.sin(yaw)])
         if t >= crowd.t_end_s - replay.dt_s:
             break
     camera.close()
-    if not rgbs:
-        return None
-    out = {
-        "rgb": np.stack(rgbs),  # (f, H, W, 3) uint8
-        "depth_mm": np.stack(depths),  # (f, H, W) uint16, 0 = no return
-        "robot_pose": np.asarray(poses, np.float64),  # (f, 4) x, y, z, yaw (world)
-        "t_s": np.asarray(times, np.float64),  # (f,) replay time
-        "person_frame": np.concatenate(frame_of["person"]),  # (n,) frame index of each person row
-        "group_frame": np.concatenate(frame_of["group"]),
-    }
-    for k, rows in tables.items():
-        out[k] = np.concatenate(rows)
-    return out
+    return kept.arrays()
 
 
 def _quat_from_rpy(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:

@@ -184,6 +184,127 @@ def manifest_sha256(data: Path) -> str:
     return hashlib.sha256((Path(data) / "manifest.json").read_bytes()).hexdigest()
 
 
+def _initial_net(cfg: DetectorTrainConfig, det_cfg: DetectorConfig) -> DetectorNet:
+    """The batch-norm training net, channels-last: from `init_from`'s state or fresh with the heatmap prior."""
+    net = DetectorNet(det_cfg, batch_norm=True)
+    if cfg.init_from:
+        start = torch.load(cfg.init_from, weights_only=True)
+        if not any(".bn." in k for k in start):
+            raise ConfigError(
+                f"init_from {cfg.init_from}: needs the batch-norm training state (detector_bn.pt), not a folded net"
+            )
+        net.load_state_dict(start)
+    else:
+        with torch.no_grad():  # heatmap prior 0.1 (CenterNet): the focal loss starts small, not ~50
+            net.out.bias[HEATMAP] = HEATMAP_PRIOR_LOGIT
+    return net.to(memory_format=torch.channels_last)  # ~1.5x faster convs on CPU than NCHW (measured here)
+
+
+def _out_of_time(cfg: DetectorTrainConfig, step: int, total: int, t0: float) -> bool:
+    """The planned steps are done or the wall-time budget (`max_minutes`) is spent."""
+    return bool(step >= total or (cfg.max_minutes and time.perf_counter() - t0 > 60.0 * cfg.max_minutes))
+
+
+@dataclass
+class _Run:
+    """What one training run carries between epochs: data, net, optimiser, random streams, progress."""
+
+    cfg: DetectorTrainConfig
+    det_cfg: DetectorConfig
+    train_set: DetectorFrames
+    net: DetectorNet
+    opt: torch.optim.Optimizer
+    rng: np.random.Generator
+    gen: torch.Generator
+    steps_per_epoch: int
+    total: int
+    t0: float
+    bar: object = None
+    step: int = 0
+    best: float = -1.0
+
+
+def _train_epoch(run: _Run) -> tuple[dict, int]:
+    """One pass over the shuffled training frames (cut short by the step or time budget): the summed
+    loss terms and the number of batches."""
+    cfg, net, opt, rng = run.cfg, run.net, run.opt, run.rng
+    net.train()
+    order = rng.permutation(len(run.train_set))
+    sums = {"loss": 0.0, "heatmap": 0.0, "offset": 0.0, "size": 0.0}
+    n_batches = 0
+    for lo in range(0, run.steps_per_epoch * cfg.batch_size, cfg.batch_size):
+        if _out_of_time(cfg, run.step, run.total, run.t0):
+            break
+        idx = order[lo : lo + cfg.batch_size]
+        flip = rng.uniform(size=idx.size) < 0.5 if cfg.flip else np.zeros(idx.size, bool)
+        x, hm, reg, mask = make_batch(run.train_set, idx, run.det_cfg, flip)
+        if cfg.colour_jitter:
+            x = colour_jitter(x, run.gen)
+        x = x.contiguous(memory_format=torch.channels_last)
+        for group in opt.param_groups:
+            group["lr"] = cfg.lr * _lr_factor(run.step, run.total, cfg.warmup_steps)
+        terms = head_losses(net(x), hm, reg, mask, cfg.focal_per_class)
+        loss = terms["heatmap"] + cfg.offset_weight * terms["offset"] + cfg.size_weight * terms["size"]
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"detector training: loss is {loss.item()} at step {run.step}")
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        run.step += 1
+        n_batches += 1
+        sums["loss"] += loss.item()
+        for k in ("heatmap", "offset", "size"):
+            sums[k] += terms[k].item()
+        if run.bar is not None:
+            run.bar.update(1)
+            run.bar.set_postfix(loss=f"{loss.item():.3f}", best=f"{run.best:.3f}")
+    return sums, n_batches
+
+
+def _log_epoch(log: dict, run: _Run, epoch: int, sums: dict, n_batches: int, scores: dict) -> None:
+    """Append one epoch's mean losses and validation APs to the log (and print them with the progress bar)."""
+    log["epoch"].append(epoch)
+    log["step"].append(run.step)
+    log["train_loss"].append(sums["loss"] / n_batches)
+    for k in ("heatmap", "offset", "size"):
+        log[k].append(sums[k] / n_batches)
+    log["val_person_ap50"].append(scores["person_ap50"])
+    log["val_group_ap50"].append(scores["group_ap50"])
+    log["seconds"].append(round(time.perf_counter() - run.t0, 1))
+    if run.bar is not None:
+        run.bar.write(
+            f"epoch {epoch}: loss {log['train_loss'][-1]:.3f} val person AP {scores['person_ap50']:.3f} "
+            f"group AP {scores['group_ap50']:.3f}"
+        )
+
+
+def _write_outputs(
+    run: _Run, out: Path, best_state: dict, best_epoch: int, best_scores: dict, val_set: DetectorFrames, log: dict
+) -> dict:
+    """Save the best epoch (folded and batch-norm states), detector.json, the log and its plot; the summary."""
+    cfg = run.cfg
+    run.net.load_state_dict(best_state)
+    folded = fold_batch_norm(run.net)
+    torch.save(folded.state_dict(), out / "detector.pt")
+    torch.save(best_state, out / "detector_bn.pt")  # with batch norm: what init_from continues from
+    summary = {
+        "detector": run.det_cfg.to_dict(),
+        "train": {**_config_dict(cfg), "data": _portable(cfg.data), "init_from": _portable(cfg.init_from)},
+        "best_epoch": best_epoch,
+        "val": best_scores,
+        "steps": run.step,
+        "seconds": round(time.perf_counter() - run.t0, 1),
+        "train_frames": len(run.train_set),
+        "val_frames": len(val_set),
+        "data_manifest_sha256": manifest_sha256(Path(cfg.data)),
+        "classes": list(CLASSES),
+    }
+    (out / "detector.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (out / "detector_log.json").write_text(json.dumps(log, indent=2) + "\n")
+    plot_log(log, out / "detector_loss.png")
+    return summary
+
+
 def train_detector(
     cfg: DetectorTrainConfig, out: Path = CHECKPOINT_DIR, progress: bool = True, detector: DetectorConfig | None = None
 ) -> dict:
@@ -197,124 +318,44 @@ def train_detector(
         raise ConfigError(f"detector in_channels {det_cfg.in_channels} != training in_channels {cfg.in_channels}")
     train_set = DetectorFrames.load(Path(cfg.data), "train", cfg.max_train_frames)
     val_set = DetectorFrames.load(Path(cfg.data), "val", cfg.max_val_frames)
-    net = DetectorNet(det_cfg, batch_norm=True)
-    if cfg.init_from:
-        start = torch.load(cfg.init_from, weights_only=True)
-        if not any(".bn." in k for k in start):
-            raise ConfigError(
-                f"init_from {cfg.init_from}: needs the batch-norm training state (detector_bn.pt), not a folded net"
-            )
-        net.load_state_dict(start)
-    else:
-        with torch.no_grad():  # heatmap prior 0.1 (CenterNet): the focal loss starts small, not ~50
-            net.out.bias[HEATMAP] = HEATMAP_PRIOR_LOGIT
-    net = net.to(memory_format=torch.channels_last)  # ~1.5x faster convs on CPU than NCHW (measured here)
+    net = _initial_net(cfg, det_cfg)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     steps_per_epoch = max(1, len(train_set) // cfg.batch_size)
     total = cfg.max_steps or cfg.epochs * steps_per_epoch
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    log: dict = {
-        "epoch": [],
-        "step": [],
-        "train_loss": [],
-        "heatmap": [],
-        "offset": [],
-        "size": [],
-        "val_person_ap50": [],
-        "val_group_ap50": [],
-        "seconds": [],
-    }
-    best, best_epoch, stale, step = -1.0, -1, 0, 0
+    log: dict = {k: [] for k in ("epoch", "step", "train_loss", "heatmap", "offset", "size", "val_person_ap50",
+                                 "val_group_ap50", "seconds")}
+    run = _Run(cfg, det_cfg, train_set, net, opt, rng, gen, steps_per_epoch, total, time.perf_counter())
+    best_epoch, stale = -1, 0
     best_state = None
-    t0 = time.perf_counter()
-    bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=min(total, cfg.epochs * steps_per_epoch), desc=f"detector C={cfg.in_channels}", unit="step")
+        run.bar = tqdm(total=min(total, cfg.epochs * steps_per_epoch), desc=f"detector C={cfg.in_channels}",
+                       unit="step")
     for epoch in range(cfg.epochs):
-        net.train()
-        order = rng.permutation(len(train_set))
-        sums = {"loss": 0.0, "heatmap": 0.0, "offset": 0.0, "size": 0.0}
-        n_batches = 0
-        for lo in range(0, steps_per_epoch * cfg.batch_size, cfg.batch_size):
-            if step >= total or (cfg.max_minutes and time.perf_counter() - t0 > 60.0 * cfg.max_minutes):
-                break
-            idx = order[lo : lo + cfg.batch_size]
-            flip = rng.uniform(size=idx.size) < 0.5 if cfg.flip else np.zeros(idx.size, bool)
-            x, hm, reg, mask = make_batch(train_set, idx, det_cfg, flip)
-            if cfg.colour_jitter:
-                x = colour_jitter(x, gen)
-            x = x.contiguous(memory_format=torch.channels_last)
-            for group in opt.param_groups:
-                group["lr"] = cfg.lr * _lr_factor(step, total, cfg.warmup_steps)
-            terms = head_losses(net(x), hm, reg, mask, cfg.focal_per_class)
-            loss = terms["heatmap"] + cfg.offset_weight * terms["offset"] + cfg.size_weight * terms["size"]
-            if not torch.isfinite(loss):
-                raise FloatingPointError(f"detector training: loss is {loss.item()} at step {step}")
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            step += 1
-            n_batches += 1
-            sums["loss"] += loss.item()
-            for k in ("heatmap", "offset", "size"):
-                sums[k] += terms[k].item()
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix(loss=f"{loss.item():.3f}", best=f"{best:.3f}")
+        sums, n_batches = _train_epoch(run)
         if n_batches == 0:
             break
         scores = validate(net, val_set)
         score = float(np.nanmean([scores["person_ap50"], scores["group_ap50"]]))
-        log["epoch"].append(epoch)
-        log["step"].append(step)
-        log["train_loss"].append(sums["loss"] / n_batches)
-        for k in ("heatmap", "offset", "size"):
-            log[k].append(sums[k] / n_batches)
-        log["val_person_ap50"].append(scores["person_ap50"])
-        log["val_group_ap50"].append(scores["group_ap50"])
-        log["seconds"].append(round(time.perf_counter() - t0, 1))
-        if bar is not None:
-            bar.write(
-                f"epoch {epoch}: loss {log['train_loss'][-1]:.3f} val person AP {scores['person_ap50']:.3f} "
-                f"group AP {scores['group_ap50']:.3f}"
-            )
-        if score > best:
-            best, best_epoch, stale = score, epoch, 0
+        _log_epoch(log, run, epoch, sums, n_batches, scores)
+        if score > run.best:
+            run.best, best_epoch, stale = score, epoch, 0
             best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
             best_scores = scores
         else:
             stale += 1
             if cfg.patience and stale >= cfg.patience:
                 break
-        if step >= total or (cfg.max_minutes and time.perf_counter() - t0 > 60.0 * cfg.max_minutes):
+        if _out_of_time(cfg, run.step, total, run.t0):
             break
-    if bar is not None:
-        bar.close()
+    if run.bar is not None:
+        run.bar.close()
     if best_state is None:
         raise RuntimeError("detector training: no epoch finished (no training frames?)")
-    net.load_state_dict(best_state)
-    folded = fold_batch_norm(net)
-    torch.save(folded.state_dict(), out / "detector.pt")
-    torch.save(best_state, out / "detector_bn.pt")  # with batch norm: what init_from continues from
-    summary = {
-        "detector": det_cfg.to_dict(),
-        "train": {**_config_dict(cfg), "data": _portable(cfg.data), "init_from": _portable(cfg.init_from)},
-        "best_epoch": best_epoch,
-        "val": best_scores,
-        "steps": step,
-        "seconds": round(time.perf_counter() - t0, 1),
-        "train_frames": len(train_set),
-        "val_frames": len(val_set),
-        "data_manifest_sha256": manifest_sha256(Path(cfg.data)),
-        "classes": list(CLASSES),
-    }
-    (out / "detector.json").write_text(json.dumps(summary, indent=2) + "\n")
-    (out / "detector_log.json").write_text(json.dumps(log, indent=2) + "\n")
-    plot_log(log, out / "detector_loss.png")
-    return summary
+    return _write_outputs(run, out, best_state, best_epoch, best_scores, val_set, log)
 
 
 def _portable(path: str) -> str:

@@ -282,6 +282,75 @@ def link_dv_mps(cfg: TrainConfig) -> float:
     return check_link_dv(cfg.group_link_dv_mps)
 
 
+def _window_batches(cfg: TrainConfig, tables: dict[str, list[TrackTable]] | None
+                    ) -> tuple[WindowBatches, WindowBatches, BackboneConfig]:
+    """Training and validation windows (the split's files, or `tables`) with their agents, batched;
+    and the backbone config this run builds (protocol horizon, group link rule)."""
+    proto = get_protocol(cfg.protocol)
+    if tables is not None and set(tables) != {"train", "val"}:
+        raise ValueError(f"tables must have exactly the keys 'train' and 'val', got {sorted(tables)}")
+    train_tables = tables["train"] if tables else load_split_tables(cfg.split, "train")
+    val_tables = tables["val"] if tables else load_split_tables(cfg.split, "val")
+    train_ws = sample_windows(train_tables, proto, min_peds=cfg.train_min_peds)
+    val_ws = sample_windows(val_tables, proto)
+    backbone = cfg.backbone.replace(pred_len=proto.pred_len, group_link_dv_mps=link_dv_mps(cfg))
+    train_b = WindowBatches(train_ws, build_agents(cfg.model, train_ws, backbone))
+    val_b = WindowBatches(val_ws, build_agents(cfg.model, val_ws, backbone))
+    return train_b, val_b, backbone
+
+
+def _train_epoch(cfg: TrainConfig, model, net, opt, train_b: WindowBatches, rng: np.random.Generator, epoch: int,
+                 rank: int, world: int, log: dict, steps: int) -> tuple[list[float], int]:
+    """One epoch of optimiser steps on this rank's share of the seeded batch plan (stopping at max_steps):
+    the batch losses and the step count after it. Each step's loss is also appended to log["step_losses"]."""
+    pred_len = get_protocol(cfg.protocol).pred_len
+    model.train()
+    losses = []
+    plan = train_b.plan(rng.permutation(train_b.ws.n_windows), cfg.batch_agents)
+    plan = plan[: len(plan) // world * world]  # equal batch counts per rank
+    aug_rng = np.random.default_rng([cfg.seed, epoch, rank])
+    for windows in plan[rank::world]:
+        batch = augment(train_b.gather(windows), aug_rng, cfg)
+        nll, ade, _ = batch_loss(net, batch, pred_len)
+        loss = nll if cfg.loss == "nll" else nll + cfg.ade_weight * ade
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
+        opt.step()
+        losses.append(float(loss.detach()))
+        log["step_losses"].append(losses[-1])
+        steps += 1
+        if cfg.max_steps and steps >= cfg.max_steps:
+            break
+    return losses, steps
+
+
+def _save_checkpoint(cfg: TrainConfig, model, best: dict, val_b: WindowBatches, log: dict, paths: dict[str, Path],
+                     tables: dict[str, list[TrackTable]] | None, result: dict) -> dict:
+    """Rank 0: the best epoch's weights, residual-calibrated on validation, with its config JSON, the log
+    and its plot; the calibration is added to the log and its scale to result, which is returned."""
+    if best["state"] is None:
+        raise RuntimeError(f"{cfg.model} {cfg.split} {cfg.protocol}: no epoch gave a finite validation ADE "
+                           "(diverged?); nothing to save")
+    proto = get_protocol(cfg.protocol)
+    model.load_state_dict(best["state"])
+    calibration = calibrate_residual(model, val_b, proto.pred_len)
+    log["residual_calibration"] = calibration
+    result["residual_scale"] = calibration["scale"]
+    paths["log"].parent.mkdir(parents=True, exist_ok=True)
+    torch.save(model.state_dict(), paths["weights"])
+    # "train" is the config as given (group_link_dv_mps None = the protocol's); "backbone" is what ran
+    meta = {"model": cfg.model, "split": cfg.split, "protocol": cfg.protocol,
+            "obs_len": proto.obs_len, "pred_len": proto.pred_len, "backbone": model.config.to_dict(),
+            "train": cfg.to_dict(), "best_epoch": best["epoch"], "best_val_ade": best["val_ade"],
+            "residual_calibration": calibration,
+            "train_data_sha256": data_sha256(cfg.split) if tables is None else tables_sha256(tables)}
+    paths["config"].write_text(json.dumps(meta, indent=2) + "\n")
+    paths["log"].write_text(json.dumps(log, indent=2) + "\n")
+    plot_log(log, paths["plot"])
+    return result
+
+
 def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True,
           tables: dict[str, list[TrackTable]] | None = None) -> dict:
     """Train one model on one split. Under torchrun (WORLD_SIZE > 1) every rank takes every
@@ -298,15 +367,7 @@ def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True,
     rng = np.random.default_rng(cfg.seed)
     proto = get_protocol(cfg.protocol)
     link_dv_mps(cfg)  # refuse a bad rule before loading any data
-    if tables is not None and set(tables) != {"train", "val"}:
-        raise ValueError(f"tables must have exactly the keys 'train' and 'val', got {sorted(tables)}")
-    train_tables = tables["train"] if tables else load_split_tables(cfg.split, "train")
-    val_tables = tables["val"] if tables else load_split_tables(cfg.split, "val")
-    train_ws = sample_windows(train_tables, proto, min_peds=cfg.train_min_peds)
-    val_ws = sample_windows(val_tables, proto)
-    backbone = cfg.backbone.replace(pred_len=proto.pred_len, group_link_dv_mps=link_dv_mps(cfg))
-    train_b = WindowBatches(train_ws, build_agents(cfg.model, train_ws, backbone))
-    val_b = WindowBatches(val_ws, build_agents(cfg.model, val_ws, backbone))
+    train_b, val_b, backbone = _window_batches(cfg, tables)
     model = build_model(cfg.model, backbone)
     net = model
     if world > 1:
@@ -315,8 +376,8 @@ def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True,
         net = DistributedDataParallel(model)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=cfg.lr_decay)
-    log = {"config": cfg.to_dict(), "epochs": [], "train_samples": train_ws.n_samples,
-           "val_samples": val_ws.n_samples, "step_losses": []}
+    log = {"config": cfg.to_dict(), "epochs": [], "train_samples": train_b.ws.n_samples,
+           "val_samples": val_b.ws.n_samples, "step_losses": []}
     best = {"val_ade": float("inf"), "epoch": -1, "state": None}
     steps, bad_epochs = 0, 0
     bar = None
@@ -325,24 +386,7 @@ def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True,
         bar = tqdm(total=cfg.epochs, desc=f"{cfg.model} {cfg.split} {cfg.protocol}", unit="epoch")
     t0 = time.perf_counter()
     for epoch in range(cfg.epochs):
-        model.train()
-        losses = []
-        plan = train_b.plan(rng.permutation(train_ws.n_windows), cfg.batch_agents)
-        plan = plan[: len(plan) // world * world]  # equal batch counts per rank
-        aug_rng = np.random.default_rng([cfg.seed, epoch, rank])
-        for windows in plan[rank::world]:
-            batch = augment(train_b.gather(windows), aug_rng, cfg)
-            nll, ade, _ = batch_loss(net, batch, proto.pred_len)
-            loss = nll if cfg.loss == "nll" else nll + cfg.ade_weight * ade
-            opt.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
-            opt.step()
-            losses.append(float(loss.detach()))
-            log["step_losses"].append(losses[-1])
-            steps += 1
-            if cfg.max_steps and steps >= cfg.max_steps:
-                break
+        losses, steps = _train_epoch(cfg, model, net, opt, train_b, rng, epoch, rank, world, log, steps)
         sched.step()
         val_nll, val_ade = validate(model, val_b, proto.pred_len)
         entry = {"epoch": epoch, "train_nll": float(np.mean(losses)) if losses else float("nan"),
@@ -370,25 +414,7 @@ def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True,
               "best_epoch": best["epoch"], "seconds": log["train_seconds"], "rank": rank}
     if rank != 0:
         return result
-    if best["state"] is None:
-        raise RuntimeError(f"{cfg.model} {cfg.split} {cfg.protocol}: no epoch gave a finite validation ADE "
-                           "(diverged?); nothing to save")
-    model.load_state_dict(best["state"])
-    calibration = calibrate_residual(model, val_b, proto.pred_len)
-    log["residual_calibration"] = calibration
-    result["residual_scale"] = calibration["scale"]
-    paths["log"].parent.mkdir(parents=True, exist_ok=True)
-    torch.save(model.state_dict(), paths["weights"])
-    # "train" is the config as given (group_link_dv_mps None = the protocol's); "backbone" is what ran
-    meta = {"model": cfg.model, "split": cfg.split, "protocol": cfg.protocol,
-            "obs_len": proto.obs_len, "pred_len": proto.pred_len, "backbone": model.config.to_dict(),
-            "train": cfg.to_dict(), "best_epoch": best["epoch"], "best_val_ade": best["val_ade"],
-            "residual_calibration": calibration,
-            "train_data_sha256": data_sha256(cfg.split) if tables is None else tables_sha256(tables)}
-    paths["config"].write_text(json.dumps(meta, indent=2) + "\n")
-    paths["log"].write_text(json.dumps(log, indent=2) + "\n")
-    plot_log(log, paths["plot"])
-    return result
+    return _save_checkpoint(cfg, model, best, val_b, log, paths, tables, result)
 
 
 class AlreadyCalibrated(ValueError):

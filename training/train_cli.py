@@ -92,25 +92,23 @@ def train_detector_cli(args) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    if args.calibrate_existing:
-        given = [flag for flag, on in (("--model detector", args.model == "detector"), ("--epochs", args.epochs),
-                                       ("--max-steps", args.max_steps), ("--link-dv", args.link_dv is not None),
-                                       ("--seed", args.seed != 0), ("--jobs", args.jobs != 1)) if on]
-        if given:
-            print(f"sgnav train: --calibrate-existing trains nothing; it does not take {', '.join(given)}",
-                  file=sys.stderr)
-            return 2
-    if args.model == "detector":
-        return train_detector_cli(args)
+def _calibrate_refusals(args) -> list[str]:
+    """The training flags given with --calibrate-existing (which trains nothing, so takes none of them)."""
+    return [flag for flag, on in (("--model detector", args.model == "detector"), ("--epochs", args.epochs),
+                                  ("--max-steps", args.max_steps), ("--link-dv", args.link_dv is not None),
+                                  ("--seed", args.seed != 0), ("--jobs", args.jobs != 1)) if on]
+
+
+def _selection(args) -> tuple[list[str], list[str], list[str]] | None:
+    """(models, splits, protocols) named on the command line, or None (said on stderr) when they, --link-dv
+    or --jobs are invalid."""
     try:
         models = parse_names(args.model, LEARNED_MODELS, "model")
         splits = parse_names(args.split, SPLITS, "split")
         protocols = parse_names(args.protocol, PROTOCOLS, "protocol")
     except ValueError as exc:
         print(f"sgnav train: {exc}", file=sys.stderr)
-        return 2
+        return None
     if args.link_dv is not None:
         from training.train import check_link_dv
 
@@ -118,28 +116,33 @@ def main(argv: list[str] | None = None) -> int:
             check_link_dv(args.link_dv)
         except ValueError as exc:
             print(f"sgnav train: --link-dv: {exc}", file=sys.stderr)
-            return 2
+            return None
     if args.jobs < 1:
         print("sgnav train: --jobs must be at least 1", file=sys.stderr)
-        return 2
-    from training.train import CHECKPOINTS
+        return None
+    return models, splits, protocols
 
-    out = args.out or CHECKPOINTS
-    if args.calibrate_existing:
-        from training.train import AlreadyCalibrated, calibrate_existing
 
-        for protocol, model, split in itertools.product(protocols, models, splits):
-            try:
-                cal = calibrate_existing(model, split, protocol, Path(out))
-            except AlreadyCalibrated:
-                print(f"{protocol:8s} {model:8s} {split:6s} already calibrated: skipped", flush=True)
-                continue
-            except (ValueError, FileNotFoundError) as exc:
-                print(f"sgnav train: {exc}", file=sys.stderr)
-                return 1
-            ades = ", ".join(f"{k}: {v:.4f}" for k, v in cal["val_ade"].items())
-            print(f"{protocol:8s} {model:8s} {split:6s} residual scale {cal['scale']} (val ADE {ades})", flush=True)
-        return 0
+def _calibrate_all(protocols: list[str], models: list[str], splits: list[str], out: Path) -> int:
+    """`--calibrate-existing`: calibrate every selected checkpoint (skipping calibrated ones); 1 on a refusal."""
+    from training.train import AlreadyCalibrated, calibrate_existing
+
+    for protocol, model, split in itertools.product(protocols, models, splits):
+        try:
+            cal = calibrate_existing(model, split, protocol, Path(out))
+        except AlreadyCalibrated:
+            print(f"{protocol:8s} {model:8s} {split:6s} already calibrated: skipped", flush=True)
+            continue
+        except (ValueError, FileNotFoundError) as exc:
+            print(f"sgnav train: {exc}", file=sys.stderr)
+            return 1
+        ades = ", ".join(f"{k}: {v:.4f}" for k, v in cal["val_ade"].items())
+        print(f"{protocol:8s} {model:8s} {split:6s} residual scale {cal['scale']} (val ADE {ades})", flush=True)
+    return 0
+
+
+def _run_kwargs(args, protocols: list[str], models: list[str], splits: list[str]) -> list[dict]:
+    """TrainConfig keywords of every run, protocol-major."""
     runs = []
     for protocol in protocols:
         for model in models:
@@ -151,8 +154,13 @@ def main(argv: list[str] | None = None) -> int:
                 if args.link_dv is not None and model == "sg-lstm":  # the others do not form entities
                     kw["group_link_dv_mps"] = args.link_dv
                 runs.append(kw)
+    return runs
+
+
+def _train_all(runs: list[dict], out, jobs: int, no_progress: bool) -> list[dict]:
+    """Train the runs (in this process, or `jobs` spawned processes side by side), printing a line as each
+    finishes; the summary rows, in the order they finished."""
     summary = []
-    t0 = time.perf_counter()
 
     def report(kw, res):
         print(f"{kw['protocol']:8s} {kw['model']:8s} {kw['split']:6s} best val ADE {res['best_val_ade']:.4f} "
@@ -160,22 +168,47 @@ def main(argv: list[str] | None = None) -> int:
               f"{res['seconds']:.0f} s -> {res['paths']['weights']}", flush=True)
         summary.append({"protocol": kw["protocol"], "model": kw["model"], "split": kw["split"], **res})
 
-    if args.jobs == 1 or len(runs) == 1:
+    if jobs == 1 or len(runs) == 1:
         for kw in runs:
-            report(kw, _run_one(kw, str(out), not args.no_progress))
+            report(kw, _run_one(kw, str(out), not no_progress))
     else:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
         from tqdm import tqdm
 
-        with ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("spawn")) as pool:
+        with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn")) as pool:
             futures = {pool.submit(_run_one, kw, str(out), False): kw for kw in runs}
-            bar = tqdm(total=len(runs), desc="training runs", unit="run", disable=args.no_progress)
+            bar = tqdm(total=len(runs), desc="training runs", unit="run", disable=no_progress)
             for fut in as_completed(futures):
                 report(futures[fut], fut.result())
                 bar.update(1)
             bar.close()
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.calibrate_existing:
+        given = _calibrate_refusals(args)
+        if given:
+            print(f"sgnav train: --calibrate-existing trains nothing; it does not take {', '.join(given)}",
+                  file=sys.stderr)
+            return 2
+    if args.model == "detector":
+        return train_detector_cli(args)
+    selection = _selection(args)
+    if selection is None:
+        return 2
+    models, splits, protocols = selection
+    from training.train import CHECKPOINTS
+
+    out = args.out or CHECKPOINTS
+    if args.calibrate_existing:
+        return _calibrate_all(protocols, models, splits, out)
+    runs = _run_kwargs(args, protocols, models, splits)
+    t0 = time.perf_counter()
+    summary = _train_all(runs, out, args.jobs, args.no_progress)
     print(f"trained {len(summary)} model(s) in {time.perf_counter() - t0:.0f} s with {args.jobs} job(s)")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
