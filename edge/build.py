@@ -89,7 +89,7 @@ def make_perception(config: PipelineConfig, obs_len: int, dt_s: float) -> tuple[
     try:  # the camera path's stages are an optional part of a robot build
         from edge.detector import Detector
         from edge.projection import BoxProjector, PinholeCamera
-        from edge.tracker import Tracker, TrackerConfig
+        from edge.tracker import Tracker  # noqa: F401 - checked here so a build without it fails at start-up
     except ImportError as exc:
         raise StartupError(f"the detector stages are not in this build ({exc}); use --perception truth") from exc
     path = Path(config.detector_file)
@@ -107,8 +107,19 @@ def make_perception(config: PipelineConfig, obs_len: int, dt_s: float) -> tuple[
         tuple(spec.get("mount_m", HEAD_CAMERA_MOUNT_M)),
         float(spec.get("pitch_down_deg", 0.0)),
     )
-    tracker = Tracker(TrackerConfig(dt_s=dt_s, obs_len=obs_len, max_frame_hz=max(60.0, config.fps)))
-    return DetectorPerception(detector, BoxProjector(camera), tracker, config.group_source), str(path)
+    return camera_perception(detector, BoxProjector(camera), obs_len, dt_s, config.fps, config.group_source), str(path)
+
+
+def camera_perception(
+    detector, projector, obs_len: int, dt_s: float, fps: float, group_source: str = "tracks"
+) -> DetectorPerception:
+    """The camera path as edge-run configures it: `detector` (anything with detect(rgb, depth) and a config),
+    `projector` (BoxProjector, or a wrapper of one), the tracker keeping the predictor's window at `fps`.
+    The detector evaluation builds its perception here too, with its own detect functions."""
+    from edge.tracker import Tracker, TrackerConfig  # the camera path's stage, optional in a robot build
+
+    tracker = Tracker(TrackerConfig(dt_s=dt_s, obs_len=obs_len, max_frame_hz=max(60.0, fps)))
+    return DetectorPerception(detector, projector, tracker, group_source)
 
 
 @dataclass

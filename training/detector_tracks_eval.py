@@ -42,7 +42,7 @@ dataset, frames with nobody in view are all kept (a sequence has no gaps); that 
 figure here, so the single-frame and the runtime figures stay comparable.
 
 The runtime path per clip and detector (fresh `Tracker`, `DetectorPerception`, `TrackGrouper` per clip,
-configured as `edge.cli.make_perception` and `edge.pipeline.Pipeline` do):
+built by `edge.build.camera_perception`, as edge-run builds it):
     perception.detect   the detect function at the AP threshold (`EvalConfig.score_threshold`, so the
                         single-frame AP sees the whole PR curve), cut to what the runtime's decoder keeps
                         (`runtime_cut`: score > the model file's threshold, at most its max_detections;
@@ -407,18 +407,18 @@ def run_clip(frames: list[ClipFrame], detect: DetectFn | None, config, runtime: 
     config: the detector's config (`in_channels` decides whether depth is passed); the edge-side camera is
     the sim camera's (`sim.perception_check.pinhole_camera`).
     """
-    from edge.pipeline import DetectorPerception, Frame, TrackGrouper, partition_tracks
+    from edge.build import CV_HORIZON, camera_perception
+    from edge.pipeline import Frame, TrackGrouper, partition_tracks
     from edge.projection import BoxProjector
-    from edge.tracker import Tracker, TrackerConfig
     from sim.camera_config import CameraConfig
     from sim.perception_check import pinhole_camera
 
     camera = pinhole_camera(CameraConfig())
-    obs_len, dt_s = 8, 0.4  # the default predictor's (models/standard: observe 8, 0.4 s), as edge-run
-    tracker = Tracker(TrackerConfig(dt_s=dt_s, obs_len=obs_len, max_frame_hz=max(60.0, cfg.fps)))
+    obs_len, _, dt_s = CV_HORIZON  # the predictors' window (models/standard: observe 8, 0.4 s), as edge-run
     source = _FrameDetector(detect, config, runtime)
     projector = _RecordingProjector(BoxProjector(camera))
-    perception = DetectorPerception(source, projector, tracker, "tracks")
+    perception = camera_perception(source, projector, obs_len, dt_s, cfg.fps, "tracks")
+    tracker = perception.tracker
     grouper = TrackGrouper(obs_len, dt_s)
     out = ClipRun()
     for f in frames:
@@ -465,6 +465,61 @@ def score_frames(
     return out
 
 
+@dataclass
+class _Collected:
+    """What `tracks_report` gathers over the clips: the frames it scores, and per detector its output on them."""
+
+    scored: SequenceFrames = field(default_factory=SequenceFrames)  # camera clear, past the burn-in
+    unburnt: SequenceFrames = field(default_factory=SequenceFrames)  # camera clear (no burn-in)
+    runs: dict[str, dict[str, list]] = field(default_factory=dict)  # name -> boxes, dets (scored), *_all (unburnt)
+    counts: dict[str, list[int]] = field(default_factory=dict)  # name -> [tracks reported, group boxes], all frames
+    total: int = 0  # frames rendered
+    inside: int = 0  # frames with the camera inside a person
+
+
+def _collect_clip(acc: _Collected, frames: list[ClipFrame], detects: Mapping[str, tuple[DetectFn | None, object]],
+                  runtime: DecodeConfig, cfg: TracksEvalConfig) -> None:
+    """Keep one clip's scorable frames and run every detector through the runtime path over the clip."""
+    keep = [f.camera_clear and f.t_s >= cfg.burn_in_s - 1e-9 for f in frames]
+    keep_all = [f.camera_clear for f in frames]
+    acc.total += len(frames)
+    acc.inside += sum(not k for k in keep_all)
+    for f, k, ka in zip(frames, keep, keep_all, strict=True):
+        if k:
+            acc.scored.add(f)
+        if ka:
+            acc.unburnt.add(f)
+    for name, (detect, config) in detects.items():
+        run = run_clip(frames, detect, config, runtime, cfg)
+        r = acc.runs[name]
+        for i, (k, ka) in enumerate(zip(keep, keep_all, strict=True)):
+            if k:
+                r["boxes"].append(run.group_boxes[i])
+                r["dets"].append(run.detections[i])
+            if ka:
+                r["boxes_all"].append(run.group_boxes[i])
+                r["dets_all"].append(run.detections[i])
+        acc.counts[name][0] += run.tracks_reported
+        acc.counts[name][1] += sum(sc.size for _, sc in run.group_boxes)
+
+
+def _score_run(acc: _Collected, name: str, real: bool, eval_cfg: EvalConfig) -> dict:
+    """One detector's scores: on the scored frames, with no burn-in, per scene, and its per-frame counts."""
+    r, scored = acc.runs[name], acc.scored
+    doc = score_frames(r["boxes"], r["dets"] if real else None, scored, eval_cfg)
+    doc["no_burn_in"] = score_frames(r["boxes_all"], r["dets_all"] if real else None, acc.unburnt, eval_cfg)
+    doc["per_scene"] = {}
+    for scene in sorted(set(scored.scenes)):
+        idx = [i for i, s in enumerate(scored.scenes) if s == scene]
+        sub = SequenceFrames([scored.tables[i] for i in idx], [scene] * len(idx))
+        doc["per_scene"][scene] = score_frames(
+            [r["boxes"][i] for i in idx], [r["dets"][i] for i in idx] if real else None, sub, eval_cfg
+        )
+    doc["tracks_reported_per_frame"] = acc.counts[name][0] / max(acc.total, 1)
+    doc["group_boxes_per_frame"] = acc.counts[name][1] / max(acc.total, 1)
+    return doc
+
+
 def tracks_report(
     detects: Mapping[str, tuple[DetectFn | None, object]],
     runtime: DecodeConfig,
@@ -485,71 +540,32 @@ def tracks_report(
     eval_cfg = eval_cfg or EvalConfig()
     check_cut_is_runtime(runtime, eval_decode_config(eval_cfg))
     t0 = time.perf_counter()
-    plan = _clip_plan(cfg)
-    n_clips = len(plan)
-    scored, unburnt = SequenceFrames(), SequenceFrames()
+    n_clips = len(_clip_plan(cfg))
     keys = ("boxes", "dets", "boxes_all", "dets_all")  # per scored frame; *_all: with no burn-in
-    runs: dict[str, dict[str, list]] = {name: {k: [] for k in keys} for name in detects}
-    counts = {name: [0, 0] for name in detects}
-    total = inside = 0
+    acc = _Collected(runs={name: {k: [] for k in keys} for name in detects}, counts={name: [0, 0] for name in detects})
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=n_clips, desc="runtime-path group AP", unit="clip")
     for frames in render_clips(cfg):
-        keep = [f.camera_clear and f.t_s >= cfg.burn_in_s - 1e-9 for f in frames]
-        keep_all = [f.camera_clear for f in frames]
-        total += len(frames)
-        inside += sum(not k for k in keep_all)
-        for f, k, ka in zip(frames, keep, keep_all, strict=True):
-            if k:
-                scored.add(f)
-            if ka:
-                unburnt.add(f)
-        for name, (detect, config) in detects.items():
-            run = run_clip(frames, detect, config, runtime, cfg)
-            r = runs[name]
-            for i, (k, ka) in enumerate(zip(keep, keep_all, strict=True)):
-                if k:
-                    r["boxes"].append(run.group_boxes[i])
-                    r["dets"].append(run.detections[i])
-                if ka:
-                    r["boxes_all"].append(run.group_boxes[i])
-                    r["dets_all"].append(run.detections[i])
-            counts[name][0] += run.tracks_reported
-            counts[name][1] += sum(sc.size for _, sc in run.group_boxes)
+        _collect_clip(acc, frames, detects, runtime, cfg)
         if bar is not None:
             bar.update(1)
     if bar is not None:
         bar.close()
-    if len(scored) == 0:
+    if len(acc.scored) == 0:
         raise TracksEvalError("no frame was scored: clips too short for the burn-in, or the camera always blocked")
-    out_runs = {}
-    scene_names = sorted(set(scored.scenes))
-    for name, r in runs.items():
-        real = detects[name][0] is not None
-        doc = score_frames(r["boxes"], r["dets"] if real else None, scored, eval_cfg)
-        doc["no_burn_in"] = score_frames(r["boxes_all"], r["dets_all"] if real else None, unburnt, eval_cfg)
-        doc["per_scene"] = {}
-        for scene in scene_names:
-            idx = [i for i, s in enumerate(scored.scenes) if s == scene]
-            sub = SequenceFrames([scored.tables[i] for i in idx], [scene] * len(idx))
-            doc["per_scene"][scene] = score_frames(
-                [r["boxes"][i] for i in idx], [r["dets"][i] for i in idx] if real else None, sub, eval_cfg
-            )
-        doc["tracks_reported_per_frame"] = counts[name][0] / max(total, 1)
-        doc["group_boxes_per_frame"] = counts[name][1] / max(total, 1)
-        out_runs[name] = doc
+    out_runs = {name: _score_run(acc, name, detects[name][0] is not None, eval_cfg) for name in acc.runs}
     return {
         "config": cfg.to_dict(),
         "eval_config": eval_cfg.to_dict(),
         "runtime_decode": runtime.to_dict(),
         "clips": n_clips,
-        "frames": len(scored),
-        "frames_no_burn_in": len(unburnt),
-        "frames_total": total,
-        "frames_camera_in_person": inside,
+        "frames": len(acc.scored),
+        "frames_no_burn_in": len(acc.unburnt),
+        "frames_total": acc.total,
+        "frames_camera_in_person": acc.inside,
         "burn_in_s": cfg.burn_in_s,
         "fps": cfg.fps,
         "group_rule": "union of the >= 2 members matched this frame; score = mean member detection score",

@@ -85,3 +85,25 @@ def test_two_workers_give_the_serial_runs_episodes():
     for a, b in same:
         assert a.per_episode() == b.per_episode()
         assert a.metrics.events == b.metrics.events and a.timing["frames"] == b.timing["frames"]
+
+
+@pytest.mark.slow
+def test_episodes_on_a_local_ray_instance_match_the_serial_run():
+    pytest.importorskip("ray")
+    import ray
+
+    from sim.scenario import Scenario, load_scenario
+    from sim.tasks import run_tasks, suite_task
+
+    base = load_scenario("zara01_00")
+    sc = Scenario("zara01_00", base.scene, base.start_step, base.start_m, base.goal_m, time_limit_s=3.0)
+    tasks = [suite_task(sc, "cv", "truth", fps=5.0, appearance_seed=3)]
+    serial = run_tasks(tasks)
+    try:
+        on_ray = run_tasks(tasks, ray="local")
+    finally:
+        ray.shutdown()
+    assert len(on_ray) == 1 and on_ray[0].name == "zara01_00"
+    if not (serial[0].overrun_acted or on_ray[0].overrun_acted):
+        assert on_ray[0].per_episode() == serial[0].per_episode()
+    assert on_ray[0].metrics.sim_s == serial[0].metrics.sim_s and on_ray[0].error == ""
