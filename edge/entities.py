@@ -25,6 +25,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+GROUP_ENTITY_BASE = 1_000_000  # a group entity's id: this base + an id of its own (the smallest member id, or the
+# tracker's group counter): above every person id, so ids of people and groups never meet
+
 KINDS: tuple[str, ...] = ("person", "group")
 PERSON_RADIUS_M = 0.25  # shoulder half-width of an adult, the body disk a tracker reports
 

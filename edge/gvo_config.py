@@ -13,11 +13,10 @@ import math
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
+from firmware_bridge.errors import ConfigError  # the project's one configuration error (a ValueError)
+from firmware_bridge.robot import WHEELBASE_M
+
 MAX_SEGMENTS = 1000  # plan segments per rollout (horizon_s / plan_dt_s): the default is 15
-
-
-class ConfigError(ValueError):
-    """A configuration key or value is invalid; the message names it."""
 
 
 def _check_positive(obj: object, names: tuple[str, ...], allow_zero: tuple[str, ...] = ()) -> None:
@@ -46,7 +45,7 @@ def _build(cls: type, values: dict[str, Any] | None, where: str) -> Any:
 class CarConfig:
     """Car-like robot: wheelbase L, body disk, and the limits the firmware enforces."""
 
-    wheelbase_m: float = 0.40
+    wheelbase_m: float = WHEELBASE_M
     radius_m: float = 0.35  # disk covering a Go2-class body (0.70 m x 0.31 m)
     speed_max_mps: float = 1.0  # a Go2 trots to 1.5 m/s; in crowds 1.0 keeps the braking distance at 0.25 m
     steer_max_rad: float = 0.6  # minimum turning radius L / tan(0.6) = 0.58 m

@@ -34,14 +34,13 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from edge.entities import PERSON_RADIUS_M, Entity, group_entity
+from edge.entities import GROUP_ENTITY_BASE, PERSON_RADIUS_M, Entity, group_entity
 from edge.group_linking import link_groups
 from edge.gvo import Command, Controller
 from edge.gvo_kinematics import RobotState
 from edge.gvo_predict import ConstantVelocityPredictor, Predictor
 from edge.scheduler import FrameReport, Scheduler
 
-GROUP_ENTITY_BASE = 1_000_000  # a group entity's id: base + its smallest member id (as the sim's tracker)
 TRACK_COAST_S = 0.8  # an unseen person is extrapolated this long, then dropped (edge.tracker's max_coast_s)
 PERCEPTION_HOLD_S = 0.5  # no trusted frame this long: command a stop until one arrives
 MIN_VALID_DEPTH_FRACTION = 0.05  # a forward camera in a room sees something

@@ -62,11 +62,11 @@ import numpy as np
 
 from edge import kalman
 from edge.assignment import assign
-from edge.entities import PERSON_RADIUS_M, Entity, group_entity
+from edge.entities import GROUP_ENTITY_BASE, PERSON_RADIUS_M, Entity, group_entity
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError
 
-GROUP_ID_BASE = 1_000_000
+GROUP_ID_BASE = GROUP_ENTITY_BASE  # groups: base + the tracker's own group counter
 
 
 class TrackerError(ValueError):

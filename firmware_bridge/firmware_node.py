@@ -40,11 +40,12 @@ from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError, FrameError
 from firmware_bridge.kinematics import carlike_to_velocity
 from firmware_bridge.messages import Fault, Mode, VelocityCommand
+from firmware_bridge.robot import WHEELBASE_M
 
 
 @dataclass(frozen=True)
 class FirmwareConfig(FrozenConfig):
-    wheelbase_m: float = 0.4  # car-like model: yaw_rate = u_s tan(u_phi) / L
+    wheelbase_m: float = WHEELBASE_M  # car-like model: yaw_rate = u_s tan(u_phi) / L
     command_period_s: float = 0.02  # the host's stream period
     command_timeout_periods: int = 3
     heartbeat_timeout_s: float = 0.5

@@ -37,6 +37,7 @@ from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import BridgeError, ConfigError, FingerprintError, RangeError, TransportError
 from firmware_bridge.messages import EStopReason, Fault, Mode, State
 from firmware_bridge.protocol_spec import SPEED_RANGE_MPS, STEER_RANGE_RAD
+from firmware_bridge.robot import WHEELBASE_M
 
 
 @dataclass(frozen=True)
@@ -44,7 +45,7 @@ class HostConfig(FrozenConfig):
     rate_hz: float = 50.0  # command stream rate
     heartbeat_hz: float = 10.0
     stream: bool = True  # False: nothing is sent except by send_now() (tests, benches)
-    wheelbase_m: float = 0.4  # used where the wire carries a yaw rate (MAVLink)
+    wheelbase_m: float = WHEELBASE_M  # used where the wire carries a yaw rate (MAVLink)
     # A setpoint older than this is streamed as zero speed (the planner stalled: the stream stays alive
     # with a safe command instead of repeating a stale one). 0: off.
     setpoint_timeout_s: float = 0.5

@@ -6,14 +6,15 @@ from dataclasses import dataclass
 
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError
+from firmware_bridge.robot import HEAD_CAMERA_FOVY_DEG, HEAD_CAMERA_MOUNT_M, HEAD_CAMERA_SIZE_PX
 
 
 @dataclass(frozen=True)
 class CameraConfig(FrozenConfig):
-    width_px: int = 320
-    height_px: int = 240
-    fovy_deg: float = 58.0  # vertical field of view (RealSense D435 depth: 58 deg)
-    pos_body_m: tuple[float, float, float] = (0.34, 0.0, 0.03)  # in front of the head, base frame
+    width_px: int = HEAD_CAMERA_SIZE_PX[0]
+    height_px: int = HEAD_CAMERA_SIZE_PX[1]
+    fovy_deg: float = HEAD_CAMERA_FOVY_DEG  # vertical field of view (RealSense D435 depth: 58 deg)
+    pos_body_m: tuple[float, float, float] = HEAD_CAMERA_MOUNT_M  # in front of the head, base frame
     pitch_down_deg: float = 0.0
     znear_m: float = 0.02
     zfar_m: float = 40.0

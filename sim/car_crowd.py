@@ -49,7 +49,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from edge.entities import PERSON_RADIUS_M, Entity, group_entity
+from edge.entities import GROUP_ENTITY_BASE, PERSON_RADIUS_M, Entity, group_entity
 from edge.group_linking import link_groups
 from edge.gvo import Controller
 from edge.gvo_kinematics import RobotState, car_step
@@ -57,7 +57,6 @@ from edge.replay.crowd import AT_FAULT_VISIBLE_S, MOVING_MPS, Episode, Replay, s
 
 SIM_DT_S = 0.1
 SUBSTEPS_PER_OBS = 4  # 0.4 s annotations / 0.1 s sim step
-GROUP_ID_BASE = 1_000_000  # group entity ids: GROUP_ID_BASE + smallest member id
 
 
 @dataclass(frozen=True)
@@ -129,7 +128,7 @@ def observe(replay: Replay, k: int, frac: float, robot_xy: np.ndarray, config: R
             continue
         rows = min(hist[j].shape[0] for j in members.tolist())
         stacked = np.stack([hist[j][-rows:] for j in members.tolist()])  # (n_members, rows, 2)
-        gid = GROUP_ID_BASE + int(replay.ped_ids[idx[members]].min())
+        gid = GROUP_ENTITY_BASE + int(replay.ped_ids[idx[members]].min())
         entities.append(group_entity(gid, stacked, stamp_s, replay.dt_s, PERSON_RADIUS_M))
     return entities
 

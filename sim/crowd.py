@@ -21,11 +21,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from edge.entities import PERSON_RADIUS_M
+from edge.entities import GROUP_ENTITY_BASE, PERSON_RADIUS_M
 from edge.replay.crowd import Replay
 from sim.world_objects import PersonBody
 
-SOLO_GROUP_BASE = 1_000_000  # group id of a person in no labelled group: base + person id
+SOLO_GROUP_BASE = GROUP_ENTITY_BASE  # group id of a person in no labelled group: base + person id
 PARKED_XY_M = (1.0e4, 1.0e4)  # where absent people wait, far outside any camera's range
 PERSON_HEIGHT_M = 1.70
 # Colours: members of one labelled group share a saturated colour; people alone are grey-blue.

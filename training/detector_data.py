@@ -42,6 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
+from edge.entities import GROUP_ENTITY_BASE
 from edge.group_linking import DEFAULT_LINK_M, link_groups
 from edge.replay.crowd import SCENES
 from firmware_bridge.config import FrozenConfig, require_positive
@@ -49,7 +50,6 @@ from firmware_bridge.errors import ConfigError
 
 FORMAT_VERSION = 1
 PARTS = ("train", "val", "test")
-GROUP_ID_BASE = 1_000_000  # a group's id: base + smallest member id (as sim.crowd_perception)
 CAMERA_CLEAR_M = 0.35  # a person's axis closer than radius + this to the camera: frame skipped
 
 
@@ -167,7 +167,7 @@ def frame_labels(
             continue
         b = person_boxes_px[members]
         g_boxes.append([b[:, 0].min(), b[:, 1].min(), b[:, 2].max(), b[:, 3].max()])
-        g_ids.append(GROUP_ID_BASE + int(all_ids[part == p].min()))
+        g_ids.append(GROUP_ENTITY_BASE + int(all_ids[part == p].min()))
         g_vis.append(members.size)
         g_xy.append(person_xy[members].mean(axis=0))
     return FrameLabels(

@@ -11,7 +11,7 @@ import pytest
 
 from firmware_bridge.errors import ConfigError
 from training.detector_data import (
-    GROUP_ID_BASE,
+    GROUP_ENTITY_BASE,
     DatasetConfig,
     DatasetError,
     DetectorFrames,
@@ -41,7 +41,7 @@ def test_groups_are_members_linked_now_and_visible_twice():
     visible = np.array([10, 11, 12, 13])
     boxes = _boxes([10, 20, 30, 100], [40, 25, 60, 110], [200, 30, 210, 60], [35, 22, 45, 90])
     lab = frame_labels(visible, boxes, np.array([50, 60, 20, 30]), ids, xy, labels, np.zeros(2), 0.0)
-    assert lab.group_ids.tolist() == [GROUP_ID_BASE + 10]  # 10 + 11; 12 shares the label but is too far
+    assert lab.group_ids.tolist() == [GROUP_ENTITY_BASE + 10]  # 10 + 11; 12 shares the label but is too far
     assert lab.group_boxes_px.tolist() == [[10, 20, 60, 110]]  # union of the two members' boxes
     assert lab.group_visible.tolist() == [2]
     np.testing.assert_allclose(lab.group_xy_robot_m, [[5.0, 0.5]])
