@@ -68,7 +68,7 @@ class PipelineConfig:
         return model_path(self.predictor, self.split, self.protocol)
 
 
-def load_predictor(config: PipelineConfig) -> tuple[Predictor, str]:
+def predictor_from_config(config: PipelineConfig) -> tuple[Predictor, str]:
     """The predictor and the file it came from ("" for cv)."""
     path = config.model_path()
     if path is None:
@@ -136,7 +136,7 @@ def load_parts(config: PipelineConfig, predictor: Predictor | None = None) -> Pa
     """Load and check the model files; `predictor` replaces the configured one (e.g. a float model)."""
     model_file = ""
     if predictor is None:
-        predictor, model_file = load_predictor(config)
+        predictor, model_file = predictor_from_config(config)
     perception, detector_file = make_perception(config, predictor.obs_len, predictor.dt_s)
     return Parts(predictor, perception, model_file, detector_file)
 

@@ -84,7 +84,7 @@ class ConstantVelocityPredictor:
 
 
 class EdgeModelPredictor:
-    """A learned model file (int8, `edge.predictor.Predictor`) behind the GVO predictor interface.
+    """A learned model file (int8, `edge.predictor.Int8Predictor`) behind the GVO predictor interface.
 
     GVO hands it entities that are already groups or people (a group's history is
     its members' centroid), so every entity is predicted as its own agent; the
@@ -92,7 +92,7 @@ class EdgeModelPredictor:
     """
 
     def __init__(self, model_path: str) -> None:
-        from edge.predictor import Predictor as EdgePredictor
+        from edge.predictor import Int8Predictor as EdgePredictor
 
         self._model = EdgePredictor.load(model_path)
         self.name = str(self._model.name)

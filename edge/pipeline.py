@@ -347,7 +347,7 @@ def reuse_partition(tracks: Tracks, prev_ids: np.ndarray, prev_part: np.ndarray)
     return part.astype(np.int64)
 
 
-def form_entities(tracks: Tracks, part: np.ndarray) -> list[Entity]:
+def entities_from_tracks(tracks: Tracks, part: np.ndarray) -> list[Entity]:
     """People and groups (a linked part of two or more is ONE group entity) from tracks and a partition."""
     out: list[Entity] = []
     if part.size == 0:
@@ -560,7 +560,7 @@ class Pipeline:
         return FrameResult(s.end_frame(), frame, command, entities, mode)
 
     def _predict(self, tracks: Tracks, part: np.ndarray, model: Predictor) -> list[Entity]:
-        entities = tracks.entities if tracks.entities is not None else form_entities(tracks, part)
+        entities = tracks.entities if tracks.entities is not None else entities_from_tracks(tracks, part)
         obs = predictor_input(entities, model.obs_len)  # (n_known, obs_len, 2)
         if obs.shape[0]:
             mean_m, sigma_m = model.predict(obs)

@@ -1,6 +1,6 @@
 """The edge predictor: an int8 model file run with NumPy alone, one whole scene per call.
 
-    p = Predictor.load("models/standard/sg-lstm_eth.sgm")
+    p = Int8Predictor.load("models/standard/sg-lstm_eth.sgm")
     mean_m, sigma_m, rho = p.predict(obs_m, labels, dt_s=0.4)
     # obs_m (n, obs_len, 2) odometry-frame positions, oldest first; labels (n,) group labels or None
     # mean_m (n, pred_len, 2) world positions 1..pred_len steps after the last observation
@@ -75,7 +75,7 @@ DEFAULT_MAX_AGENTS = 256
 RHO_LIMIT = 0.95
 
 
-class Predictor:
+class Int8Predictor:
     """One learned edge predictor (see the module docstring)."""
 
     def __init__(self, model_file: ModelFile, max_agents: int = DEFAULT_MAX_AGENTS):
@@ -113,12 +113,12 @@ class Predictor:
         self._allocate(max(1, int(max_agents)))
 
     @classmethod
-    def load(cls, path: str | os.PathLike, max_agents: int = DEFAULT_MAX_AGENTS) -> Predictor:
+    def load(cls, path: str | os.PathLike, max_agents: int = DEFAULT_MAX_AGENTS) -> Int8Predictor:
         """Read, validate (format, meta, exact tensor set and shapes) and prepare a model file."""
         return cls.from_bytes(read_model_bytes(path), where=os.fspath(path), max_agents=max_agents)
 
     @classmethod
-    def from_bytes(cls, blob: bytes, where: str = "<bytes>", max_agents: int = DEFAULT_MAX_AGENTS) -> Predictor:
+    def from_bytes(cls, blob: bytes, where: str = "<bytes>", max_agents: int = DEFAULT_MAX_AGENTS) -> Int8Predictor:
         """Validate a model file's bytes: the format, then the meta keys and types, then the exact tensor
         set and shapes that the meta's backbone implies; every refusal is a ModelFileError."""
         head = decode_model_bytes(blob, where=where, expect=None)

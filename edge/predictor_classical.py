@@ -19,7 +19,7 @@ import numpy as np
 
 from edge.classical import CLASSICAL
 from edge.gvo_predict import ConstantVelocityPredictor
-from edge.predictor import MAX_ABS_POSITION_M, Predictor
+from edge.predictor import MAX_ABS_POSITION_M, Int8Predictor
 
 
 class ClassicalPredictor:
@@ -51,8 +51,8 @@ class ClassicalPredictor:
 
 
 def load_predictor(spec: str | os.PathLike, obs_len: int = 8, pred_len: int = 12,
-                   dt_s: float = 0.4) -> Predictor | ClassicalPredictor:
+                   dt_s: float = 0.4) -> Int8Predictor | ClassicalPredictor:
     """A classical predictor by name, or a learned one from its model file."""
     if isinstance(spec, str) and spec in CLASSICAL:
         return ClassicalPredictor(spec, obs_len, pred_len, dt_s)
-    return Predictor.load(spec)
+    return Int8Predictor.load(spec)

@@ -90,14 +90,14 @@ def _int8_activation_predictor(mr, split: str, protocol: str, calib_windows: int
     """The same int8 weights as an edge file with int8 activations (scales calibrated on training data)."""
     from edge.int8_scheme import INT8_SITES
     from edge.model_file import decode_model_bytes, encode_model_bytes
-    from edge.predictor import Predictor
+    from edge.predictor import Int8Predictor
     from quantize.calibrate import calibrate, training_windows
 
     scales, record = calibrate(mr.net, mr.model, training_windows(split, protocol), calib_windows, 99.99)
     meta = dict(mr.int8_file.meta)
     meta["quant"] = dict(meta["quant"], activations="int8", activation_scales={k: scales[k] for k in INT8_SITES},
                          calibration={"windows": record["windows"], "percentile": record["percentile"]})
-    return Predictor(decode_model_bytes(encode_model_bytes(dict(mr.int8_file.tensors), meta),
+    return Int8Predictor(decode_model_bytes(encode_model_bytes(dict(mr.int8_file.tensors), meta),
                                         where="<int8 activations, in memory>"))
 
 
@@ -181,10 +181,10 @@ def run_bench(models: list[str], protocol: str, split: str, threads_list: list[i
 def _plain_lstm(split: str, protocol: str, models_root: Path | None):
     """The shipped plain LSTM (no pooling) edge file of this split, for its per-call floor; None if absent."""
     from edge.paths import MODELS_DIR, model_path
-    from edge.predictor import Predictor
+    from edge.predictor import Int8Predictor
 
     path = model_path("lstm", split, protocol, Path(models_root or MODELS_DIR))
-    return Predictor.load(path) if path.is_file() else None
+    return Int8Predictor.load(path) if path.is_file() else None
 
 
 def _entity_study(built: dict, scenes: list, reps: int, plain=None) -> dict | None:

@@ -4,7 +4,7 @@ For every (protocol, model, split) with a model file, over the whole test split:
   - max |edge int8 - PyTorch fake-quant reference| of every predicted position (limit 1e-4 m);
   - mean ADE and FDE of the edge int8 runtime vs the float PyTorch checkpoint, and their relative
     difference (limit 1 %).
-The edge runtime runs one window at a time through `Predictor.predict` (entities formed by the
+The edge runtime runs one window at a time through `Int8Predictor.predict` (entities formed by the
 runtime); the reference and the float model run batched on `training.agents.build_agents`.
 Exit status 1 when a limit is exceeded.
 """
@@ -43,7 +43,7 @@ def parity_one(model: str, split: str, protocol: str, models_root: Path, checkpo
     from edge.metrics import displacement_errors
     from edge.model_file import read_model_file
     from edge.paths import model_path
-    from edge.predictor import Predictor
+    from edge.predictor import Int8Predictor
     from edge.replay.ethucy import load_split_tables
     from quantize.fake_quant import FakeQuantNet
     from training.edge_eval import predict_windows_edge
@@ -54,7 +54,7 @@ def parity_one(model: str, split: str, protocol: str, models_root: Path, checkpo
     path = model_path(model, split, protocol, models_root)
     ws = sample_windows(load_split_tables(split, "test"), get_protocol(protocol))
     t0 = time.perf_counter_ns()
-    edge = predict_windows_edge(Predictor.load(path), ws)
+    edge = predict_windows_edge(Int8Predictor.load(path), ws)
     edge_s = (time.perf_counter_ns() - t0) / 1e9
     ref = reference_predictions(FakeQuantNet(read_model_file(path)), model, ws)
     net, _ = load_checkpoint(model, split, protocol, checkpoint_root)

@@ -5,8 +5,8 @@ doing one full prediction of a scene: SG-LSTM's entity formation
 (`edge.predictor.form_entities`, the same NumPy code for all), the network on
 every agent, and each member's prediction. All use the same trained weights:
 
-    edge-int8           edge.Predictor on the int8 model file (models/, or the same bytes built in memory)
-    edge-fp32           edge.Predictor on the float checkpoint's weights (unit scales)
+    edge-int8           edge.Int8Predictor on the int8 model file (models/, or the same bytes built in memory)
+    edge-fp32           edge.Int8Predictor on the float checkpoint's weights (unit scales)
     torch-fp32          the PyTorch model, eager
     torch-dynamic-int8  torch.ao.quantization.quantize_dynamic(Linear, LSTMCell -> qint8)
     ort-fp32            ONNX Runtime on `quantize.onnx_export` float graph
@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from edge.model_file import ModelFile, decode_model_bytes, encode_model_bytes
-from edge.predictor import Predictor, form_entities
+from edge.predictor import Int8Predictor, form_entities
 from edge.predictor_config import MODEL_POOLING, NetConfig
 
 RUNTIMES = ("edge-int8", "edge-fp32", "torch-fp32", "torch-dynamic-int8", "ort-fp32", "ort-int8")
@@ -46,7 +46,7 @@ class ModelRuntimes:
     weights: str  # "trained" or "untrained"
     edge_source: str  # where edge-int8's file came from
     factories: dict[str, Callable[[int], Runtime]]  # runtime name -> (threads -> Runtime)
-    edge: dict[str, Predictor]
+    edge: dict[str, Int8Predictor]
     int8_file: ModelFile  # what edge-int8 runs
     net: object  # the float torch.nn.Module
 
@@ -138,7 +138,7 @@ def _int8_model_file(net, ck_meta: dict, ck_sha: str, cfg_sha: str, shipped: Pat
                                    where=f"<{where} int8, in memory>")
     int8_file, edge_source = in_memory, "in memory (same bytes as `sgnav quantize` writes)"
     if shipped.is_file() and trained:
-        loaded = Predictor.load(shipped)
+        loaded = Int8Predictor.load(shipped)
         if loaded.meta["source"]["checkpoint_sha256"] == ck_sha:
             int8_file, edge_source = decode_model_bytes(shipped.read_bytes(), where=str(shipped)), str(shipped)
         else:
@@ -147,7 +147,7 @@ def _int8_model_file(net, ck_meta: dict, ck_sha: str, cfg_sha: str, shipped: Pat
     return in_memory, int8_file, edge_source
 
 
-def _edge_factory(pr: Predictor) -> Callable[[int], Runtime]:
+def _edge_factory(pr: Int8Predictor) -> Callable[[int], Runtime]:
     return lambda threads: (lambda obs, labels, dt: pr.predict(obs, labels, dt)[0])
 
 
@@ -226,7 +226,7 @@ def build_runtimes(model: str, split: str, protocol: str, checkpoint_root: Path 
         net, ck_meta, ck_sha, cfg_sha, model_path(model, split, protocol, models_root), trained, f"{model}_{split}")
     float_file = ModelFile(meta=in_memory.meta, tensors=float_tensors(net.state_dict(), cfg), sha256="",
                            version=in_memory.version, path=f"<{model}_{split} float32 weights>")
-    edge = {"edge-int8": Predictor(int8_file), "edge-fp32": Predictor(float_file)}
+    edge = {"edge-int8": Int8Predictor(int8_file), "edge-fp32": Int8Predictor(float_file)}
     factories: dict[str, Callable[[int], Runtime]] = {name: _edge_factory(edge[name]) for name in EDGE_RUNTIMES}
     factories["torch-fp32"] = _torch_factory(net, model, cfg, proto.pred_len)
     if "torch-dynamic-int8" in which:

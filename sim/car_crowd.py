@@ -194,7 +194,7 @@ def _distances(r0, r1, pos_prev, pos_next) -> tuple[np.ndarray, np.ndarray]:
     return dist, here
 
 
-def run_episode(replay: Replay, episode: Episode, controller: Controller, config: RunConfig) -> EpisodeResult:
+def run_car_episode(replay: Replay, episode: Episode, controller: Controller, config: RunConfig) -> EpisodeResult:
     car = controller.config.car
     controller.reset()
     start = np.array(episode.start_m)

@@ -9,7 +9,7 @@ Targets (each gets --n inputs unless noted):
   mutated (bit flips, inserted / deleted bytes, truncation, garbage, random bytes), into the real
   firmware link (`FirmwareMavlinkLink.handle_bytes` -> FirmwareNode) and the host's decoder;
 - model: corrupted copies of a small model file through `edge.model_file` (its own fuzzer);
-- predictor: corrupted copies of a shipped int8 SG-LSTM file through `edge.predictor.Predictor.from_bytes`
+- predictor: corrupted copies of a shipped int8 SG-LSTM file through `edge.predictor.Int8Predictor.from_bytes`
   (--n / 10: a full load is ~5 ms);
 - replay: a small recorded RGB-D sequence (`edge.replay.recording`) with one of its files mutated per input,
   read with `ReplayReader` and every frame loaded (skipped when edge/replay/recording.py is absent);
@@ -344,7 +344,7 @@ def fuzz_model(n: int, seed: int = 0, hang_s: float = 60.0) -> dict[str, Any]:
 
 def fuzz_predictor(n: int, seed: int = 0, hang_s: float = 60.0, path: Path = PREDICTOR_FILE) -> dict[str, Any]:
     from edge.model_file import ModelFileError
-    from edge.predictor import Predictor
+    from edge.predictor import Int8Predictor
 
     original = path.read_bytes()
     rng = np.random.default_rng([seed, 4])
@@ -366,7 +366,7 @@ def fuzz_predictor(n: int, seed: int = 0, hang_s: float = 60.0, path: Path = PRE
             for pos in rng.integers(0, min(4096, len(blob)), int(rng.integers(1, 4))).tolist():
                 blob[pos] = int(rng.integers(256))
         try:
-            Predictor.from_bytes(bytes(blob), where=f"<fuzz {i}>")
+            Int8Predictor.from_bytes(bytes(blob), where=f"<fuzz {i}>")
         except ModelFileError:
             out.figures["refused"] += 1
             return

@@ -51,7 +51,7 @@ from edge.gvo_kinematics import RobotState  # noqa: E402
 from edge.gvo_predict import PREDICTORS, make_predictor  # noqa: E402
 from edge.paths import model_path  # noqa: E402
 from edge.replay.crowd import HELD_OUT_SPLIT, SCENES, load_replay, select_episodes  # noqa: E402
-from sim.car_crowd import EpisodeResult, RunConfig, run_episode  # noqa: E402
+from sim.car_crowd import EpisodeResult, RunConfig, run_car_episode  # noqa: E402
 
 EPISODES_PER_SCENE = 20
 TIMING_ENTITY_COUNTS: tuple[int, ...] = (10, 50, 100)
@@ -198,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         by_scene: dict[str, list[EpisodeResult]] = {}
         for scene, eps in episodes.items():
-            by_scene[scene] = [run_episode(replays[scene], ep, controllers[scene], run_config) for ep in eps]
+            by_scene[scene] = [run_car_episode(replays[scene], ep, controllers[scene], run_config) for ep in eps]
             if args.verbose:
                 for ep, r in zip(eps, by_scene[scene], strict=True):
                     print(

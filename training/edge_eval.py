@@ -2,7 +2,7 @@
 
 `load_edge_predictor(name, split, protocol)` returns a predictor for
 `training.evaluate` (`(WindowSet) -> (n_samples, pred_len, 2)` means) that runs
-`models/<protocol>/<name>_<split>.sgm` with `edge.predictor.Predictor` one
+`models/<protocol>/<name>_<split>.sgm` with `edge.predictor.Int8Predictor` one
 window (= one scene) at a time, exactly as the robot would: SG-LSTM forms its
 entities itself from the window's group labels (`training.agents.window_labels`:
 groups.txt where the ids allow, else the online detector on the observed
@@ -18,10 +18,10 @@ from pathlib import Path
 import numpy as np
 
 from edge.paths import model_path, models_dir
-from edge.predictor import Predictor
+from edge.predictor import Int8Predictor
 
 
-def predict_windows_edge(predictor: Predictor, ws) -> np.ndarray:
+def predict_windows_edge(predictor: Int8Predictor, ws) -> np.ndarray:
     """(n_samples, pred_len, 2) world-frame means for every sample of a WindowSet."""
     from training.agents import window_labels
 
@@ -46,7 +46,7 @@ def load_edge_predictor(name: str, split: str, protocol, root: Path | None = Non
     if not path.is_file():
         raise FileNotFoundError(f"no edge model file {path}; make it with: sgnav quantize --models {name} "
                                 f"--splits {split} --protocols {protocol_name}")
-    predictor = Predictor.load(path)
+    predictor = Int8Predictor.load(path)
     if predictor.name != name:
         raise ValueError(f"{path} holds model {predictor.name!r}, not {name!r}")
 

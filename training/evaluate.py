@@ -23,10 +23,10 @@ Predictor = Callable[[WindowSet], np.ndarray]
 
 # learned model name -> "module:factory"; factory(split, protocol, runtime) -> Predictor
 LEARNED: dict[str, str] = {
-    "lstm": "training.predictors:load_predictor",
-    "o-lstm": "training.predictors:load_predictor",
-    "s-lstm": "training.predictors:load_predictor",
-    "sg-lstm": "training.predictors:load_predictor",
+    "lstm": "training.predictors:load_trained_predictor",
+    "o-lstm": "training.predictors:load_trained_predictor",
+    "s-lstm": "training.predictors:load_trained_predictor",
+    "sg-lstm": "training.predictors:load_trained_predictor",
 }
 
 

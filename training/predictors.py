@@ -9,7 +9,7 @@ from training.protocols import Protocol, WindowSet
 CHECKPOINT_ROOT_ENV = "SGNAV_CHECKPOINTS"
 
 
-def load_predictor(name: str, split: str, protocol: Protocol, runtime: str = "torch", root: Path | None = None):
+def load_trained_predictor(name: str, split: str, protocol: Protocol, runtime: str = "torch", root: Path | None = None):
     if runtime == "edge":  # the int8 model file through the NumPy runtime: no torch
         from training.edge_eval import load_edge_predictor
 

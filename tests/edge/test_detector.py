@@ -333,7 +333,7 @@ def test_detector_refuses_wrong_frames():
 def test_file_refusals_name_the_problem(tmp_path):
     from edge.detector import Detector
     from edge.model_file import ModelFileError, decode_model_bytes, encode_model_bytes
-    from edge.predictor import Predictor
+    from edge.predictor import Int8Predictor
     from edge.predictor_config import example_model
 
     _, _, blob = runtimes(random_net(TINY))
@@ -347,7 +347,7 @@ def test_file_refusals_name_the_problem(tmp_path):
     with pytest.raises(ModelFileError, match="sgnav-detector"):
         Detector.from_bytes(encode_model_bytes(*example_model()))
     with pytest.raises(ModelFileError, match="sgnav-detector"):  # a detector file is not a predictor
-        Predictor.from_bytes(blob)
+        Int8Predictor.from_bytes(blob)
     mf = decode_model_bytes(blob)
     tensors, meta = dict(mf.tensors), json.loads(json.dumps(mf.meta))
 

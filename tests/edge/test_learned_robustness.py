@@ -1,6 +1,6 @@
 """Learned parts fed out-of-range inputs: finite outputs or a clear refusal, never a NaN command.
 
-The int8 SG-LSTM runtime (edge.predictor.Predictor), the GVO predictor adapters (edge.gvo_predict)
+The int8 SG-LSTM runtime (edge.predictor.Int8Predictor), the GVO predictor adapters (edge.gvo_predict)
 and the controller that consumes them (edge.gvo.Controller), on: positions 1 km away, histories
 of one row and of zero rows, 500 entities, NaN / inf positions, and absurdly far positions.
 """
@@ -13,15 +13,15 @@ from edge.gvo import Controller
 from edge.gvo_kinematics import RobotState
 from edge.gvo_predict import EdgeModelPredictor, make_predictor
 from edge.paths import model_path
-from edge.predictor import MAX_ABS_POSITION_M, Predictor
+from edge.predictor import MAX_ABS_POSITION_M, Int8Predictor
 
 MODEL = model_path("sg-lstm", "eth", "standard")
 pytestmark = pytest.mark.skipif(not MODEL.is_file(), reason="the shipped int8 models are not in this checkout")
 
 
 @pytest.fixture(scope="module")
-def model() -> Predictor:
-    return Predictor.load(MODEL)
+def model() -> Int8Predictor:
+    return Int8Predictor.load(MODEL)
 
 
 def _walkers(n: int, rng: np.random.Generator, obs_len: int, origin=(0.0, 0.0), spread_m: float = 20.0):

@@ -245,9 +245,9 @@ def test_grouping_fallback_keeps_the_previous_partition_by_id():
 
 def test_predictor_input_pads_short_histories_backward():
     tracks = Tracks(1.0, 0.4, np.array([1]), np.array([[1.0, 0.0]]), [np.array([[0.6, 0.0], [0.8, 0.0], [1.0, 0.0]])])
-    from edge.pipeline import form_entities
+    from edge.pipeline import entities_from_tracks
 
-    obs = predictor_input(form_entities(tracks, np.array([0])), 5)
+    obs = predictor_input(entities_from_tracks(tracks, np.array([0])), 5)
     np.testing.assert_allclose(obs[0, :, 0], [0.2, 0.4, 0.6, 0.8, 1.0])
     assert Observations(np.zeros((0, 2))).ids is None
 

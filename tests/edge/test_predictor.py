@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from edge.group_linking import link_groups
 from edge.model_file import ModelFileError, decode_model_bytes, encode_model_bytes
-from edge.predictor import Predictor, form_entities
+from edge.predictor import Int8Predictor, form_entities
 from edge.predictor_classical import ClassicalPredictor, load_predictor
 from edge.predictor_config import MODEL_POOLING, example_model
 from edge.predictor_grid import dense_grid, grid_pairs, heading_rotations
@@ -47,7 +47,7 @@ def write(tmp_path, model="sg-lstm", name=None, **kw):
 @pytest.fixture(scope="module")
 def predictors(tmp_path_factory):
     root = tmp_path_factory.mktemp("models")
-    return {m: Predictor.load(write(root, m)) for m in MODELS}
+    return {m: Int8Predictor.load(write(root, m)) for m in MODELS}
 
 
 # ---------------------------------------------------------------- shapes, finiteness, determinism
@@ -79,7 +79,7 @@ def test_scene_order_does_not_matter(predictors):
 
 def test_buffers_grow_and_match(tmp_path):
     path = write(tmp_path)
-    small, large = Predictor.load(path, max_agents=4), Predictor.load(path, max_agents=512)
+    small, large = Int8Predictor.load(path, max_agents=4), Int8Predictor.load(path, max_agents=512)
     obs, labels = scene(60, seed=5)
     for x, y in zip(small.predict(obs, labels), large.predict(obs, labels), strict=True):
         np.testing.assert_array_equal(x, y)
@@ -104,8 +104,8 @@ def test_world_frame_gaussian_is_the_rotated_local_one(predictors):
 
 @pytest.mark.parametrize("model", ["lstm", "s-lstm"])
 def test_int8_activations_run_close_to_float(tmp_path, model):
-    pf = Predictor.load(write(tmp_path, model, "f.sgm"))
-    pq = Predictor.load(write(tmp_path, model, "q.sgm", activations="int8"))
+    pf = Int8Predictor.load(write(tmp_path, model, "f.sgm"))
+    pq = Int8Predictor.load(write(tmp_path, model, "q.sgm", activations="int8"))
     assert pq.activations == "int8"
     obs, labels = scene(20, seed=1)
     a, b = pf.predict(obs, labels)[0], pq.predict(obs, labels)[0]
@@ -267,7 +267,7 @@ def good(tmp_path):
 def refused(path, blob, match):
     path.write_bytes(blob)
     with pytest.raises(ModelFileError, match=match):
-        Predictor.load(path)
+        Int8Predictor.load(path)
 
 
 def test_loader_refusals(good):
@@ -288,7 +288,7 @@ def test_loader_refusals(good):
     dtype = dict(tensors, **{"head.weight_q": tensors["head.weight_q"].astype(np.int16)})
     refused(path, encode_model_bytes(dtype, meta), "head.weight_q.*dtype")
     with pytest.raises(ModelFileError, match="cannot read"):
-        Predictor.load(path.with_name("absent.sgm"))
+        Int8Predictor.load(path.with_name("absent.sgm"))
 
 
 @pytest.mark.parametrize("edit, match", [
@@ -332,7 +332,7 @@ def test_fuzzed_files_are_refused_or_identical(good, data):
         a = data.draw(st.integers(0, len(blob)))
         blob = blob[:a] + bytes(data.draw(st.binary(max_size=64))) + blob[a:]
     try:
-        Predictor.from_bytes(bytes(blob), where="<fuzz>")
+        Int8Predictor.from_bytes(bytes(blob), where="<fuzz>")
     except ModelFileError:
         return
     got = decode_model_bytes(bytes(blob))
@@ -357,7 +357,7 @@ def test_classical_predictors_share_the_interface(name):
 
 
 def test_load_predictor_reads_model_files(tmp_path):
-    assert isinstance(load_predictor(write(tmp_path, "lstm")), Predictor)
+    assert isinstance(load_predictor(write(tmp_path, "lstm")), Int8Predictor)
 
 
 # ---------------------------------------------------------------- robot side: no torch
@@ -371,7 +371,7 @@ for name in ("torch", "mujoco", "onnxruntime", "onnx"):
     sys.modules[name] = None
 import numpy as np
 import edge.predictor, edge.predictor_classical, edge.predictor_grid, edge.predictor_config, edge.int8_scheme
-p = edge.predictor.Predictor.load({str(path)!r})
+p = edge.predictor.Int8Predictor.load({str(path)!r})
 obs = np.cumsum(np.full((4, 8, 2), 0.4), axis=1) + np.arange(4)[:, None, None]
 mean, sigma, rho = p.predict(obs, np.array([0, 0, -1, -1]), 0.4)
 assert np.isfinite(mean).all() and mean.shape == (4, 12, 2)

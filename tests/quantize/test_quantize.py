@@ -13,7 +13,7 @@ torch = pytest.importorskip("torch")
 
 from edge.model_file import decode_model_bytes, read_model_file  # noqa: E402
 from edge.paths import MODELS_DIR, model_path  # noqa: E402
-from edge.predictor import Predictor  # noqa: E402
+from edge.predictor import Int8Predictor  # noqa: E402
 from edge.predictor_config import NetConfig  # noqa: E402
 from edge.replay.ethucy import load_split_tables  # noqa: E402
 from quantize.cli import main as quantize_main  # noqa: E402
@@ -129,7 +129,7 @@ def test_parity_trained_sg_lstm_full_test_split(ck_root, models_root):
 def test_parity_other_models(models_root, zara1_test, model):
     path = model_path(model, "zara1", "standard", models_root)
     sub = sample_windows(load_split_tables("zara1", "test")[:1], get_protocol("standard"))
-    edge = predict_windows_edge(Predictor.load(path), sub)
+    edge = predict_windows_edge(Int8Predictor.load(path), sub)
     ref = reference_predictions(FakeQuantNet(read_model_file(path)), model, sub)
     assert np.abs(edge - ref).max() <= PARITY_LIMIT_M
 
@@ -137,7 +137,7 @@ def test_parity_other_models(models_root, zara1_test, model):
 def test_parity_paper_protocol(models_root):
     path = model_path("sg-lstm", "zara1", "paper", models_root)
     ws = sample_windows(load_split_tables("zara1", "test")[:1], get_protocol("paper"))
-    edge = predict_windows_edge(Predictor.load(path), ws)
+    edge = predict_windows_edge(Int8Predictor.load(path), ws)
     ref = reference_predictions(FakeQuantNet(read_model_file(path)), "sg-lstm", ws)
     assert edge.shape == ws.fut_m.shape and np.abs(edge - ref).max() <= PARITY_LIMIT_M
 
@@ -147,7 +147,7 @@ def test_int8_activations_parity(ck_root, zara1_test):
     the last bit, which can move a value across a rounding boundary, so the bound is looser."""
     blob = quantized_bytes("s-lstm", "zara1", "standard", ck_root, QuantizeOptions("int8", calib_windows=40))
     mf = decode_model_bytes(blob)
-    p = Predictor.from_bytes(blob)
+    p = Int8Predictor.from_bytes(blob)
     assert p.activations == "int8" and set(mf.meta["quant"]["activation_scales"]) == {"e", "a", "h"}
     sub = sample_windows(load_split_tables("zara1", "test")[:1], get_protocol("standard"))
     edge = predict_windows_edge(p, sub)
@@ -247,7 +247,7 @@ SHIPPED = sorted(MODELS_DIR.glob("*/*.sgm"))
 
 @pytest.mark.parametrize("path", SHIPPED, ids=[f"{p.parent.name}/{p.name}" for p in SHIPPED])
 def test_shipped_models_load_and_regenerate(path):
-    p = Predictor.load(path)
+    p = Int8Predictor.load(path)
     assert path.stem == f"{p.name}_{p.meta['split']}" and path.parent.name == p.meta["protocol"]
     if p.name == "sg-lstm":
         assert path.stat().st_size <= 150 * 1024
