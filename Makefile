@@ -11,7 +11,7 @@ export OPENBLAS_NUM_THREADS ?= 1
 export MKL_NUM_THREADS ?= 1
 export MUJOCO_GL ?= egl
 
-.PHONY: setup run test train train-detector quantize eval eval-detector bench sim faults soak fuzz lint readme clean-venv
+.PHONY: setup run test check train train-detector quantize eval eval-detector bench sim faults soak fuzz lint readme clean-venv
 
 LEARNED := lstm,o-lstm,s-lstm,sg-lstm
 # learned models join the tables once their checkpoints exist (make train)
@@ -36,6 +36,11 @@ run: setup
 
 test: setup
 	$(BIN)/python -m pytest -q tests
+
+# The fast loop while working: every test not marked slow (@pytest.mark.slow: episodes, training, rendering),
+# under 2 minutes on 2 cores. `make test` runs them all.
+check: setup
+	$(BIN)/python -m pytest -q -m "not slow" tests
 
 eval: setup
 	$(BIN)/sgnav eval --protocol standard --models $(EVAL_MODELS) --json runs/eval_standard.json

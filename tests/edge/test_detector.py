@@ -202,6 +202,7 @@ def test_torch_net_shapes_and_layout():
         net(torch.zeros(1, 4, TINY.height_px, TINY.width_px))
 
 
+@pytest.mark.slow
 def test_fold_batch_norm_matches_eval_mode():
     torch.manual_seed(0)
     net = DetectorNet(TINY_RGBD, batch_norm=True)

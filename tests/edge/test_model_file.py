@@ -383,6 +383,7 @@ def corruption(draw):
     return seal(header, data), True
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(corruption())
 def test_fuzzed_files_raise_only_model_file_error_and_never_load_a_different_model(case):

@@ -225,6 +225,7 @@ def test_can_arrival_rule():
     assert can_arrival_ns(2.5, -1_000_000_000) == 1_500_000_000
 
 
+@pytest.mark.slow
 def test_flood_at_full_rate_never_applies_a_command_older_than_three_periods():
     """A host thread floods the virtual bus as fast as it can (valid commands through CanHost.send_now, and
     foreign frames); the firmware is serviced every 20 ms on the real clock. The age of every command it

@@ -141,6 +141,7 @@ FIRMWARE_BOUND = st.one_of(
 )
 
 
+@pytest.mark.slow
 @settings(max_examples=2000, deadline=None)
 @given(message=FIRMWARE_BOUND, flips=st.sets(st.integers(0, 74), min_size=1, max_size=8))
 def test_bit_flipped_frames_are_never_accepted(message, flips):

@@ -151,6 +151,7 @@ def test_short_sim_run_reports_the_episode_and_timing(tmp_path):
     assert len(list(can.LogReader(str(out / "students03_00" / CAN_LOG)))) > 100
 
 
+@pytest.mark.slow
 def test_bench_budget_json_has_exactly_the_documented_keys(tmp_path):
     out = tmp_path / "budget.json"
     cmd = [

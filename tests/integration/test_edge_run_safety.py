@@ -164,6 +164,7 @@ def test_threads_are_set_by_edge_run_whatever_the_environment_says(tmp_path):
     assert threads["pools"] and all(p["num_threads"] == 1 for p in threads["pools"])  # what the pools really run
 
 
+@pytest.mark.slow
 def test_host_with_no_firmware_answering_never_arms_and_warns(tmp_path):
     replay = crowd_replay(tmp_path / "seq", seconds=2.0)
     out = tmp_path / "runs"

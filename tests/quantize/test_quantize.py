@@ -76,6 +76,7 @@ def zara1_test():
 # ---------------------------------------------------------------- files
 
 
+@pytest.mark.slow
 def test_quantize_is_bit_identical(ck_root, models_root, tmp_path):
     again = tmp_path / "again"
     assert quantize_main(["--checkpoints", str(ck_root), "--out", str(again), "--splits", "zara1",
@@ -217,6 +218,7 @@ def test_load_edge_predictor(models_root, zara1_test):
 # ---------------------------------------------------------------- sgnav bench runtime
 
 
+@pytest.mark.slow
 def test_bench_runtime_json(ck_root, models_root, tmp_path):
     from quantize.bench_runtime import format_report, run_bench
     from quantize.runtimes import RUNTIMES

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import time
 
+import pytest
+
 from edge.gvo import Controller
 from edge.gvo_config import GVOConfig
 from edge.gvo_predict import EdgeModelPredictor
@@ -34,6 +36,7 @@ class SlowDetectorClock:
         return time.perf_counter_ns() + self.extra_ns
 
 
+@pytest.mark.slow
 def test_overruns_with_truth_perception_keep_positions_sane():
     clock = SlowDetectorClock()
     predictor = EdgeModelPredictor(str(model_path("sg-lstm", "univ", "standard")))

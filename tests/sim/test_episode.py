@@ -119,6 +119,7 @@ def test_scenario_files_load():
         )
 
 
+@pytest.mark.slow
 def test_ten_second_episode_writes_its_run_folder(tmp_path):
     base = load_scenario("zara01_00")
     scenario = Scenario("zara01_10s", base.scene, base.start_step, base.start_m, base.goal_m, time_limit_s=10.0)

@@ -343,6 +343,7 @@ def test_jump_clock_and_stop_monitor():
 # ---- one closed-loop episode -----------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_episode_with_faults_keeps_the_contract(tmp_path):
     pytest.importorskip("mujoco")
     from sim.scenario import Scenario, load_scenario

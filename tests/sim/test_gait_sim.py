@@ -20,6 +20,7 @@ from sim.truth_estimator import TruthBaseEstimator  # noqa: E402
 DT_NS = 2_000_000
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("estimator", ["truth", "legs"])
 def test_trot_stands_up_walks_turns_and_stops(estimator):
     world = Go2World()
@@ -46,6 +47,7 @@ def test_trot_stands_up_walks_turns_and_stops(estimator):
     assert math.hypot(v[0], v[1]) < 0.05 and abs(world.base_omega_world_rps()[2]) < 0.05
 
 
+@pytest.mark.slow
 def test_firmware_drives_the_gait_and_the_watchdog_stops_it():
     world = Go2World()
     robot = SimRobot(world)
@@ -72,6 +74,7 @@ def test_firmware_drives_the_gait_and_the_watchdog_stops_it():
     assert robot.lowlevel.drivers.counters.bad_crc == 0 and not robot.lowlevel.drivers.damping
 
 
+@pytest.mark.slow
 def test_gait_bench_reports_every_figure(tmp_path):
     cfg = GaitBenchConfig(minutes=0.05, stop_trials=((0.6, 0.3),), stop_drive_s=1.0, stop_window_s=2.0)
     result = run_gait_bench(cfg, log=lambda *a: None)

@@ -67,6 +67,7 @@ def test_ground_truth_boxes_project_within_the_target_and_groups_are_unions_of_m
             assert np.allclose(t.positions_m[g], t.positions_m[rows].mean(axis=0))
 
 
+@pytest.mark.slow
 def test_plugged_in_boxes_are_what_gets_scored():
     truth = measure_position_error(**SMALL)
 

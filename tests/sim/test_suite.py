@@ -31,6 +31,7 @@ def test_the_suite_refuses_an_unknown_group_source():
         PipelineConfig(perception="detector", group_source="labels")
 
 
+@pytest.mark.slow
 def test_one_truth_episode_reports_the_suite_figures_and_stage_timing(tmp_path, capsys):
     out_json = tmp_path / "edge_suite.json"
     code = main(

@@ -2,9 +2,12 @@
 
 import json
 
+import pytest
+
 from training.bench_gvo import main
 
 
+@pytest.mark.slow
 def test_two_episode_bench_writes_the_issue_json(tmp_path, capsys):
     out = tmp_path / "gvo.json"
     assert main(["--episodes", "2", "--timing-steps", "3", "--json", str(out)]) == 0

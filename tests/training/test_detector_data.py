@@ -21,6 +21,8 @@ from training.detector_data import (
     world_to_robot,
 )
 
+pytestmark = pytest.mark.slow  # module fixtures render or train: over the make check budget
+
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 

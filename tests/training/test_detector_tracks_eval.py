@@ -124,6 +124,7 @@ def test_runtime_cut_keeps_what_the_runtime_decoder_keeps_and_refuses_what_it_ca
         TracksEvalConfig(clip_s=2.0, burn_in_s=2.0)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not MODEL.is_file(), reason="no int8 detector file models/detector.sgm")
 def test_a_tiny_real_clip_through_the_int8_runtime_path(monkeypatch):
     pytest.importorskip("mujoco")

@@ -16,6 +16,8 @@ from training.detector_targets import box_targets, flip_boxes
 from training.detector_train import DetectorTrainConfig, focal_loss, head_losses, train_detector
 from training.models.detector import load_detector
 
+pytestmark = pytest.mark.slow  # module fixtures render or train: over the make check budget
+
 os.environ.setdefault("MUJOCO_GL", "egl")
 CFG = DetectorConfig()
 

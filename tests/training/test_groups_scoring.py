@@ -17,6 +17,8 @@ from training.group_scoring import (
     windows,
 )
 
+pytestmark = pytest.mark.slow  # module fixtures render or train: over the make check budget
+
 DT_S = 0.4
 
 

@@ -129,6 +129,7 @@ def test_nll_matches_closed_form_and_torch():
     assert float(bivariate_nll(target, mu, sigma, rho)) == pytest.approx(by_hand, abs=1e-5)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["lstm", "sg-lstm"])
 def test_twenty_training_steps_lower_the_loss(name, tmp_path):
     from training.train import TrainConfig, train
@@ -147,6 +148,7 @@ def test_twenty_training_steps_lower_the_loss(name, tmp_path):
     assert saved["backbone"]["group_link_dv_mps"] == 0.15  # the paper protocol's validated rule
 
 
+@pytest.mark.slow
 def test_group_link_rule_per_protocol_and_override(tmp_path):
     from training.train import SG_LINK_DV_MPS, TrainConfig, train
 
@@ -286,6 +288,7 @@ def test_residual_scale_shrinks_the_mean_toward_constant_velocity_only():
         scale_residual(build_model("lstm", BackboneConfig(decoder="rollout")), 0.5)
 
 
+@pytest.mark.slow
 def test_training_picks_the_residual_scale_with_the_best_validation_ade(tmp_path):
     import json
 
@@ -301,6 +304,7 @@ def test_training_picks_the_residual_scale_with_the_best_validation_ade(tmp_path
         calibrate_existing("lstm", "zara1", "paper", tmp_path)
 
 
+@pytest.mark.slow
 def test_calibrating_an_older_checkpoint_folds_the_chosen_scale_into_its_head(tmp_path, monkeypatch):
     import json
 
@@ -325,6 +329,7 @@ def test_calibrating_an_older_checkpoint_folds_the_chosen_scale_into_its_head(tm
         assert torch.equal(a, b), k
 
 
+@pytest.mark.slow
 def test_calibrate_existing_cli_refuses_training_flags_and_skips_calibrated(tmp_path, capsys):
     from training.train import TrainConfig, train
     from training.train_cli import main
