@@ -514,8 +514,8 @@ def _open_sink(args: argparse.Namespace, out_dir: Path):
     from edge.pipeline import DryRunSink
     from edge.run_folder import CAN_LOG
     from firmware_bridge.errors import BridgeError
-    from firmware_bridge.host_process import ProcessHost
-    from firmware_bridge.transport import open_host_transport
+    from firmware_bridge.host.process_host import ProcessHost
+    from firmware_bridge.host.transport import open_host_transport
 
     if args.dry_run:
         return DryRunSink(), ""
@@ -678,8 +678,8 @@ class _LiveRun:
 
     def stop_robot(self):
         """Zero setpoint, then a latched EStop; the host's stats after close (every frame it sent counted)."""
-        from firmware_bridge.host import orderly_stop
-        from firmware_bridge.messages import EStopReason
+        from firmware_bridge.host.streaming import orderly_stop
+        from firmware_bridge.protocol.messages import EStopReason
 
         self.status.finish()
         self.pipeline.scheduler.dropped_frames = self.ticker.dropped + self.stale

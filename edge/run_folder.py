@@ -23,7 +23,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from edge.scheduler import STAGES, LatencyLog
-from firmware_bridge.can_log import DEFAULT_LOG_NAME
+from firmware_bridge.host.can_log import DEFAULT_LOG_NAME
 
 SUMMARY = "summary.json"
 CAN_LOG = DEFAULT_LOG_NAME

@@ -22,8 +22,8 @@ import time
 
 import numpy as np
 
-from firmware_bridge.host_process import child_context, raise_priority
-from firmware_bridge.stream_check import Column
+from firmware_bridge.host.process_host import child_context, raise_priority
+from firmware_bridge.host.stream_check import Column
 
 
 def _monitor(conn, period_s: float, stall_ns: int, cpu: int | None) -> None:

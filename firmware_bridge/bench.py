@@ -36,15 +36,16 @@ from pathlib import Path
 import can
 import numpy as np
 
-from firmware_bridge.byte_port import open_pty_pair
-from firmware_bridge.can_log import SUFFIXES
 from firmware_bridge.errors import FrameError
-from firmware_bridge.firmware_link import FirmwareCanLink, FirmwareMavlinkLink
-from firmware_bridge.firmware_node import FirmwareNode
-from firmware_bridge.host import StreamingHost
-from firmware_bridge.host_can import CanHost, CanHostConfig
-from firmware_bridge.host_mavlink import MavlinkHost, MavlinkHostConfig
-from firmware_bridge.messages import (
+from firmware_bridge.firmware.link import FirmwareCanLink, FirmwareMavlinkLink
+from firmware_bridge.firmware.node import FirmwareNode
+from firmware_bridge.host.byte_port import open_pty_pair
+from firmware_bridge.host.can_host import CanHost, CanHostConfig
+from firmware_bridge.host.can_log import SUFFIXES
+from firmware_bridge.host.mavlink_host import MavlinkHost, MavlinkHostConfig
+from firmware_bridge.host.streaming import StreamingHost
+from firmware_bridge.protocol.can_codec import decode, encode
+from firmware_bridge.protocol.messages import (
     Command,
     EStop,
     EStopReason,
@@ -55,8 +56,7 @@ from firmware_bridge.messages import (
     StatePose,
     StateTwist,
 )
-from firmware_bridge.protocol_can import decode, encode
-from firmware_bridge.protocol_spec import (
+from firmware_bridge.protocol.spec import (
     BY_TYPE,
     FINGERPRINT,
     FIRMWARE_BOUND_IDS,

@@ -5,7 +5,7 @@
     go2_model        MjSpec: the copied Go2 + IMU, foot-touch sensors, head camera, people, walls
     go2_world        Go2World: model + data, name-based motor maps, ground truth, fall check, people
     motor_driver     MotorDrivers: LowCmd bytes (CRC-checked) -> PD torque every physics step, watchdog
-    sim_lowlevel     SimLowLevel: firmware_bridge.lowlevel.LowLevel over the world (LowCmd in, LowState out)
+    sim_lowlevel     SimLowLevel: firmware_bridge.firmware.lowlevel.LowLevel over the world (LowCmd in, LowState out)
     truth_estimator  TruthBaseEstimator: the odometry channel as the gait's state estimator
     camera_config,
     camera           RgbdCamera: headless RGB + ray depth (m) + ground-truth person/group boxes

@@ -14,8 +14,8 @@ clock, pinned to --cores CPUs with BLAS capped at that many threads, for --minut
   recorded sequence (sgnav sim --record) played in a loop, images decoded in the capture
   stage (the detector needs them: --perception detector).
 - commands: the host's 50 Hz stream, as edge-run runs it: by default in its own process
-  (`firmware_bridge.host_process.ProcessHost`, CanHost inside, stream=True), with a firmware
-  node (`firmware_bridge.stream_check.CommandReceiver`: FirmwareCanLink + FirmwareNode on its
+  (`firmware_bridge.host.process_host.ProcessHost`, CanHost inside, stream=True), with a firmware
+  node (`firmware_bridge.host.stream_check.CommandReceiver`: FirmwareCanLink + FirmwareNode on its
   own thread) on a python-can virtual bus in that same child process, stamping every command
   it receives; `--stream thread` puts the host's stream thread and the receiver in this process
   instead (the pre-process design, for comparison). The largest gap between two commands is
@@ -205,9 +205,9 @@ class _Stream:
     def __init__(self, mode: str) -> None:
         import can
 
-        from firmware_bridge.host_can import CanHost, CanHostConfig
-        from firmware_bridge.host_process import ProcessHost
-        from firmware_bridge.stream_check import CommandReceiver
+        from firmware_bridge.host.can_host import CanHost, CanHostConfig
+        from firmware_bridge.host.process_host import ProcessHost
+        from firmware_bridge.host.stream_check import CommandReceiver
 
         channel = f"sgnav-bench-budget-{os.getpid()}"
         self.receiver = self.buses = None
@@ -215,7 +215,7 @@ class _Stream:
             self.host = ProcessHost(
                 can=f"virtual:{channel}",
                 config={"rate_hz": HOST_RATE_HZ},
-                probe="firmware_bridge.stream_check:receiver_probe",
+                probe="firmware_bridge.host.stream_check:receiver_probe",
             )
             self.host.wait_ready(10.0)
         else:
@@ -225,7 +225,7 @@ class _Stream:
 
     def close(self):
         """Zero speed, an EStop, then the host's stats and the receiver's report (None: none came back)."""
-        from firmware_bridge.messages import EStopReason
+        from firmware_bridge.protocol.messages import EStopReason
 
         self.host.set_setpoint(0.0, 0.0)
         self.host.estop(EStopReason.OPERATOR)
@@ -294,7 +294,7 @@ def run_budget(args, cpus: list[int], threads: str, models_dir: Path, detector_p
     from edge.build import PipelineConfig, build_pipeline, load_parts
     from edge.errors import StartupError
     from edge.scheduler import percentiles_ms
-    from firmware_bridge.stream_check import max_gap_periods
+    from firmware_bridge.host.stream_check import max_gap_periods
 
     t_prep = time.perf_counter()
     reader, crowd, robot, source = _prepare_frames(args)
@@ -356,7 +356,7 @@ def run_budget(args, cpus: list[int], threads: str, models_dir: Path, detector_p
 
 def _print_gaps(report: dict, wake: dict, period_s: float, after_ns: int) -> None:
     """Every command gap over the target, read against the machine's own wake-up stalls."""
-    from firmware_bridge.stream_check import arrival_gaps_ns
+    from firmware_bridge.host.stream_check import arrival_gaps_ns
 
     arrivals, d = arrival_gaps_ns(report, after_ns)
     period_ns = period_s * 1e9
@@ -384,7 +384,7 @@ def _print_gaps(report: dict, wake: dict, period_s: float, after_ns: int) -> Non
 
 
 def _print(out, summary, args, host_stats, report: dict, load_start, robot, trips: int, priority: str) -> None:
-    from firmware_bridge.stream_check import max_send_gap_periods
+    from firmware_bridge.host.stream_check import max_send_gap_periods
 
     print(f"{'stage':<11} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'budget':>7}")
     for s in STAGES:

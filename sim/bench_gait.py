@@ -28,7 +28,7 @@ import numpy as np
 from firmware_bridge.clock import s_to_ns
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError
-from firmware_bridge.gait_trot import TrotConfig
+from firmware_bridge.gait.trot import TrotConfig
 from sim.go2_world import Go2World
 from sim.sim_robot import SimRobot
 

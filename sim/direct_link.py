@@ -9,9 +9,9 @@ The closed loop uses the CAN link instead.
 
 from __future__ import annotations
 
-from firmware_bridge.firmware_link import FirmwareLink, LinkConfig
-from firmware_bridge.firmware_node import FirmwareNode
-from firmware_bridge.messages import Odometry, VelocityCommand
+from firmware_bridge.firmware.link import FirmwareLink, LinkConfig
+from firmware_bridge.firmware.node import FirmwareNode
+from firmware_bridge.protocol.messages import Odometry, VelocityCommand
 
 
 class DirectLink(FirmwareLink):

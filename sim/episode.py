@@ -53,14 +53,14 @@ import numpy as np
 
 from edge.pipeline import CommandSink, Frame, FrameResult, Pipeline
 from edge.replay.crowd import load_replay
-from firmware_bridge.can_log import CanLog
 from firmware_bridge.clock import SimClock, s_to_ns
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import BridgeError, ConfigError
-from firmware_bridge.host import STOP_PERIODS, HostStats
-from firmware_bridge.host_can import CanHostConfig
-from firmware_bridge.host_mavlink import MavlinkHostConfig
-from firmware_bridge.messages import EStopReason
+from firmware_bridge.host.can_host import CanHostConfig
+from firmware_bridge.host.can_log import CanLog
+from firmware_bridge.host.mavlink_host import MavlinkHostConfig
+from firmware_bridge.host.streaming import STOP_PERIODS, HostStats
+from firmware_bridge.protocol.messages import EStopReason
 from sim.camera import RgbdCamera
 from sim.crowd import CrowdReplay, parked
 from sim.crowd_contact import CrowdContact

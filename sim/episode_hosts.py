@@ -15,12 +15,12 @@ import time
 
 import can
 
-from firmware_bridge.byte_port import BytePort, SerialPort, open_pty_pair
-from firmware_bridge.can_log import CanLog
 from firmware_bridge.errors import TransportError
-from firmware_bridge.firmware_link import FirmwareCanLink, FirmwareMavlinkLink
-from firmware_bridge.host_can import CanHost, CanHostConfig
-from firmware_bridge.host_mavlink import MavlinkHost, MavlinkHostConfig
+from firmware_bridge.firmware.link import FirmwareCanLink, FirmwareMavlinkLink
+from firmware_bridge.host.byte_port import BytePort, SerialPort, open_pty_pair
+from firmware_bridge.host.can_host import CanHost, CanHostConfig
+from firmware_bridge.host.can_log import CanLog
+from firmware_bridge.host.mavlink_host import MavlinkHost, MavlinkHostConfig
 from sim.faults import FaultPlan, FaultyBus, FaultyPort
 from sim.sim_robot import sync_host
 

@@ -37,7 +37,7 @@ import numpy as np
 from edge.entities import PERSON_RADIUS_M
 from edge.group_linking import link_groups
 from edge.replay.crowd import AT_FAULT_VISIBLE_S, MOVING_MPS, split_crossings
-from firmware_bridge.gait_trot import TrotConfig
+from firmware_bridge.gait.trot import TrotConfig
 
 GROUP_SPACE_INFLATE_M = PERSON_RADIUS_M
 GAIT_WINDOW_S = TrotConfig().period_s  # the at-fault test's velocity: the base's mean over one trot cycle

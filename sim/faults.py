@@ -43,10 +43,10 @@ from dataclasses import dataclass, field, replace
 import can
 import numpy as np
 
-from firmware_bridge.byte_port import BytePort
 from firmware_bridge.clock import Clock, s_to_ns
 from firmware_bridge.errors import ConfigError, TransportError
-from firmware_bridge.messages import Fault, Mode
+from firmware_bridge.host.byte_port import BytePort
+from firmware_bridge.protocol.messages import Fault, Mode
 
 CAN_LINE_RATE_FPS = 1_000_000 / 111  # 8-byte standard frames at 1 Mbit/s (with stuffing), ~9000 frames/s
 FLOOD_IDS = (0x702, 0x7FF)  # above every id of ours (0x701 is the highest): they load the bus, never win it

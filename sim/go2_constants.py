@@ -1,7 +1,7 @@
 """Every name and path the sim uses for the Go2 model, in one place.
 
 Motor (actuator) order is Unitree's slot order FR, FL, RR, RL x hip, thigh, calf
-(`firmware_bridge.protocol_lowlevel.MOTOR_NAMES`); the model's qpos is in
+(`firmware_bridge.protocol.lowlevel_structs.MOTOR_NAMES`); the model's qpos is in
 body-tree order FL, FR, RL, RR, so everything is mapped by name.
 """
 
@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from firmware_bridge.protocol_lowlevel import LEGS, MOTOR_NAMES
+from firmware_bridge.protocol.lowlevel_structs import LEGS, MOTOR_NAMES
 
 ASSETS_DIR = Path(__file__).resolve().parent / "assets"
 GO2_DIR = ASSETS_DIR / "unitree_go2"

@@ -19,7 +19,7 @@ import numpy as np
 
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError
-from firmware_bridge.messages import Odometry
+from firmware_bridge.protocol.messages import Odometry
 from sim import go2_constants as K
 from sim.camera_config import CameraConfig
 from sim.go2_model import build_spec, compile_model, person_body_name

@@ -20,7 +20,7 @@ import numpy as np
 
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ChecksumError, FrameError
-from firmware_bridge.protocol_lowlevel import MOTOR_MODE_OFF, MOTOR_MODE_SERVO, N_MOTORS, unpack_lowcmd
+from firmware_bridge.protocol.lowlevel_structs import MOTOR_MODE_OFF, MOTOR_MODE_SERVO, N_MOTORS, unpack_lowcmd
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""The sim as the firmware sees it: `firmware_bridge.lowlevel.LowLevel` over a `Go2World`.
+"""The sim as the firmware sees it: `firmware_bridge.firmware.lowlevel.LowLevel` over a `Go2World`.
 
 `send_lowcmd` packs the command into its wire bytes (CRC-32 included) and hands
 them to the simulated motor drivers, exactly as a robot's DDS/serial link
@@ -14,8 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 from firmware_bridge.errors import ConfigError
-from firmware_bridge.lowlevel import LowLevel
-from firmware_bridge.protocol_lowlevel import N_MOTOR_SLOTS, N_MOTORS, LowCmd, LowState, pack_lowcmd
+from firmware_bridge.firmware.lowlevel import LowLevel
+from firmware_bridge.protocol.lowlevel_structs import N_MOTOR_SLOTS, N_MOTORS, LowCmd, LowState, pack_lowcmd
 from sim.go2_world import Go2World
 from sim.motor_driver import MotorDriverConfig, MotorDrivers
 

@@ -16,12 +16,12 @@ from collections.abc import Callable
 
 from firmware_bridge.clock import SimClock, s_to_ns
 from firmware_bridge.errors import ConfigError, TransportError
-from firmware_bridge.firmware_link import FirmwareLink
-from firmware_bridge.firmware_node import FirmwareConfig, FirmwareNode
-from firmware_bridge.firmware_runtime import FirmwareRuntime
-from firmware_bridge.gait_estimate import LegOdometryEstimator
-from firmware_bridge.gait_trot import TrotConfig, TrotGait
-from firmware_bridge.messages import VelocityCommand
+from firmware_bridge.firmware.link import FirmwareLink
+from firmware_bridge.firmware.node import FirmwareConfig, FirmwareNode
+from firmware_bridge.firmware.runtime import FirmwareRuntime
+from firmware_bridge.gait.estimate import LegOdometryEstimator
+from firmware_bridge.gait.trot import TrotConfig, TrotGait
+from firmware_bridge.protocol.messages import VelocityCommand
 from sim.direct_link import DirectLink
 from sim.go2_world import Go2World
 from sim.motor_driver import MotorDriverConfig

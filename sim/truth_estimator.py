@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from firmware_bridge.gait_estimate import BaseEstimate
-from firmware_bridge.protocol_lowlevel import LowState
+from firmware_bridge.gait.estimate import BaseEstimate
+from firmware_bridge.protocol.lowlevel_structs import LowState
 from sim.go2_world import Go2World
 
 
 class TruthBaseEstimator:
-    """Implements `firmware_bridge.gait_estimate.BaseEstimator`."""
+    """Implements `firmware_bridge.gait.estimate.BaseEstimator`."""
 
     def __init__(self, world: Go2World) -> None:
         self.world = world

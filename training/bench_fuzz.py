@@ -4,7 +4,7 @@
 
 Targets (each gets --n inputs unless noted):
 - can: valid frames of every type, mutated (bit flips over id + data, random bytes, wrong lengths,
-  extended / remote / error flags, random ids), through `protocol_can.decode_can_message`;
+  extended / remote / error flags, random ids), through `firmware_bridge.protocol.can_codec.decode_can_message`;
 - mavlink: byte streams of 1-4 valid MAVLink 2 packets (setpoints, heartbeats, EStops, state),
   mutated (bit flips, inserted / deleted bytes, truncation, garbage, random bytes), into the real
   firmware link (`FirmwareMavlinkLink.handle_bytes` -> FirmwareNode) and the host's decoder;
@@ -106,7 +106,8 @@ def _timed(out: _Outcome, n: int, one: Callable[[int], None], hang_s: float, han
 
 
 def _valid_can_frames(rng: np.random.Generator, k: int) -> list[tuple[int, bytes]]:
-    from firmware_bridge.messages import (
+    from firmware_bridge.protocol.can_codec import encode
+    from firmware_bridge.protocol.messages import (
         Command,
         EStop,
         EStopReason,
@@ -117,8 +118,7 @@ def _valid_can_frames(rng: np.random.Generator, k: int) -> list[tuple[int, bytes
         StatePose,
         StateTwist,
     )
-    from firmware_bridge.protocol_can import encode
-    from firmware_bridge.protocol_spec import FINGERPRINT, PROTOCOL_VERSION, SPEED_RANGE_MPS, STEER_RANGE_RAD
+    from firmware_bridge.protocol.spec import FINGERPRINT, PROTOCOL_VERSION, SPEED_RANGE_MPS, STEER_RANGE_RAD
 
     out = []
     for i in range(k):
@@ -142,8 +142,8 @@ def _valid_can_frames(rng: np.random.Generator, k: int) -> list[tuple[int, bytes
 
 def fuzz_can(n: int, seed: int = 0, hang_s: float = 60.0) -> dict[str, Any]:
     from firmware_bridge.errors import FrameError
-    from firmware_bridge.protocol_can import decode_can_message
-    from firmware_bridge.protocol_spec import BY_ID, FIRMWARE_BOUND_IDS
+    from firmware_bridge.protocol.can_codec import decode_can_message
+    from firmware_bridge.protocol.spec import BY_ID, FIRMWARE_BOUND_IDS
 
     rng = np.random.default_rng([seed, 1])
     pool = _valid_can_frames(rng, 600)
@@ -216,14 +216,14 @@ class _NullPort:
 def _mavlink_pool(rng: np.random.Generator) -> tuple[list[bytes], set[tuple[float, float]]]:
     """400 valid MAVLink messages of both directions (setpoints, heartbeats, e-stops, state), and the
     setpoints a correct decoder may apply: exactly the pool's values."""
-    from firmware_bridge.messages import Fault, Mode, Odometry
-    from firmware_bridge.protocol_mavlink import (
+    from firmware_bridge.protocol.mavlink_codec import (
         FIRMWARE_COMPONENT_ID,
         FIRMWARE_SYSTEM_ID,
         HOST_COMPONENT_ID,
         HOST_SYSTEM_ID,
         MavlinkCodec,
     )
+    from firmware_bridge.protocol.messages import Fault, Mode, Odometry
 
     host_codec = MavlinkCodec(HOST_SYSTEM_ID, HOST_COMPONENT_ID)
     fw_codec = MavlinkCodec(FIRMWARE_SYSTEM_ID, FIRMWARE_COMPONENT_ID)
@@ -267,10 +267,10 @@ def _mutate_mavlink(blob: bytearray, kind: int, rng: np.random.Generator) -> byt
 
 def fuzz_mavlink(n: int, seed: int = 0, hang_s: float = 60.0) -> dict[str, Any]:
     from firmware_bridge.clock import SimClock
-    from firmware_bridge.firmware_link import FirmwareMavlinkLink
-    from firmware_bridge.firmware_node import FirmwareNode
-    from firmware_bridge.host_mavlink import MavlinkHost, MavlinkHostConfig
-    from firmware_bridge.messages import Odometry
+    from firmware_bridge.firmware.link import FirmwareMavlinkLink
+    from firmware_bridge.firmware.node import FirmwareNode
+    from firmware_bridge.host.mavlink_host import MavlinkHost, MavlinkHostConfig
+    from firmware_bridge.protocol.messages import Odometry
 
     rng = np.random.default_rng([seed, 2])
     pool, valid = _mavlink_pool(rng)
@@ -494,11 +494,11 @@ def fuzz_config(n: int, seed: int = 0, hang_s: float = 60.0) -> dict[str, Any]:
 
     from edge.gvo_config import ConfigError as GVOConfigError
     from edge.gvo_config import GVOConfig
-    from firmware_bridge.can_bus import parse_bus_spec
     from firmware_bridge.errors import ConfigError
-    from firmware_bridge.firmware_link import LinkConfig
-    from firmware_bridge.firmware_node import FirmwareConfig
-    from firmware_bridge.host import HostConfig
+    from firmware_bridge.firmware.link import LinkConfig
+    from firmware_bridge.firmware.node import FirmwareConfig
+    from firmware_bridge.host.can_bus import parse_bus_spec
+    from firmware_bridge.host.streaming import HostConfig
 
     rng = np.random.default_rng([seed, 6])
     classes = [FirmwareConfig, HostConfig, LinkConfig, GVOConfig]

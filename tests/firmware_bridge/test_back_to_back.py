@@ -10,15 +10,15 @@ import time
 import can
 import pytest
 
-from firmware_bridge.byte_port import UdpPort, open_pty_pair
 from firmware_bridge.errors import FingerprintError
-from firmware_bridge.firmware_link import FirmwareCanLink, FirmwareMavlinkLink
-from firmware_bridge.firmware_node import FirmwareNode
-from firmware_bridge.host_can import CanHost, CanHostConfig
-from firmware_bridge.host_mavlink import MavlinkHost, MavlinkHostConfig
-from firmware_bridge.messages import Command, Fault, FirmwareHeartbeat, Mode, Odometry
-from firmware_bridge.protocol_can import decode, encode
-from firmware_bridge.protocol_spec import PROTOCOL_VERSION, quantize
+from firmware_bridge.firmware.link import FirmwareCanLink, FirmwareMavlinkLink
+from firmware_bridge.firmware.node import FirmwareNode
+from firmware_bridge.host.byte_port import UdpPort, open_pty_pair
+from firmware_bridge.host.can_host import CanHost, CanHostConfig
+from firmware_bridge.host.mavlink_host import MavlinkHost, MavlinkHostConfig
+from firmware_bridge.protocol.can_codec import decode, encode
+from firmware_bridge.protocol.messages import Command, Fault, FirmwareHeartbeat, Mode, Odometry
+from firmware_bridge.protocol.spec import PROTOCOL_VERSION, quantize
 
 N = 500
 WHEELBASE_M = 0.4

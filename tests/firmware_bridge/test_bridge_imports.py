@@ -33,7 +33,7 @@ def test_imports_without_dev_or_training_packages():
         "_distutils_hack",
         "__editable___sgnav_0_1_0_finder",
         "__main__",
-        "__mp_main__",  # multiprocessing (host_process) aliases __main__ under this name
+        "__mp_main__",  # multiprocessing (process_host) aliases __main__ under this name
         "_cython_3_2_4",
         "lxml",
     }

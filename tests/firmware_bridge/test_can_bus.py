@@ -7,10 +7,10 @@ import socket
 import can
 import pytest
 
-from firmware_bridge.byte_port import open_port, open_pty_pair
-from firmware_bridge.can_bus import open_bus, parse_bus_spec
 from firmware_bridge.errors import ConfigError, TransportError
-from firmware_bridge.host_can import CanHostConfig
+from firmware_bridge.host.byte_port import open_port, open_pty_pair
+from firmware_bridge.host.can_bus import open_bus, parse_bus_spec
+from firmware_bridge.host.can_host import CanHostConfig
 
 
 def test_parse_bus_specs():
@@ -82,9 +82,9 @@ def test_port_specs():
 
 
 def test_open_host_transport_picks_one_wire():
-    from firmware_bridge.host_can import CanHost
-    from firmware_bridge.host_mavlink import MavlinkHost
-    from firmware_bridge.transport import open_host_transport
+    from firmware_bridge.host.can_host import CanHost
+    from firmware_bridge.host.mavlink_host import MavlinkHost
+    from firmware_bridge.host.transport import open_host_transport
 
     with pytest.raises(ConfigError):
         open_host_transport()

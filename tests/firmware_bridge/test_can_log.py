@@ -11,11 +11,11 @@ import can
 import cantools
 import pytest
 
-from firmware_bridge.can_log import SUFFIXES, CanLog
 from firmware_bridge.errors import ConfigError
-from firmware_bridge.messages import Command, Fault, Mode, StatePose, StateTwist
-from firmware_bridge.protocol_can import decode, encode
-from firmware_bridge.protocol_dbc import DBC_PATH
+from firmware_bridge.host.can_log import SUFFIXES, CanLog
+from firmware_bridge.protocol.can_codec import decode, encode
+from firmware_bridge.protocol.dbc import DBC_PATH
+from firmware_bridge.protocol.messages import Command, Fault, Mode, StatePose, StateTwist
 
 
 def frames(n):
@@ -117,7 +117,7 @@ def test_bad_config(tmp_path):
 CHILD = textwrap.dedent("""
     import sys, time
     import can
-    from firmware_bridge.can_log import CanLog
+    from firmware_bridge.host.can_log import CanLog
     log = CanLog(sys.argv[1], flush_interval_s=0.05)
     i, reported, t0 = 0, -1, time.monotonic()
     while True:

@@ -16,14 +16,14 @@ import can
 import pytest
 
 from firmware_bridge.clock import MonotonicClock, SimClock
-from firmware_bridge.command_age import DelayFloor, can_arrival_ns
-from firmware_bridge.firmware_link import FirmwareCanLink, FirmwareMavlinkLink, LinkConfig
-from firmware_bridge.firmware_node import FirmwareConfig, FirmwareNode
-from firmware_bridge.host_can import CanHost, CanHostConfig
-from firmware_bridge.messages import Command, EStop, EStopReason, Fault, HostHeartbeat, Mode, Odometry
-from firmware_bridge.protocol_can import encode
-from firmware_bridge.protocol_mavlink import HOST_COMPONENT_ID, HOST_SYSTEM_ID, MavlinkCodec
-from firmware_bridge.protocol_spec import FINGERPRINT, PROTOCOL_VERSION
+from firmware_bridge.firmware.command_age import DelayFloor, can_arrival_ns
+from firmware_bridge.firmware.link import FirmwareCanLink, FirmwareMavlinkLink, LinkConfig
+from firmware_bridge.firmware.node import FirmwareConfig, FirmwareNode
+from firmware_bridge.host.can_host import CanHost, CanHostConfig
+from firmware_bridge.protocol.can_codec import encode
+from firmware_bridge.protocol.mavlink_codec import HOST_COMPONENT_ID, HOST_SYSTEM_ID, MavlinkCodec
+from firmware_bridge.protocol.messages import Command, EStop, EStopReason, Fault, HostHeartbeat, Mode, Odometry
+from firmware_bridge.protocol.spec import FINGERPRINT, PROTOCOL_VERSION
 
 MS = 1_000_000
 PERIOD_NS = 20 * MS

@@ -13,17 +13,25 @@ import time
 import can
 import pytest
 
-from firmware_bridge.byte_port import SerialPort, open_pty_pair
-from firmware_bridge.can_log import CanLog
 from firmware_bridge.clock import SimClock, s_to_ns
 from firmware_bridge.errors import BridgeError, TransportError
-from firmware_bridge.firmware_link import FirmwareCanLink, FirmwareMavlinkLink
-from firmware_bridge.firmware_node import FirmwareConfig, FirmwareNode
-from firmware_bridge.host_can import CanHost, CanHostConfig
-from firmware_bridge.host_mavlink import MavlinkHost, MavlinkHostConfig
-from firmware_bridge.messages import Command, FirmwareHeartbeat, HostHeartbeat, Mode, Odometry, StatePose, StateTwist
-from firmware_bridge.protocol_can import decode, decode_can_message, encode
-from firmware_bridge.protocol_spec import BY_TYPE
+from firmware_bridge.firmware.link import FirmwareCanLink, FirmwareMavlinkLink
+from firmware_bridge.firmware.node import FirmwareConfig, FirmwareNode
+from firmware_bridge.host.byte_port import SerialPort, open_pty_pair
+from firmware_bridge.host.can_host import CanHost, CanHostConfig
+from firmware_bridge.host.can_log import CanLog
+from firmware_bridge.host.mavlink_host import MavlinkHost, MavlinkHostConfig
+from firmware_bridge.protocol.can_codec import decode, decode_can_message, encode
+from firmware_bridge.protocol.messages import (
+    Command,
+    FirmwareHeartbeat,
+    HostHeartbeat,
+    Mode,
+    Odometry,
+    StatePose,
+    StateTwist,
+)
+from firmware_bridge.protocol.spec import BY_TYPE
 from sim.faults import FaultPlan, FaultyBus, FaultyPort, JumpClock, StopMonitor, parse_fault_spec
 
 TICK_NS = s_to_ns(0.002)

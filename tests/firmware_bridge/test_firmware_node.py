@@ -7,11 +7,11 @@ import pytest
 
 from firmware_bridge.clock import SimClock
 from firmware_bridge.errors import ConfigError
-from firmware_bridge.firmware_link import FirmwareCanLink
-from firmware_bridge.firmware_node import FirmwareConfig, FirmwareNode
-from firmware_bridge.messages import Command, EStop, EStopReason, Fault, HostHeartbeat, Mode
-from firmware_bridge.protocol_can import encode
-from firmware_bridge.protocol_spec import FINGERPRINT, PROTOCOL_VERSION
+from firmware_bridge.firmware.link import FirmwareCanLink
+from firmware_bridge.firmware.node import FirmwareConfig, FirmwareNode
+from firmware_bridge.protocol.can_codec import encode
+from firmware_bridge.protocol.messages import Command, EStop, EStopReason, Fault, HostHeartbeat, Mode
+from firmware_bridge.protocol.spec import FINGERPRINT, PROTOCOL_VERSION
 
 MS = 1_000_000
 
@@ -268,7 +268,7 @@ def test_config_unknown_keys_and_bad_values_are_errors():
 
 
 def test_sequence_tracker_is_not_moved_back_by_a_late_frame():
-    from firmware_bridge.sequence import SequenceTracker
+    from firmware_bridge.protocol.sequence import SequenceTracker
 
     tracker = SequenceTracker(256)
     # one swapped pair (3 before 2) costs two errors, not three: 4 is in order again

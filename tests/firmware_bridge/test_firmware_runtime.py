@@ -6,15 +6,15 @@ import can
 import numpy as np
 
 from firmware_bridge.clock import SimClock
-from firmware_bridge.firmware_link import FirmwareCanLink
-from firmware_bridge.firmware_node import FirmwareNode
-from firmware_bridge.firmware_runtime import FirmwareRuntime
-from firmware_bridge.gait import Gait, StandGait
-from firmware_bridge.lowlevel import GO2_STAND_Q_RAD, LowLevel, damped_stand_lowcmd, damping_lowcmd
-from firmware_bridge.messages import Command, HostHeartbeat, Mode, Odometry, VelocityCommand
-from firmware_bridge.protocol_can import encode
-from firmware_bridge.protocol_lowlevel import LowCmd, LowState, pack_lowcmd, unpack_lowcmd
-from firmware_bridge.protocol_spec import FINGERPRINT, PROTOCOL_VERSION
+from firmware_bridge.firmware.link import FirmwareCanLink
+from firmware_bridge.firmware.lowlevel import GO2_STAND_Q_RAD, LowLevel, damped_stand_lowcmd, damping_lowcmd
+from firmware_bridge.firmware.node import FirmwareNode
+from firmware_bridge.firmware.runtime import FirmwareRuntime
+from firmware_bridge.gait.base import Gait, StandGait
+from firmware_bridge.protocol.can_codec import encode
+from firmware_bridge.protocol.lowlevel_structs import LowCmd, LowState, pack_lowcmd, unpack_lowcmd
+from firmware_bridge.protocol.messages import Command, HostHeartbeat, Mode, Odometry, VelocityCommand
+from firmware_bridge.protocol.spec import FINGERPRINT, PROTOCOL_VERSION
 
 
 class BytesLowLevel(LowLevel):

@@ -4,13 +4,13 @@ import numpy as np
 import pytest
 
 from firmware_bridge.errors import ConfigError
-from firmware_bridge.gait import Gait
-from firmware_bridge.gait_balance import ForceDistributor
-from firmware_bridge.gait_estimate import BaseEstimate, LegOdometryEstimator, quat_to_matrix
-from firmware_bridge.gait_kinematics import LegKinematics, cross_rows
-from firmware_bridge.gait_trot import GaitMode, TrotConfig, TrotGait
-from firmware_bridge.messages import Fault, Mode, VelocityCommand
-from firmware_bridge.protocol_lowlevel import MOTOR_MODE_SERVO, LowState, pack_lowcmd, unpack_lowcmd
+from firmware_bridge.gait.balance import ForceDistributor
+from firmware_bridge.gait.base import Gait
+from firmware_bridge.gait.estimate import BaseEstimate, LegOdometryEstimator, quat_to_matrix
+from firmware_bridge.gait.kinematics import LegKinematics, cross_rows
+from firmware_bridge.gait.trot import GaitMode, TrotConfig, TrotGait
+from firmware_bridge.protocol.lowlevel_structs import MOTOR_MODE_SERVO, LowState, pack_lowcmd, unpack_lowcmd
+from firmware_bridge.protocol.messages import Fault, Mode, VelocityCommand
 
 KIN = LegKinematics()
 
@@ -155,7 +155,7 @@ def test_leg_odometry_at_rest_and_sliding():
 
 
 def test_a_restart_mid_trot_leaves_the_shared_pair_masks_alone():
-    from firmware_bridge import gait_trot
+    from firmware_bridge.gait import trot as gait_trot
 
     gait = TrotGait(FixedEstimate(0.32))
     q = gait.q_stand_rad

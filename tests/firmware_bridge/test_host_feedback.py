@@ -9,16 +9,16 @@ import can
 import numpy as np
 import pytest
 
-from firmware_bridge.byte_port import open_pty_pair
 from firmware_bridge.clock import SimClock
-from firmware_bridge.firmware_link import FirmwareCanLink
-from firmware_bridge.firmware_node import FirmwareNode
-from firmware_bridge.host_can import CanHost, CanHostConfig
-from firmware_bridge.host_mavlink import MavlinkHost, MavlinkHostConfig
-from firmware_bridge.messages import Command, Odometry
-from firmware_bridge.protocol_can import decode_can_message
-from firmware_bridge.protocol_mavlink import MavHeartbeat, MavlinkCodec
-from firmware_bridge.protocol_spec import BY_TYPE
+from firmware_bridge.firmware.link import FirmwareCanLink
+from firmware_bridge.firmware.node import FirmwareNode
+from firmware_bridge.host.byte_port import open_pty_pair
+from firmware_bridge.host.can_host import CanHost, CanHostConfig
+from firmware_bridge.host.mavlink_host import MavlinkHost, MavlinkHostConfig
+from firmware_bridge.protocol.can_codec import decode_can_message
+from firmware_bridge.protocol.mavlink_codec import MavHeartbeat, MavlinkCodec
+from firmware_bridge.protocol.messages import Command, Odometry
+from firmware_bridge.protocol.spec import BY_TYPE
 
 COMMAND_ID = BY_TYPE[Command].can_id
 PERIOD_NS = 20_000_000

@@ -18,15 +18,15 @@ import numpy as np
 import pytest
 
 from firmware_bridge.errors import ConfigError, RangeError, TransportError
-from firmware_bridge.host_can import CanHost, CanHostConfig
-from firmware_bridge.host_process import ProcessHost
-from firmware_bridge.messages import Command, EStop, EStopReason
-from firmware_bridge.protocol_can import decode_can_message
-from firmware_bridge.protocol_spec import BY_TYPE
-from firmware_bridge.stream_check import CommandReceiver, max_gap_periods
+from firmware_bridge.host.can_host import CanHost, CanHostConfig
+from firmware_bridge.host.process_host import ProcessHost
+from firmware_bridge.host.stream_check import CommandReceiver, max_gap_periods
+from firmware_bridge.protocol.can_codec import decode_can_message
+from firmware_bridge.protocol.messages import Command, EStop, EStopReason
+from firmware_bridge.protocol.spec import BY_TYPE
 
 ROOT = Path(__file__).resolve().parents[2]
-PROBE = "firmware_bridge.stream_check:receiver_probe"
+PROBE = "firmware_bridge.host.stream_check:receiver_probe"
 RATE_HZ = 50.0
 
 
@@ -117,7 +117,7 @@ def test_a_killed_parent_leaves_a_stopped_robot_and_a_readable_log(tmp_path):
     log = tmp_path / "can.blf"
     code = (
         "import os, signal, sys, time\n"
-        "from firmware_bridge.host_process import ProcessHost\n"
+        "from firmware_bridge.host.process_host import ProcessHost\n"
         # no firmware on this bus: stream without waiting to hear one, to see the child's own stop
         f"h = ProcessHost(can='virtual:hp-kill', config={{'log_path': {str(log)!r}, 'require_feedback': False}})\n"
         "h.wait_ready(10.0)\n"
@@ -146,10 +146,10 @@ def test_a_killed_parent_leaves_a_stopped_robot_and_a_readable_log(tmp_path):
 
 def test_over_mavlink_udp_loopback_with_the_firmware_in_this_process():
     """The wire leaves the child for real: MAVLink 2 over UDP 127.0.0.1 to a firmware link polled here."""
-    from firmware_bridge.byte_port import UdpPort
-    from firmware_bridge.firmware_link import FirmwareMavlinkLink
-    from firmware_bridge.firmware_node import FirmwareNode
-    from firmware_bridge.messages import Mode, Odometry
+    from firmware_bridge.firmware.link import FirmwareMavlinkLink
+    from firmware_bridge.firmware.node import FirmwareNode
+    from firmware_bridge.host.byte_port import UdpPort
+    from firmware_bridge.protocol.messages import Mode, Odometry
 
     fw_port = UdpPort("127.0.0.1", 0, listen=True)
     node = FirmwareNode()

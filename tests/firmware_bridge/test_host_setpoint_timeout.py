@@ -7,9 +7,9 @@ import pytest
 
 from firmware_bridge.clock import SimClock, s_to_ns
 from firmware_bridge.errors import ConfigError
-from firmware_bridge.host_can import CanHost, CanHostConfig
-from firmware_bridge.messages import Command
-from firmware_bridge.protocol_can import decode_can_message
+from firmware_bridge.host.can_host import CanHost, CanHostConfig
+from firmware_bridge.protocol.can_codec import decode_can_message
+from firmware_bridge.protocol.messages import Command
 
 _CH = itertools.count()
 

@@ -14,14 +14,13 @@ import threading
 import can
 import pytest
 
-from firmware_bridge.byte_port import FdPort, SerialPort, open_pty_pair
 from firmware_bridge.clock import SimClock
 from firmware_bridge.errors import FrameError
-from firmware_bridge.firmware_link import FirmwareCanLink, FirmwareMavlinkLink
-from firmware_bridge.firmware_node import FirmwareNode
-from firmware_bridge.messages import Command, HostHeartbeat, Mode, Odometry
-from firmware_bridge.protocol_can import encode
-from firmware_bridge.protocol_mavlink import (
+from firmware_bridge.firmware.link import FirmwareCanLink, FirmwareMavlinkLink
+from firmware_bridge.firmware.node import FirmwareNode
+from firmware_bridge.host.byte_port import FdPort, SerialPort, open_pty_pair
+from firmware_bridge.protocol.can_codec import encode
+from firmware_bridge.protocol.mavlink_codec import (
     HOST_COMPONENT_ID,
     HOST_SYSTEM_ID,
     MavAttitude,
@@ -29,7 +28,8 @@ from firmware_bridge.protocol_mavlink import (
     MavlinkCodec,
     MavPosition,
 )
-from firmware_bridge.protocol_spec import FINGERPRINT, PROTOCOL_VERSION
+from firmware_bridge.protocol.messages import Command, HostHeartbeat, Mode, Odometry
+from firmware_bridge.protocol.spec import FINGERPRINT, PROTOCOL_VERSION
 
 PERIOD_NS = 20_000_000
 CAN_PERIODS = 500

@@ -9,7 +9,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from firmware_bridge.errors import ChecksumError, FrameError, LengthError, RangeError, UnknownFrameError
-from firmware_bridge.messages import (
+from firmware_bridge.protocol.can_codec import decode, encode, frame_crc
+from firmware_bridge.protocol.crc import crc32_mpeg2
+from firmware_bridge.protocol.dbc import DBC_PATH
+from firmware_bridge.protocol.messages import (
     Command,
     EStop,
     EStopReason,
@@ -20,10 +23,7 @@ from firmware_bridge.messages import (
     StatePose,
     StateTwist,
 )
-from firmware_bridge.protocol_can import decode, encode, frame_crc
-from firmware_bridge.protocol_crc import crc32_mpeg2
-from firmware_bridge.protocol_dbc import DBC_PATH
-from firmware_bridge.protocol_spec import BY_TYPE, FINGERPRINT, FIRMWARE_BOUND_IDS, FRAMES, quantize
+from firmware_bridge.protocol.spec import BY_TYPE, FINGERPRINT, FIRMWARE_BOUND_IDS, FRAMES, quantize
 
 # message -> (id, data hex). Changing a layout must change these on purpose.
 GOLDEN = [

@@ -9,7 +9,7 @@ import pytest
 from crccheck.crc import Crc32Mpeg2
 
 from firmware_bridge.errors import LengthError
-from firmware_bridge.protocol_crc import FixedLengthCrc32, crc16_ccitt, crc32_mpeg2, crc32_words
+from firmware_bridge.protocol.crc import FixedLengthCrc32, crc16_ccitt, crc32_mpeg2, crc32_words
 
 
 def reference_word_crc(words):

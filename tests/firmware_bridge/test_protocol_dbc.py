@@ -1,14 +1,14 @@
-"""The committed DBC is generated from protocol_spec and describes every frame."""
+"""The committed DBC is generated from protocol.spec and describes every frame."""
 
 import cantools
 
-from firmware_bridge.protocol_dbc import DBC_PATH, dbc_text, write_dbc
-from firmware_bridge.protocol_spec import FINGERPRINT, FRAMES
+from firmware_bridge.protocol.dbc import DBC_PATH, dbc_text, write_dbc
+from firmware_bridge.protocol.spec import FINGERPRINT, FRAMES
 
 
 def test_committed_dbc_equals_generated():
     assert DBC_PATH.read_text(encoding="ascii") == dbc_text(), (
-        "sgnav.dbc is stale: run `python -m firmware_bridge.protocol_dbc`"
+        "sgnav.dbc is stale: run `python -m firmware_bridge.protocol.dbc`"
     )
 
 

@@ -7,7 +7,7 @@ import pytest
 from crccheck.crc import Crc32Mpeg2
 
 from firmware_bridge.errors import ChecksumError, FrameError, LengthError, RangeError
-from firmware_bridge.protocol_lowlevel import (
+from firmware_bridge.protocol.lowlevel_structs import (
     LOWCMD_BYTES,
     LOWSTATE_BYTES,
     MOTOR_NAMES,

@@ -8,8 +8,7 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 
 from firmware_bridge.errors import ChecksumError, RangeError, UnknownFrameError
-from firmware_bridge.messages import Fault, Mode, Odometry
-from firmware_bridge.protocol_mavlink import (
+from firmware_bridge.protocol.mavlink_codec import (
     HOST_COMPONENT_ID,
     HOST_SYSTEM_ID,
     MAVLINK_FINGERPRINT,
@@ -22,6 +21,7 @@ from firmware_bridge.protocol_mavlink import (
     MavSetpoint,
     forward_speed,
 )
+from firmware_bridge.protocol.messages import Fault, Mode, Odometry
 
 
 def host() -> MavlinkCodec:

@@ -19,8 +19,8 @@ from edge.paths import model_path
 from edge.pipeline import Frame
 from edge.replay.recording import ReplayWriter
 from edge.run_folder import CAN_LOG
-from firmware_bridge.messages import EStop
-from firmware_bridge.protocol_spec import BY_TYPE
+from firmware_bridge.protocol.messages import EStop
+from firmware_bridge.protocol.spec import BY_TYPE
 
 ROOT = Path(__file__).resolve().parents[2]
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MUJOCO_GL": "egl", "PYTHONPATH": str(ROOT)}

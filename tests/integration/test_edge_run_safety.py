@@ -21,10 +21,10 @@ import pytest
 from test_edge_run import ENV, ROOT, crowd_replay
 
 from edge.run_folder import CAN_LOG
-from firmware_bridge.can_log import meta_path
-from firmware_bridge.messages import Command, EStop, HostHeartbeat
-from firmware_bridge.protocol_can import decode_can_message
-from firmware_bridge.protocol_spec import BY_TYPE
+from firmware_bridge.host.can_log import meta_path
+from firmware_bridge.protocol.can_codec import decode_can_message
+from firmware_bridge.protocol.messages import Command, EStop, HostHeartbeat
+from firmware_bridge.protocol.spec import BY_TYPE
 
 COMMAND_ID = BY_TYPE[Command].can_id
 ESTOP_ID = BY_TYPE[EStop].can_id

@@ -12,9 +12,9 @@ from edge.run_folder import CAN_LOG
 mujoco = pytest.importorskip("mujoco")
 
 from edge.replay.crowd import load_replay  # noqa: E402
-from firmware_bridge.host import STOP_PERIODS  # noqa: E402
-from firmware_bridge.messages import Command, StatePose  # noqa: E402
-from firmware_bridge.protocol_can import decode_can_message  # noqa: E402
+from firmware_bridge.host.streaming import STOP_PERIODS  # noqa: E402
+from firmware_bridge.protocol.can_codec import decode_can_message  # noqa: E402
+from firmware_bridge.protocol.messages import Command, StatePose  # noqa: E402
 from sim.crowd import CrowdReplay  # noqa: E402
 from sim.episode import STOP_TICKS  # noqa: E402
 from sim.episode_metrics import EpisodeMetrics, MetricsRecorder, point_hull_distance  # noqa: E402

@@ -12,10 +12,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from edge.run_folder import CAN_LOG
-from firmware_bridge.byte_port import BytePort
 from firmware_bridge.clock import SimClock, s_to_ns
 from firmware_bridge.errors import TransportError
-from firmware_bridge.messages import Fault, Mode, VelocityCommand
+from firmware_bridge.host.byte_port import BytePort
+from firmware_bridge.protocol.messages import Fault, Mode, VelocityCommand
 from sim.faults import (
     CAN_LINE_RATE_FPS,
     FAULT_CLASSES,

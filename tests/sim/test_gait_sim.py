@@ -8,9 +8,9 @@ import pytest
 
 mujoco = pytest.importorskip("mujoco")
 
-from firmware_bridge.gait_estimate import LegOdometryEstimator  # noqa: E402
-from firmware_bridge.gait_trot import GaitMode, TrotGait  # noqa: E402
-from firmware_bridge.messages import Fault, Mode, VelocityCommand  # noqa: E402
+from firmware_bridge.gait.estimate import LegOdometryEstimator  # noqa: E402
+from firmware_bridge.gait.trot import GaitMode, TrotGait  # noqa: E402
+from firmware_bridge.protocol.messages import Fault, Mode, VelocityCommand  # noqa: E402
 from sim.bench_gait import GaitBenchConfig, run_gait_bench, write_json  # noqa: E402
 from sim.go2_world import Go2World  # noqa: E402
 from sim.sim_lowlevel import SimLowLevel  # noqa: E402

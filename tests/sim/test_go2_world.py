@@ -5,8 +5,8 @@ import pytest
 
 mujoco = pytest.importorskip("mujoco")
 
-from firmware_bridge.lowlevel import damped_stand_lowcmd  # noqa: E402
-from firmware_bridge.protocol_lowlevel import MOTOR_NAMES, N_MOTORS, LowCmd, pack_lowcmd  # noqa: E402
+from firmware_bridge.firmware.lowlevel import damped_stand_lowcmd  # noqa: E402
+from firmware_bridge.protocol.lowlevel_structs import MOTOR_NAMES, N_MOTORS, LowCmd, pack_lowcmd  # noqa: E402
 from sim import go2_constants as K  # noqa: E402
 from sim.go2_world import Go2World  # noqa: E402
 from sim.sim_lowlevel import SimLowLevel  # noqa: E402
@@ -120,7 +120,7 @@ def test_watchdog_damps_joints_when_lowcmd_stops(world):
 
 
 def test_leg_kinematics_match_the_model(world):
-    from firmware_bridge.gait_kinematics import LegKinematics
+    from firmware_bridge.gait.kinematics import LegKinematics
 
     kin = LegKinematics()
     rng = np.random.default_rng(3)

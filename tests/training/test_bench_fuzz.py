@@ -9,9 +9,9 @@ from hypothesis import strategies as st
 
 from edge.model_file import ModelFileError, decode_model_bytes
 from firmware_bridge.errors import FrameError
-from firmware_bridge.messages import Command
-from firmware_bridge.protocol_can import decode_can_message, encode
-from firmware_bridge.protocol_mavlink import FIRMWARE_COMPONENT_ID, FIRMWARE_SYSTEM_ID, MavlinkCodec
+from firmware_bridge.protocol.can_codec import decode_can_message, encode
+from firmware_bridge.protocol.mavlink_codec import FIRMWARE_COMPONENT_ID, FIRMWARE_SYSTEM_ID, MavlinkCodec
+from firmware_bridge.protocol.messages import Command
 from training import bench_fuzz
 
 

@@ -98,7 +98,7 @@ class CanLog(can.Listener):
             "clock_meaning": CLOCKS[clock],
             "needs_clean_close": path.suffix.lower() == ".blf",
             "opened_unix_s": round(time.time(), 6),
-            "dbc": "firmware_bridge/sgnav.dbc",
+            "dbc": "firmware_bridge/protocol/sgnav.dbc",
         }
         meta_path(path).write_text(json.dumps(meta, indent=2) + "\n")
         self._base = path

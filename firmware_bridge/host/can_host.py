@@ -7,12 +7,13 @@ from dataclasses import dataclass
 
 import can
 
-from firmware_bridge.can_bus import open_bus, parse_bus_spec, send_logged
-from firmware_bridge.can_log import CanLog
 from firmware_bridge.clock import Clock
 from firmware_bridge.errors import ConfigError, FrameError, UnknownFrameError
-from firmware_bridge.host import HostConfig, StreamingHost
-from firmware_bridge.messages import (
+from firmware_bridge.host.can_bus import open_bus, parse_bus_spec, send_logged
+from firmware_bridge.host.can_log import CanLog
+from firmware_bridge.host.streaming import HostConfig, StreamingHost
+from firmware_bridge.protocol.can_codec import Message, decode_can_message, encode
+from firmware_bridge.protocol.messages import (
     Command,
     EStop,
     EStopReason,
@@ -21,8 +22,7 @@ from firmware_bridge.messages import (
     StatePose,
     StateTwist,
 )
-from firmware_bridge.protocol_can import Message, decode_can_message, encode
-from firmware_bridge.protocol_spec import COMMAND_SEQ_MODULUS, FINGERPRINT, PROTOCOL_VERSION
+from firmware_bridge.protocol.spec import COMMAND_SEQ_MODULUS, FINGERPRINT, PROTOCOL_VERSION
 
 
 @dataclass(frozen=True)

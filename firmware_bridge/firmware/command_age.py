@@ -1,6 +1,6 @@
 """How old a received command is, on the firmware's clock: the two rules the firmware links use.
 
-A command's age is what the failsafe judges it by (`firmware_node`: a command
+A command's age is what the failsafe judges it by (`firmware.node`: a command
 at or past the command timeout is never applied). Age counts from the
 command's ARRIVAL on the robot, not from when the firmware loop got round to
 it, so a frame that sat in a receive queue is as old as it really is.

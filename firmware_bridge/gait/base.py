@@ -2,10 +2,10 @@
 
 Implementations:
     StandGait                 holds the damped stand whatever it is asked (always safe)
-    gait_trot.TrotGait        the Go2 trot (foot placement, leg IK, stance forces), which
-                              also needs a base-velocity estimate (gait_estimate.BaseEstimator)
-Building blocks of the trot: gait_kinematics (leg FK/IK/Jacobians), gait_balance
-(stance-force distribution), gait_estimate (what the state estimator provides).
+    gait.trot.TrotGait        the Go2 trot (foot placement, leg IK, stance forces), which
+                              also needs a base-velocity estimate (gait.estimate.BaseEstimator)
+Building blocks of the trot: gait.kinematics (leg FK/IK/Jacobians), gait.balance
+(stance-force distribution), gait.estimate (what the state estimator provides).
 """
 
 from __future__ import annotations
@@ -14,9 +14,9 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
-from firmware_bridge.lowlevel import DEFAULT_STAND, GO2_STAND_Q_RAD, DampedStandConfig, damped_stand_lowcmd
-from firmware_bridge.messages import VelocityCommand
-from firmware_bridge.protocol_lowlevel import LowCmd, LowState
+from firmware_bridge.firmware.lowlevel import DEFAULT_STAND, GO2_STAND_Q_RAD, DampedStandConfig, damped_stand_lowcmd
+from firmware_bridge.protocol.lowlevel_structs import LowCmd, LowState
+from firmware_bridge.protocol.messages import VelocityCommand
 
 
 class Gait(ABC):

@@ -1,7 +1,7 @@
 """The one definition of the CAN protocol: ids, bit layouts, scales, ranges, units.
 
-Everything else derives from the tables below: the codec (`protocol_can`),
-the DBC file (`protocol_dbc` writes `sgnav.dbc` from them), the range checks,
+Everything else derives from the tables below: the codec (`protocol.can_codec`),
+the DBC file (`protocol.dbc` writes `sgnav.dbc` from them), the range checks,
 and the protocol fingerprint carried in every heartbeat, so a host and a
 firmware built from different tables refuse to drive each other.
 
@@ -23,7 +23,7 @@ import math
 from dataclasses import dataclass, field
 from enum import IntEnum
 
-from firmware_bridge import messages as m
+from firmware_bridge.protocol import messages as m
 
 PROTOCOL_VERSION = 1
 FRAME_BYTES = 8

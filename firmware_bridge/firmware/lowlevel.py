@@ -2,7 +2,7 @@
 
 `LowLevel` is the seam between firmware and hardware: the MuJoCo sim
 implements it (issue: MuJoCo Go2), a real robot driver could too. Commands
-and states are the Unitree-style structs of `protocol_lowlevel`.
+and states are the Unitree-style structs of `protocol.lowlevel_structs`.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from firmware_bridge.config import FrozenConfig, require_positive
-from firmware_bridge.protocol_lowlevel import MOTOR_MODE_SERVO, N_MOTOR_SLOTS, N_MOTORS, LowCmd, LowState
+from firmware_bridge.protocol.lowlevel_structs import MOTOR_MODE_SERVO, N_MOTOR_SLOTS, N_MOTORS, LowCmd, LowState
 
 # Go2 standing joint angles per leg (hip, thigh, calf), in slot order FR, FL, RR, RL.
 GO2_STAND_Q_RAD = np.tile(np.array([0.0, 0.67, -1.3], dtype=np.float32), 4)  # (12,)

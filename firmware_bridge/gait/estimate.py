@@ -16,8 +16,8 @@ import numpy as np
 
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError
-from firmware_bridge.gait_kinematics import GO2_LEGS, LegGeometry, LegKinematics, cross_rows
-from firmware_bridge.protocol_lowlevel import LowState
+from firmware_bridge.gait.kinematics import GO2_LEGS, LegGeometry, LegKinematics, cross_rows
+from firmware_bridge.protocol.lowlevel_structs import LowState
 
 
 @dataclass(frozen=True, slots=True)

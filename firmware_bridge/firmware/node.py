@@ -1,6 +1,6 @@
 """The robot-side firmware logic: validated commands in, a safe velocity command out.
 
-Transport-independent: a link (`firmware_link`) decodes frames and calls the
+Transport-independent: a link (`firmware.link`) decodes frames and calls the
 `on_*` methods; the control loop calls `tick()` once per control period and
 hands its `VelocityCommand` (vx, yaw rate, mode) to the gait controller.
 
@@ -18,7 +18,7 @@ in-sequence commands with drive_enable have arrived while the host heartbeat
 is alive. Time is whatever the injected clock (or the caller) says.
 
 Command age. Every command comes with its arrival time on this node's clock
-(`arrival_ns`; the link works it out, see `firmware_link`) besides the time it
+(`arrival_ns`; the link works it out, see `firmware.link`) besides the time it
 is handled (`t_ns`); its age is `t_ns - arrival_ns`. A command whose age has
 reached the command timeout is never applied (counted in `stale_commands`) and
 breaks the re-arm count; freshness for the watchdog is the applied command's
@@ -35,11 +35,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from firmware_bridge.carlike import carlike_to_velocity
 from firmware_bridge.clock import Clock, MonotonicClock, s_to_ns
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError, FrameError
-from firmware_bridge.kinematics import carlike_to_velocity
-from firmware_bridge.messages import Fault, Mode, VelocityCommand
+from firmware_bridge.protocol.messages import Fault, Mode, VelocityCommand
 
 
 @dataclass(frozen=True)

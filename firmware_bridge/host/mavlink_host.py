@@ -5,13 +5,12 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass
 
-from firmware_bridge.byte_port import BytePort, open_port
+from firmware_bridge.carlike import carlike_to_velocity
 from firmware_bridge.clock import Clock
 from firmware_bridge.errors import BridgeError, FrameError, UnknownFrameError
-from firmware_bridge.host import HostConfig, StreamingHost
-from firmware_bridge.kinematics import carlike_to_velocity
-from firmware_bridge.messages import EStopReason, Fault, Mode
-from firmware_bridge.protocol_mavlink import (
+from firmware_bridge.host.byte_port import BytePort, open_port
+from firmware_bridge.host.streaming import HostConfig, StreamingHost
+from firmware_bridge.protocol.mavlink_codec import (
     FIRMWARE_COMPONENT_ID,
     FIRMWARE_SYSTEM_ID,
     HOST_COMPONENT_ID,
@@ -23,7 +22,8 @@ from firmware_bridge.protocol_mavlink import (
     MavPosition,
     forward_speed,
 )
-from firmware_bridge.protocol_spec import YAW_RATE_RANGE_RPS
+from firmware_bridge.protocol.messages import EStopReason, Fault, Mode
+from firmware_bridge.protocol.spec import YAW_RATE_RANGE_RPS
 
 
 @dataclass(frozen=True)

@@ -1,11 +1,11 @@
 """What travels between host and firmware, independent of the wire.
 
-The CAN codec (`protocol_can`) and the MAVLink codec (`protocol_mavlink`)
-both turn bytes into these and back. Frame layouts live in `protocol_spec`.
+The CAN codec (`protocol.can_codec`) and the MAVLink codec (`protocol.mavlink_codec`)
+both turn bytes into these and back. Frame layouts live in `protocol.spec`.
 
 Frames of reference: the robot's odometry frame and body frame are x forward,
 y left, z up; yaw and yaw rate are counter-clockwise seen from above. (MAVLink
-uses NED; `protocol_mavlink` converts at the wire.)
+uses NED; `protocol.mavlink_codec` converts at the wire.)
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ class EStopReason(IntEnum):
     OBSTACLE = 3
 
 
-# ---- CAN frames (one dataclass per frame in protocol_spec.FRAMES) -------------------------------
+# ---- CAN frames (one dataclass per frame in protocol.spec.FRAMES) -------------------------------
 
 
 @dataclass(frozen=True, slots=True)

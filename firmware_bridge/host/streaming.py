@@ -35,8 +35,8 @@ from dataclasses import dataclass, replace
 from firmware_bridge.clock import Clock, MonotonicClock, s_to_ns
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import BridgeError, ConfigError, FingerprintError, RangeError, TransportError
-from firmware_bridge.messages import EStopReason, Fault, Mode, State
-from firmware_bridge.protocol_spec import SPEED_RANGE_MPS, STEER_RANGE_RAD
+from firmware_bridge.protocol.messages import EStopReason, Fault, Mode, State
+from firmware_bridge.protocol.spec import SPEED_RANGE_MPS, STEER_RANGE_RAD
 
 
 @dataclass(frozen=True)

@@ -4,17 +4,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from firmware_bridge.firmware_link import FirmwareLink
-from firmware_bridge.gait import Gait
-from firmware_bridge.lowlevel import (
+from firmware_bridge.firmware.link import FirmwareLink
+from firmware_bridge.firmware.lowlevel import (
     DEFAULT_STAND,
     GO2_STAND_Q_RAD,
     DampedStandConfig,
     LowLevel,
     damped_stand_lowcmd,
 )
-from firmware_bridge.messages import Mode, Odometry, VelocityCommand
-from firmware_bridge.protocol_lowlevel import LowCmd
+from firmware_bridge.gait.base import Gait
+from firmware_bridge.protocol.lowlevel_structs import LowCmd
+from firmware_bridge.protocol.messages import Mode, Odometry, VelocityCommand
 
 
 class FirmwareRuntime:

@@ -1,7 +1,7 @@
 """Unitree-style low-level messages: LowCmd (to the motors) and LowState (from the robot).
 
 Byte layouts (little-endian, every struct a whole number of 32-bit words; the
-last word is the CRC-32 of all words before it, see `protocol_crc`):
+last word is the CRC-32 of all words before it, see `protocol.crc`):
 
 LowCmd, 492 bytes
     0   u8[2]  head = FE EF
@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from firmware_bridge.errors import ChecksumError, LengthError, RangeError
-from firmware_bridge.protocol_crc import FixedLengthCrc32
+from firmware_bridge.protocol.crc import FixedLengthCrc32
 
 N_MOTOR_SLOTS = 20
 N_MOTORS = 12

@@ -43,26 +43,16 @@ from dataclasses import dataclass
 
 import can
 
-from firmware_bridge.byte_port import BytePort, open_port
-from firmware_bridge.can_bus import open_bus, send_logged
-from firmware_bridge.can_log import CanLog
 from firmware_bridge.clock import Clock, WallClock, s_to_ns
-from firmware_bridge.command_age import DelayFloor, can_arrival_ns
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError, FrameError, TransportError, UnknownFrameError
-from firmware_bridge.firmware_node import FirmwareNode
-from firmware_bridge.messages import (
-    Command,
-    EStop,
-    FirmwareHeartbeat,
-    HostHeartbeat,
-    Odometry,
-    StatePose,
-    StateTwist,
-    VelocityCommand,
-)
-from firmware_bridge.protocol_can import Message, decode_can_message, encode
-from firmware_bridge.protocol_mavlink import (
+from firmware_bridge.firmware.command_age import DelayFloor, can_arrival_ns
+from firmware_bridge.firmware.node import FirmwareNode
+from firmware_bridge.host.byte_port import BytePort, open_port
+from firmware_bridge.host.can_bus import open_bus, send_logged
+from firmware_bridge.host.can_log import CanLog
+from firmware_bridge.protocol.can_codec import Message, decode_can_message, encode
+from firmware_bridge.protocol.mavlink_codec import (
     FIRMWARE_COMPONENT_ID,
     FIRMWARE_SYSTEM_ID,
     MAVLINK_FINGERPRINT,
@@ -73,7 +63,18 @@ from firmware_bridge.protocol_mavlink import (
     MavSetpoint,
     Source,
 )
-from firmware_bridge.protocol_spec import (
+from firmware_bridge.protocol.messages import (
+    Command,
+    EStop,
+    FirmwareHeartbeat,
+    HostHeartbeat,
+    Odometry,
+    StatePose,
+    StateTwist,
+    VelocityCommand,
+)
+from firmware_bridge.protocol.sequence import SequenceTracker
+from firmware_bridge.protocol.spec import (
     BY_TYPE,
     COMMAND_SEQ_MODULUS,
     FINGERPRINT,
@@ -82,7 +83,6 @@ from firmware_bridge.protocol_spec import (
     saturate,
     wrap_angle_rad,
 )
-from firmware_bridge.sequence import SequenceTracker
 
 ESTOP_ID = BY_TYPE[EStop].can_id
 COMMAND_ID = BY_TYPE[Command].can_id

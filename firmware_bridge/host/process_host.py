@@ -17,7 +17,7 @@ The child runs the ordinary host (`open_host_transport`: the same wire code, the
 stream=True, so what the thread host guarantees holds here too: a setpoint older than
 `setpoint_timeout_s` is streamed as zero speed, an EStop is latched until cleared. One guarantee is
 added: when the parent dies (killed or crashed: the pipe reads end-of-file) or the child alone gets
-SIGTERM, the child stops the robot as edge-run does at exit (`firmware_bridge.host.orderly_stop`: zero
+SIGTERM, the child stops the robot as edge-run does at exit (`firmware_bridge.host.streaming.orderly_stop`: zero
 speed for `STOP_PERIODS`), latches an EStop, closes the log and exits,
 so the firmware sees an orderly stop rather than a timeout. The child ignores SIGINT: Ctrl-C reaches
 the whole process group, and the parent stops the robot in order itself.
@@ -47,8 +47,8 @@ from collections.abc import Mapping
 from typing import Any
 
 from firmware_bridge.errors import BridgeError, ConfigError, TransportError
-from firmware_bridge.host import HostConfig, HostStats, HostTransport, check_setpoint, orderly_stop
-from firmware_bridge.messages import EStopReason, Fault, Mode, State
+from firmware_bridge.host.streaming import HostConfig, HostStats, HostTransport, check_setpoint, orderly_stop
+from firmware_bridge.protocol.messages import EStopReason, Fault, Mode, State
 
 STREAM_RT_PRIORITY = 10  # SCHED_RR priority the child asks for (low among real-time tasks)
 STREAM_NICE = -10  # the fallback when real-time scheduling is not permitted
@@ -78,9 +78,9 @@ def _config_for(can: str | None, mavlink: str | None, config: Mapping[str, Any] 
     """Validate in the parent, before any process starts (a bad key or bus spec fails here).
 
     Importing the wire code here also means a forked child starts with it loaded."""
-    import firmware_bridge.transport  # noqa: F401
-    from firmware_bridge.host_can import CanHostConfig
-    from firmware_bridge.host_mavlink import MavlinkHostConfig
+    import firmware_bridge.host.transport  # noqa: F401
+    from firmware_bridge.host.can_host import CanHostConfig
+    from firmware_bridge.host.mavlink_host import MavlinkHostConfig
 
     if (can is None) == (mavlink is None):
         raise ConfigError("give exactly one of --can INTERFACE:CHANNEL or --mavlink DEVICE")
@@ -270,7 +270,7 @@ def raise_priority() -> str:
 
 
 def _child_main(wire: dict, probe: str | None, conn, parent_end, parent_pid: int, snap, error_buf) -> None:
-    from firmware_bridge.transport import open_host_transport
+    from firmware_bridge.host.transport import open_host_transport
 
     parent_end.close()  # a forked child holds both ends: without this it would never read end-of-file
     # A forked child inherits the parent's whole heap (models, NumPy, ...): a full garbage collection

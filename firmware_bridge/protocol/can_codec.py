@@ -1,4 +1,4 @@
-"""Pack and unpack the bridge's CAN frames (layouts from `protocol_spec`).
+"""Pack and unpack the bridge's CAN frames (layouts from `protocol.spec`).
 
     can_id, data = encode(Command(speed_mps=0.5, steer_rad=0.1, seq=3))
     message = decode(can_id, data)      # raises FrameError and nothing else
@@ -15,9 +15,9 @@ from typing import Any
 import can
 
 from firmware_bridge.errors import ChecksumError, FrameError, LengthError, RangeError, UnknownFrameError
-from firmware_bridge.messages import Command, EStop, FirmwareHeartbeat, HostHeartbeat, StatePose, StateTwist
-from firmware_bridge.protocol_crc import crc16_ccitt, crc32_words
-from firmware_bridge.protocol_spec import BY_ID, BY_TYPE, CAN_ID_LIMIT, FRAME_BYTES, FrameSpec
+from firmware_bridge.protocol.crc import crc16_ccitt, crc32_words
+from firmware_bridge.protocol.messages import Command, EStop, FirmwareHeartbeat, HostHeartbeat, StatePose, StateTwist
+from firmware_bridge.protocol.spec import BY_ID, BY_TYPE, CAN_ID_LIMIT, FRAME_BYTES, FrameSpec
 
 Message = Command | EStop | HostHeartbeat | FirmwareHeartbeat | StatePose | StateTwist
 

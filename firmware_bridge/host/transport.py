@@ -6,9 +6,9 @@ from collections.abc import Mapping
 from typing import Any
 
 from firmware_bridge.errors import ConfigError
-from firmware_bridge.host import HostTransport
-from firmware_bridge.host_can import CanHost, CanHostConfig
-from firmware_bridge.host_mavlink import MavlinkHost, MavlinkHostConfig
+from firmware_bridge.host.can_host import CanHost, CanHostConfig
+from firmware_bridge.host.mavlink_host import MavlinkHost, MavlinkHostConfig
+from firmware_bridge.host.streaming import HostTransport
 
 
 def open_host_transport(

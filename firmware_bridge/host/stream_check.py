@@ -7,7 +7,7 @@
 
 It runs the real firmware node (`FirmwareCanLink` + `FirmwareNode`, its failsafe included) on its own
 thread, so a gap in the stream also shows as failsafe trips. `receiver_probe` is the same thing as a
-`ProcessHost` probe ("firmware_bridge.stream_check:receiver_probe"): it runs in the stream's own
+`ProcessHost` probe ("firmware_bridge.host.stream_check:receiver_probe"): it runs in the stream's own
 process, on a second virtual bus on the host's channel, and its report comes back at close.
 """
 
@@ -19,8 +19,8 @@ import time
 
 import numpy as np
 
-from firmware_bridge.can_bus import parse_bus_spec
 from firmware_bridge.errors import ConfigError, FrameError
+from firmware_bridge.host.can_bus import parse_bus_spec
 
 
 class Column:
@@ -47,10 +47,10 @@ class Column:
 
 class CommandReceiver:
     def __init__(self, bus) -> None:
-        from firmware_bridge.firmware_link import FirmwareCanLink
-        from firmware_bridge.firmware_node import FirmwareNode
-        from firmware_bridge.messages import Command, EStop, Odometry
-        from firmware_bridge.protocol_spec import BY_TYPE
+        from firmware_bridge.firmware.link import FirmwareCanLink
+        from firmware_bridge.firmware.node import FirmwareNode
+        from firmware_bridge.protocol.messages import Command, EStop, Odometry
+        from firmware_bridge.protocol.spec import BY_TYPE
 
         self.bus = bus
         self.node = FirmwareNode()
@@ -68,7 +68,7 @@ class CommandReceiver:
         self._thread.start()
 
     def _loop(self) -> None:
-        from firmware_bridge.protocol_can import decode_can_message
+        from firmware_bridge.protocol.can_codec import decode_can_message
 
         while not self._stop.is_set():
             msg = self.bus.recv(0.05)

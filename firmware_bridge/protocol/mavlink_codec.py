@@ -24,8 +24,8 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import common as mavlink2
 
 from firmware_bridge.errors import ChecksumError, FrameError, RangeError, UnknownFrameError
-from firmware_bridge.messages import Fault, Mode, Odometry
-from firmware_bridge.protocol_spec import (
+from firmware_bridge.protocol.messages import Fault, Mode, Odometry
+from firmware_bridge.protocol.spec import (
     PROTOCOL_VERSION,
     SPEED_RANGE_MPS,
     YAW_RATE_RANGE_RPS,

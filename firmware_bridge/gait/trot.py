@@ -22,7 +22,7 @@ Stance legs: one body wrench (forward force from velocity error + integral +
 feed-forward of the commanded acceleration and trotting drag; lateral the
 centripetal force; height spring-damper + weight + a per-mode integral;
 roll/pitch spring-damper; yaw rate + integral + turning drag), split over the
-stance feet (`gait_balance`), tau = -J^T f. Swing legs: PD to the analytic IK
+stance feet (`gait.balance`), tau = -J^T f. Swing legs: PD to the analytic IK
 of a world-frame foot trajectory whose foothold is replanned every period
 (hip at touchdown + v_cmd T_stance / 2 + k (v - v_cmd), Raibert style), so the
 foot lands with zero ground speed. The joints' passive damping and friction
@@ -39,12 +39,12 @@ import numpy as np
 
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError
-from firmware_bridge.gait import Gait
-from firmware_bridge.gait_balance import BalanceConfig, ForceDistributor
-from firmware_bridge.gait_estimate import BaseEstimator, quat_to_matrix
-from firmware_bridge.gait_kinematics import GO2_LEGS, LegGeometry, LegKinematics, cross_rows
-from firmware_bridge.messages import VelocityCommand
-from firmware_bridge.protocol_lowlevel import MOTOR_MODE_SERVO, N_MOTOR_SLOTS, N_MOTORS, LowCmd, LowState
+from firmware_bridge.gait.balance import BalanceConfig, ForceDistributor
+from firmware_bridge.gait.base import Gait
+from firmware_bridge.gait.estimate import BaseEstimator, quat_to_matrix
+from firmware_bridge.gait.kinematics import GO2_LEGS, LegGeometry, LegKinematics, cross_rows
+from firmware_bridge.protocol.lowlevel_structs import MOTOR_MODE_SERVO, N_MOTOR_SLOTS, N_MOTORS, LowCmd, LowState
+from firmware_bridge.protocol.messages import VelocityCommand
 
 GRAVITY_MPS2 = 9.81
 PAIR_A = np.array([True, False, False, True])  # (4,) FR and RL swing in the first half period

@@ -1,0 +1,1 @@
+"""The gait controller: VelocityCommand + LowState -> LowCmd (stand, trot and their building blocks)."""

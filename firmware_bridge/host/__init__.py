@@ -1,0 +1,1 @@
+"""The companion board's side of the wire: host transports, buses, ports, CAN logs."""
