@@ -58,7 +58,7 @@ def sgemm_peak_gflops(threads: int, size: int = 1024, reps: int = 5) -> float:
 
 
 def _scenes(obs_len: int, sizes: list[int], dense_windows: int):
-    from edge.grouping import detect_window_labels
+    from edge.grouping.online import detect_window_labels
     from training.bench_predictors import densest_univ_windows
     from training.scenes_synthetic import synthetic_scene
 
@@ -90,7 +90,7 @@ def _int8_activation_predictor(mr, split: str, protocol: str, calib_windows: int
     """The same int8 weights as an edge file with int8 activations (scales calibrated on training data)."""
     from edge.int8_scheme import INT8_SITES
     from edge.model_file import decode_model_bytes, encode_model_bytes
-    from edge.predictor import Predictor
+    from edge.predict.predictor import Predictor
     from quantize.calibrate import calibrate, training_windows
 
     scales, record = calibrate(mr.net, mr.model, training_windows(split, protocol), calib_windows, 99.99)
@@ -181,7 +181,7 @@ def run_bench(models: list[str], protocol: str, split: str, threads_list: list[i
 def _plain_lstm(split: str, protocol: str, models_root: Path | None):
     """The shipped plain LSTM (no pooling) edge file of this split, for its per-call floor; None if absent."""
     from edge.paths import MODELS_DIR, model_path
-    from edge.predictor import Predictor
+    from edge.predict.predictor import Predictor
 
     path = model_path("lstm", split, protocol, Path(models_root or MODELS_DIR))
     return Predictor.load(path) if path.is_file() else None
@@ -194,7 +194,7 @@ def _entity_study(built: dict, scenes: list, reps: int, plain=None) -> dict | No
     and the SG / S ratio of the time above it."""
     from threadpoolctl import threadpool_limits
 
-    from edge.predictor import form_entities
+    from edge.predict.predictor import form_entities
 
     dense = [(obs, labels) for kind, obs, labels in scenes if kind == "univ-dense"]
     if not dense:

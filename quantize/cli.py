@@ -77,7 +77,7 @@ def export_onnx(model: str, split: str, protocol: str, checkpoint_root: Path, mo
     import onnx
 
     from edge.model_file import read_model_file
-    from edge.predictor_config import NetConfig
+    from edge.predict.config import NetConfig
     from quantize.calibrate import calibrate, training_windows
     from quantize.onnx_export import build_onnx, float_tensors
     from training.train import load_checkpoint

@@ -27,7 +27,7 @@ import numpy as np
 from edge.int8_scheme import ACTIVATION_MODES, INT8_SITES, quantize_weight
 from edge.model_file import write_model_file
 from edge.paths import MODELS_DIR, model_path
-from edge.predictor_config import (
+from edge.predict.config import (
     LAYOUT,
     LAYOUT_VERSION,
     MOTION_FEATURES,

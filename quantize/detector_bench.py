@@ -1,6 +1,6 @@
 """The detector in `sgnav bench runtime --detector`: the edge runtime against PyTorch and ONNX Runtime.
 
-One call = one camera frame -> Detections: input tensor, network, decoding + NMS (edge.detector_decode,
+One call = one camera frame -> Detections: input tensor, network, decoding + NMS (edge.perception.detector_decode,
 the same NumPy code for every runtime), on the same weights:
 
     edge-int8      edge.Detector on the int8 detector file (models/detector.sgm if made from this checkpoint,
@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from edge.detector_config import conv_layout
+from edge.perception.detector_config import conv_layout
 
 RUNTIMES = ("edge-int8", "edge-int8-act", "edge-fp32", "torch-fp32", "torch-fp32-cl", "ort-fp32", "ort-int8")
 EDGE_RUNTIMES = ("edge-int8", "edge-int8-act", "edge-fp32")
@@ -79,8 +79,8 @@ def _calibration_scales(net, config, dataset: Path, frames_rgb, frames_depth) ->
 def _int8_detector_file(net, checkpoint: Path, shipped: Path, ck_sha: str):
     """The int8 detector file: the shipped one when it was made from this checkpoint (float activations),
     else the same bytes built in memory. -> (where it came from, ModelFile)."""
-    from edge.detector import Detector
     from edge.model_file import decode_model_bytes
+    from edge.perception.detector import Detector
     from quantize.detector_convert import config_path, file_sha256, net_bytes
 
     in_memory = net_bytes(net, "float32", {}, ck_sha, file_sha256(config_path(checkpoint)))
@@ -94,8 +94,8 @@ def _int8_detector_file(net, checkpoint: Path, shipped: Path, ck_sha: str):
 
 def _edge_detectors(net, int8_file, scales: dict) -> dict:
     """The edge runtime's detectors: the int8 file, its weights with int8 activations, float weights."""
-    from edge.detector import Detector
     from edge.model_file import ModelFile, decode_model_bytes
+    from edge.perception.detector import Detector
     from quantize.detector_convert import float_tensors, net_bytes
 
     return {
@@ -111,7 +111,7 @@ def _torch_factories(net, config, dcfg) -> dict:
     """torch-fp32 (NCHW) and torch-fp32-cl (channels_last weights and input): threads -> run(rgb, depth)."""
     import torch
 
-    from edge.detector_decode import decode
+    from edge.perception.detector_decode import decode
     from training.models.detector import preprocess_torch
 
     def torch_run(rgb, depth):
@@ -134,7 +134,7 @@ def _torch_factories(net, config, dcfg) -> dict:
 
 def _ort_factory(graph_bytes: bytes, config, dcfg):
     """threads -> run(rgb, depth) on an ONNX Runtime session of the graph (one session per thread count)."""
-    from edge.detector_decode import decode
+    from edge.perception.detector_decode import decode
     from quantize.runtimes import ort_session
 
     sessions = {}
@@ -146,7 +146,7 @@ def _ort_factory(graph_bytes: bytes, config, dcfg):
         x = np.empty((1, config.in_channels, config.height_px, config.width_px), np.float32)
 
         def run(rgb, depth):
-            from edge.detector_input import preprocess_into
+            from edge.perception.detector_input import preprocess_into
 
             preprocess_into(rgb, depth, config, x[0])
             return decode(sess.run(["head"], {"x": x})[0][0], config, dcfg)
@@ -293,7 +293,7 @@ def run_detector_bench(
 
 
 def _decode_time(det, rgb, depth, reps: int) -> float:
-    from edge.detector_decode import decode
+    from edge.perception.detector_decode import decode
 
     heads = [det.forward(rgb[i], None if depth is None else depth[i]).copy() for i in range(len(rgb))]
     ts = []

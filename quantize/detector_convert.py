@@ -29,12 +29,12 @@ from pathlib import Path
 
 import numpy as np
 
-from edge.detector_config import DetectorConfig, conv_layout
-from edge.detector_decode import DecodeConfig
-from edge.detector_file import build_meta, int8_sites, tensor_layout
 from edge.int8_scheme import ACTIVATION_MODES, activation_scale, quantize_weight
 from edge.model_file import decode_model_bytes, encode_model_bytes, write_model_file
 from edge.paths import CHECKPOINTS_DIR, DETECTOR_FILE, RUNS_DIR
+from edge.perception.detector_config import DetectorConfig, conv_layout
+from edge.perception.detector_decode import DecodeConfig
+from edge.perception.detector_file import build_meta, int8_sites, tensor_layout
 
 DEFAULT_CHECKPOINT = CHECKPOINTS_DIR / "detector" / "detector.pt"
 DEFAULT_OUT = DETECTOR_FILE
@@ -243,7 +243,7 @@ def quantize_detector(
     max_bytes: int = MAX_FILE_BYTES,
 ) -> dict:
     """Write the detector file (atomically); refuses a file over `max_bytes`. Returns a summary row."""
-    from edge.detector import Detector
+    from edge.perception.detector import Detector
 
     out = Path(out)
     blob = detector_bytes(checkpoint, options)

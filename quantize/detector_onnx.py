@@ -3,11 +3,11 @@
     graph = build_detector_onnx(tensors, config)                       # float: Conv weights = scale * Wq
     graph = build_detector_onnx(tensors, config, act_scales=scales)    # int8 QDQ
 
-Written node by node with `onnx.helper` from the detector file's tensors (edge.detector_file layout);
+Written node by node with `onnx.helper` from the detector file's tensors (edge.perception.detector_file layout);
 float32 files (weight_q float, weight_scale 1) give the float checkpoint's graph. The graph is the
 PyTorch formulation, NCHW:
 
-    input  x     float32 (1, C_in, H, W)   the preprocessed frame (edge.detector_input.preprocess)
+    input  x     float32 (1, C_in, H, W)   the preprocessed frame (edge.perception.detector_input.preprocess)
     output head  float32 (1, 10, Hg, Wg)   raw head output
 
     Conv + Relu per conv of conv_layout; SPP = Concat(x, MaxPool_k(x) ...) between the backbone and neck.
@@ -29,8 +29,8 @@ import numpy as np
 import onnx
 from onnx import TensorProto, helper
 
-from edge.detector_config import OUT_CHANNELS, ConvSpec, DetectorConfig, conv_layout
 from edge.int8_scheme import dequantize_weight
+from edge.perception.detector_config import OUT_CHANNELS, ConvSpec, DetectorConfig, conv_layout
 from quantize.onnx_export import Graph
 
 OPSET = 21

@@ -18,7 +18,7 @@ import torch
 
 from edge.int8_scheme import QMAX, dequantize_weight, inverse_scale
 from edge.model_file import ModelFile
-from edge.predictor_config import MOTION_FEATURES, NetConfig
+from edge.predict.config import MOTION_FEATURES, NetConfig
 from training.models.backbone import scene_pairs
 
 

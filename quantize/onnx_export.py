@@ -31,7 +31,7 @@ import onnx
 from onnx import TensorProto, helper, numpy_helper
 
 from edge.int8_scheme import dequantize_weight
-from edge.predictor_config import MOTION_FEATURES, NetConfig
+from edge.predict.config import MOTION_FEATURES, NetConfig
 
 OPSET = 21
 IR_VERSION = 10

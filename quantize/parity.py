@@ -40,10 +40,10 @@ def reference_predictions(fq, model: str, ws, chunk_windows: int = 64) -> np.nda
 def parity_one(model: str, split: str, protocol: str, models_root: Path, checkpoint_root: Path) -> dict:
     import torch
 
-    from edge.metrics import displacement_errors
     from edge.model_file import read_model_file
     from edge.paths import model_path
-    from edge.predictor import Predictor
+    from edge.predict.metrics import displacement_errors
+    from edge.predict.predictor import Predictor
     from edge.replay.ethucy import load_split_tables
     from quantize.fake_quant import FakeQuantNet
     from training.edge_eval import predict_windows_edge

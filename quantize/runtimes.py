@@ -2,7 +2,7 @@
 
 Every runtime is a callable `(obs_m (n, obs_len, 2) float64, labels (n,), dt_s) -> mean_m (n, pred_len, 2)`
 doing one full prediction of a scene: SG-LSTM's entity formation
-(`edge.predictor.form_entities`, the same NumPy code for all), the network on
+(`edge.predict.predictor.form_entities`, the same NumPy code for all), the network on
 every agent, and each member's prediction. All use the same trained weights:
 
     edge-int8           edge.Predictor on the int8 model file (models/, or the same bytes built in memory)
@@ -28,8 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from edge.model_file import ModelFile, decode_model_bytes, encode_model_bytes
-from edge.predictor import Predictor, form_entities
-from edge.predictor_config import MODEL_POOLING, NetConfig
+from edge.predict.config import MODEL_POOLING, NetConfig
+from edge.predict.predictor import Predictor, form_entities
 
 RUNTIMES = ("edge-int8", "edge-fp32", "torch-fp32", "torch-dynamic-int8", "ort-fp32", "ort-int8")
 EDGE_RUNTIMES = ("edge-int8", "edge-fp32")

@@ -3,7 +3,7 @@
     sgnav bench budget [--cores 2] [--fps 30] [--minutes 10] [--scenario students03_00]
                        [--replay DIR] [--perception truth|detector] [--json PATH]
 
-Runs the whole edge pipeline (edge.pipeline) in REAL time, frames at --fps on the wall
+Runs the whole edge pipeline (edge.runtime.pipeline) in REAL time, frames at --fps on the wall
 clock, pinned to --cores CPUs with BLAS capped at that many threads, for --minutes:
 
 - frames: by default simulated dense-crowd frames, computed once before the timed loop:
@@ -45,9 +45,9 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from edge.pipeline import Frame  # noqa: E402
-from edge.scheduler import STAGES  # noqa: E402
-from edge.wake_latency import WakeMonitor, explained  # noqa: E402
+from edge.runtime.pipeline import Frame  # noqa: E402
+from edge.runtime.scheduler import STAGES  # noqa: E402
+from edge.runtime.wake_latency import WakeMonitor, explained  # noqa: E402
 
 HOST_RATE_HZ = 50.0  # the command stream under test
 TARGET_E2E_P99_MS = 20.0
@@ -89,8 +89,8 @@ class CarRobot:
     """The car model the planner assumes, crossing start -> goal -> start under the pipeline's commands."""
 
     def __init__(self, start_m, goal_m, fps: float, time_limit_s: float = 40.0) -> None:
-        from edge.gvo_config import GVOConfig
-        from edge.gvo_kinematics import RobotState
+        from edge.plan.config import GVOConfig
+        from edge.plan.kinematics import RobotState
 
         self.car = GVOConfig().car
         self.start, self.goal = np.array(start_m, float), np.array(goal_m, float)
@@ -103,7 +103,7 @@ class CarRobot:
 
     def step(self, speed_mps: float, steer_rad: float) -> bool:
         """Advance one frame; True when a crossing ended and the goal flipped."""
-        from edge.gvo_kinematics import car_step
+        from edge.plan.kinematics import car_step
 
         self.state = car_step(self.state, speed_mps, steer_rad, self.dt_s, self.car)
         self.leg_s += self.dt_s
@@ -151,9 +151,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.fps <= 0 or args.minutes <= 0 or args.cores < 1:
         print("sgnav bench budget: --fps and --minutes must be > 0 and --cores >= 1", file=sys.stderr)
         return 2
-    from edge.cli import DEFAULT_DETECTOR, apply_cores
-    from edge.errors import StartupError
     from edge.paths import MODELS_DIR
+    from edge.runtime.cli import DEFAULT_DETECTOR, apply_cores
+    from edge.runtime.errors import StartupError
 
     try:
         cpus = apply_cores(args.cores)
@@ -175,8 +175,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def _prepare_frames(args):
     """The input, once, outside the timed loop: a recording, or the simulated crowd and a car robot."""
-    from edge.errors import StartupError
     from edge.replay.recording import ReplayError, ReplayReader
+    from edge.runtime.errors import StartupError
 
     reader = crowd = robot = None
     if args.replay is not None:
@@ -250,7 +250,7 @@ def _reader_frame(reader, k: int, loop: int, fps: float, images: bool) -> Frame:
 
 def _timed_loop(args, pipeline, reader, crowd, robot, n_ticks: int) -> tuple[list[int], int | None, object]:
     """Frames at the ticker's rate through the pipeline: per-frame thread CPU ns, the first frame's time."""
-    from edge.scheduler import FrameTicker
+    from edge.runtime.scheduler import FrameTicker
 
     period_ns = round(1e9 / args.fps)
     ticker = FrameTicker(period_ns)
@@ -291,9 +291,9 @@ def _timed_loop(args, pipeline, reader, crowd, robot, n_ticks: int) -> tuple[lis
 
 
 def run_budget(args, cpus: list[int], threads: str, models_dir: Path, detector_path: Path) -> dict:
-    from edge.build import PipelineConfig, build_pipeline, load_parts
-    from edge.errors import StartupError
-    from edge.scheduler import percentiles_ms
+    from edge.runtime.build import PipelineConfig, build_pipeline, load_parts
+    from edge.runtime.errors import StartupError
+    from edge.runtime.scheduler import percentiles_ms
     from firmware_bridge.host.stream_check import max_gap_periods
 
     t_prep = time.perf_counter()

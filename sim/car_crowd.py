@@ -12,11 +12,11 @@ from the stale ones and extrapolates them itself. DESIGN's tracker runs at
 the camera rate, so a fresh position every control step is what a real
 tracker gives; the annotations' 2.5 Hz is a property of the data, not of a
 tracker. Groups: labelled members present at that instant are linked within
-2.5 m (`edge.group_linking`), and each linked part of two or more becomes ONE
+2.5 m (`edge.grouping.linking`), and each linked part of two or more becomes ONE
 group entity (centroid history over the rows all its members have, radius
 covering every member, member offsets for the hull footprint).
 
-Robot. The car model of `edge.gvo_kinematics` (speed, braking 2 m/s^2 and
+Robot. The car model of `edge.plan.kinematics` (speed, braking 2 m/s^2 and
 steering-rate limits), the same one the planner rolls out; one controller
 step per 0.1 s sim step.
 
@@ -50,9 +50,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from edge.entities import PERSON_RADIUS_M, Entity, group_entity
-from edge.group_linking import link_groups
-from edge.gvo import Controller
-from edge.gvo_kinematics import RobotState, car_step
+from edge.grouping.linking import link_groups
+from edge.plan.gvo import Controller
+from edge.plan.kinematics import RobotState, car_step
 from edge.replay.crowd import AT_FAULT_VISIBLE_S, MOVING_MPS, Episode, Replay, split_crossings
 
 SIM_DT_S = 0.1

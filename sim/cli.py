@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"sgnav sim: {exc}", file=sys.stderr)
         return 2
-    from edge.errors import StartupError
+    from edge.runtime.errors import StartupError
     from firmware_bridge.errors import ConfigError
 
     try:

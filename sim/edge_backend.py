@@ -1,6 +1,6 @@
 """What `edge-run --sim` asks of the simulator, registered under the entry point group `sgnav.sim`.
 
-edge never imports sim: `edge-run` looks this backend up by name (`edge.sim_backend.load_backend`),
+edge never imports sim: `edge-run` looks this backend up by name (`edge.runtime.sim_backend.load_backend`),
 as python-can finds its bus backends, so a bare install without the sim extra still runs
 `--replay` and `--camera` and says what is missing when asked for `--sim`.
 
@@ -16,7 +16,7 @@ import threading
 from collections.abc import Callable
 from pathlib import Path
 
-from edge.sim_backend import SimRun
+from edge.runtime.sim_backend import SimRun
 from sim.episode import EpisodeConfig, EpisodeResult, run_episode
 from sim.scenario import Scenario, load_scenario
 from sim.topdown import draw_topdown

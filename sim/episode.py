@@ -6,7 +6,7 @@
 perception comparison all run their episodes here. Everything but the edge compute runs in
 simulated time, one thread, deterministic:
 
-    edge (fps)     the pipeline `make_pipeline(sink)` returns (edge.build.build_pipeline): capture ->
+    edge (fps)     the pipeline `make_pipeline(sink)` returns (edge.runtime.build.build_pipeline): capture ->
                    detector -> projection -> tracker -> grouping -> predictor -> GVO -> command
     host           CanHost (or MavlinkHost for serial faults), stream thread off: its 50 Hz command
                    and 10 Hz heartbeat go out with send_now on the sim clock
@@ -51,8 +51,8 @@ from pathlib import Path
 import can
 import numpy as np
 
-from edge.pipeline import CommandSink, Frame, FrameResult, Pipeline
 from edge.replay.crowd import load_replay
+from edge.runtime.pipeline import CommandSink, Frame, FrameResult, Pipeline
 from firmware_bridge.clock import SimClock, s_to_ns
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import BridgeError, ConfigError

@@ -35,7 +35,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from edge.entities import PERSON_RADIUS_M
-from edge.group_linking import link_groups
+from edge.grouping.linking import link_groups
 from edge.replay.crowd import AT_FAULT_VISIBLE_S, MOVING_MPS, split_crossings
 from firmware_bridge.gait.trot import TrotConfig
 

@@ -25,7 +25,7 @@ import math
 import time
 from pathlib import Path
 
-from edge.gvo_config import GVOConfig
+from edge.plan.config import GVOConfig
 from sim.faults import fault_classes
 from sim.scenario import suite_scenarios
 from sim.suite import LOOP, SuiteConfig

@@ -27,7 +27,7 @@ windows on keys that take none are errors (FaultSpecError names the key).
 
 Probabilities are per frame / packet / camera frame / perception frame. Sensor faults go into the
 edge pipeline's input (the frame it captures); the edge refuses what it cannot trust
-(edge.pipeline.FrameGate) and coasts its tracks. `all`
+(edge.runtime.pipeline.FrameGate) and coasts its tracks. `all`
 composes every class but the serial ones at once (events staggered; serial
 faults need the MAVLink link, so they cannot share a spec with CAN faults);
 `FAULT_CLASSES` lists the classes the fault suite runs one by one.

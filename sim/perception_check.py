@@ -14,12 +14,12 @@ the matching replay time. Each frame is rendered with `sim.camera.RgbdCamera` (r
 
 Ground truth per frame: a person box per visible person (the camera's segmentation boxes) with the truth
 at the person's centre; groups as the detector's labels define them (`training.detector_data`): the
-labelled people present now linked within 2.5 m (`edge.group_linking.link_groups`, over everyone present,
+labelled people present now linked within 2.5 m (`edge.grouping.linking.link_groups`, over everyone present,
 seen or not); a linked part with two or more VISIBLE members is a group, its box the union of their
 boxes and its truth the centroid of those visible members. Truth is moved to the robot (base) frame with
 the base's true pose.
 
-Scoring: the boxes from `boxes_for` (ground truth by default) are projected with `edge.projection`; each
+Scoring: the boxes from `boxes_for` (ground truth by default) are projected with `edge.perception.projection`; each
 is matched to the ground-truth box of its class with the highest IoU (>= `min_iou`, each truth used once,
 best IoU first), and its error is the distance between the projected and the true position. Errors count
 for truth within `max_range_m` (8 m) of the camera, horizontally. Boxes that got no depth, and boxes that
@@ -34,9 +34,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from edge.detector_config import CLASSES, Detections
-from edge.group_linking import DEFAULT_LINK_M, link_groups
-from edge.projection import GROUP, PERSON, BoxProjector, PinholeCamera, ProjectionConfig
+from edge.grouping.linking import DEFAULT_LINK_M, link_groups
+from edge.perception.detector_config import CLASSES, Detections
+from edge.perception.projection import GROUP, PERSON, BoxProjector, PinholeCamera, ProjectionConfig
 from edge.replay.crowd import load_replay, select_episodes
 from sim.camera import RgbdCamera
 from sim.camera_config import CameraConfig

@@ -13,9 +13,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from edge.build import PipelineConfig, build_pipeline, load_parts
 from edge.replay.crowd import HELD_OUT_SPLIT
 from edge.replay.recording import ReplayWriter
+from edge.runtime.build import PipelineConfig, build_pipeline, load_parts
 from sim.episode import EpisodeConfig, run_episode
 from sim.scenario import Scenario
 

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from edge.gvo_config import GVOConfig
+from edge.plan.config import GVOConfig
 from edge.replay.crowd import SCENES
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError

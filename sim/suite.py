@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from edge.build import PERCEPTIONS, PREDICTOR_NAMES
-from edge.gvo_config import GVOConfig
+from edge.plan.config import GVOConfig
+from edge.runtime.build import PERCEPTIONS, PREDICTOR_NAMES
 from sim.episode_metrics import EpisodeMetrics
 from sim.scenario import suite_scenarios
 from sim.tasks import Outcome, run_tasks, suite_task

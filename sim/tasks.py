@@ -4,7 +4,7 @@ processes (`workers=N`) or on a Ray cluster (`ray="auto"` or an address; the opt
     outcomes = run_tasks(tasks, workers=2)           # in task order, whatever finished first
 
 A task carries everything its episode needs (plain, picklable values): the scenario, the
-pipeline's config (edge.build.PipelineConfig: SG-LSTM held out from the scene by default),
+pipeline's config (edge.runtime.build.PipelineConfig: SG-LSTM held out from the scene by default),
 the fault spec and seed (the plan is built where the episode runs), the run folder. An episode
 is deterministic given its task while the overrun policy never acted (`Outcome.overrun_acted`),
 so a parallel run gives the serial run's per-episode results. Each worker process sets one
@@ -23,9 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from edge.build import PipelineConfig, build_pipeline, load_parts
 from edge.replay.crowd import HELD_OUT_SPLIT
-from edge.run_folder import CAN_LOG
+from edge.runtime.build import PipelineConfig, build_pipeline, load_parts
+from edge.runtime.run_folder import CAN_LOG
 from sim.episode import EpisodeConfig, EpisodeResult, run_episode
 from sim.episode_metrics import EpisodeMetrics
 from sim.faults import FaultPlan, parse_fault_spec

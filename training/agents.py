@@ -3,7 +3,7 @@
 lstm / o-lstm / s-lstm: one agent per pedestrian sample.
 sg-lstm: one agent per entity: the pedestrians of a window that share a group
 label and are linked within 2.5 m at the last observed step
-(`edge.predictor.form_entities`), or a pedestrian alone. Members of a
+(`edge.predict.predictor.form_entities`), or a pedestrian alone. Members of a
 *detected* group must also move together at that step (velocities within
 `group_link_dv_mps`, set per protocol by `training.train.SG_LINK_DV_MPS`): the group-as-one-entity assumption
 only holds for them, and detected labels are noisier than annotated ones.
@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from edge.group_linking import DEFAULT_LINK_M
+from edge.grouping.linking import DEFAULT_LINK_M
 from training.protocols import WindowSet
 
 
@@ -49,7 +49,7 @@ def window_labels(ws: WindowSet) -> np.ndarray:
     labels = ws.group.copy()
     need = [w for w in range(ws.n_windows) if not ws.has_groups[ws.window_table[w]]]
     if need:
-        from edge.grouping import detect_window_labels  # NumPy-only online detector
+        from edge.grouping.online import detect_window_labels  # NumPy-only online detector
 
         next_label = int(labels.max()) + 1 if labels.size else 0
         for w in need:
@@ -71,7 +71,7 @@ def entity_agents(ws: WindowSet, labels: np.ndarray | None = None, link_m: float
 
     `annotated_dv_mps`, when given, replaces `link_dv_mps` for files whose labels are annotated (groups.txt).
     """
-    from edge.predictor import form_entities  # the edge runtime's own entity formation, shared
+    from edge.predict.predictor import form_entities  # the edge runtime's own entity formation, shared
 
     labels = window_labels(ws) if labels is None else labels
     obs_parts, scene_parts, members_parts = [], [], []

@@ -9,7 +9,7 @@ Targets (each gets --n inputs unless noted):
   mutated (bit flips, inserted / deleted bytes, truncation, garbage, random bytes), into the real
   firmware link (`FirmwareMavlinkLink.handle_bytes` -> FirmwareNode) and the host's decoder;
 - model: corrupted copies of a small model file through `edge.model_file` (its own fuzzer);
-- predictor: corrupted copies of a shipped int8 SG-LSTM file through `edge.predictor.Predictor.from_bytes`
+- predictor: corrupted copies of a shipped int8 SG-LSTM file through `edge.predict.predictor.Predictor.from_bytes`
   (--n / 10: a full load is ~5 ms);
 - replay: a small recorded RGB-D sequence (`edge.replay.recording`) with one of its files mutated per input,
   read with `ReplayReader` and every frame loaded (skipped when edge/replay/recording.py is absent);
@@ -344,7 +344,7 @@ def fuzz_model(n: int, seed: int = 0, hang_s: float = 60.0) -> dict[str, Any]:
 
 def fuzz_predictor(n: int, seed: int = 0, hang_s: float = 60.0, path: Path = PREDICTOR_FILE) -> dict[str, Any]:
     from edge.model_file import ModelFileError
-    from edge.predictor import Predictor
+    from edge.predict.predictor import Predictor
 
     original = path.read_bytes()
     rng = np.random.default_rng([seed, 4])
@@ -406,8 +406,8 @@ def replay_available() -> bool:
 
 
 def _write_sequence(root: Path, depth: str) -> None:
-    from edge.pipeline import Frame
     from edge.replay.recording import ReplayWriter
+    from edge.runtime.pipeline import Frame
 
     rng = np.random.default_rng(7)
     with ReplayWriter(root, 8, 6, 15.0, depth=depth, goal_m=(5.0, 0.0), source="fuzz") as w:
@@ -492,8 +492,8 @@ def fuzz_replay(n: int, seed: int = 0, hang_s: float = 60.0) -> dict[str, Any]:
 def fuzz_config(n: int, seed: int = 0, hang_s: float = 60.0) -> dict[str, Any]:
     import dataclasses
 
-    from edge.gvo_config import ConfigError as GVOConfigError
-    from edge.gvo_config import GVOConfig
+    from edge.plan.config import ConfigError as GVOConfigError
+    from edge.plan.config import GVOConfig
     from firmware_bridge.errors import ConfigError
     from firmware_bridge.firmware.link import LinkConfig
     from firmware_bridge.firmware.node import FirmwareConfig

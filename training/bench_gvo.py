@@ -7,7 +7,7 @@ planner knows, against pedestrians replayed from the raw obsmat with their
 groups (see `sim.car_crowd` for the replay, the tracker model -- 10 Hz
 by default, `--observation-hz 2.5` for the annotation rate -- and the exact
 metric definitions). The predictor is pluggable by name
-(`--predictors cv`, from `edge.gvo_predict.PREDICTORS`).
+(`--predictors cv`, from `edge.predict.registry.PREDICTORS`).
 
 Step time: `Controller.step` wall time (prediction included) on synthetic
 scenes of 10, 50 and 100 entities placed uniformly within +-8 m of the robot
@@ -45,11 +45,11 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 from edge.entities import PERSON_RADIUS_M, Entity, group_entity  # noqa: E402
-from edge.gvo import Controller  # noqa: E402
-from edge.gvo_config import GVOConfig  # noqa: E402
-from edge.gvo_kinematics import RobotState  # noqa: E402
-from edge.gvo_predict import PREDICTORS, make_predictor  # noqa: E402
 from edge.paths import model_path  # noqa: E402
+from edge.plan.config import GVOConfig  # noqa: E402
+from edge.plan.gvo import Controller  # noqa: E402
+from edge.plan.kinematics import RobotState  # noqa: E402
+from edge.predict.registry import PREDICTORS, make_predictor  # noqa: E402
 from edge.replay.crowd import HELD_OUT_SPLIT, SCENES, load_replay, select_episodes  # noqa: E402
 from sim.car_crowd import EpisodeResult, RunConfig, run_episode  # noqa: E402
 

@@ -136,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     import torch
 
-    from edge.grouping import detect_window_labels
+    from edge.grouping.online import detect_window_labels
     from training.protocols import get_protocol
     from training.scenes_synthetic import synthetic_scene
 

@@ -18,7 +18,7 @@ label; the headlight, the directional light and the floor tint are random per ep
 Labels per frame (pixel boxes x0, y0, x1, y1 with x1, y1 exclusive, as `sim.camera`):
 - persons: every person with a box from the segmentation render (`RgbdCamera.ground_truth_boxes`);
 - groups: the people who walk together NOW: labelled members present at that instant linked within
-  2.5 m (`edge.group_linking.link_groups` on current positions); a part of >= 2 members with >= 2 of
+  2.5 m (`edge.grouping.linking.link_groups` on current positions); a part of >= 2 members with >= 2 of
   them visible is a group, box = union of its visible members' boxes;
 - true positions in the robot (base) frame, x forward, y left: a person's capsule axis; a group's
   centroid of its visible members; plus the robot's world pose (x, y, z, yaw).
@@ -42,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
-from edge.group_linking import DEFAULT_LINK_M, link_groups
+from edge.grouping.linking import DEFAULT_LINK_M, link_groups
 from edge.replay.crowd import SCENES
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from edge.detector_config import CLASSES, Detections
+from edge.perception.detector_config import CLASSES, Detections
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError
 
@@ -173,10 +173,10 @@ def evaluate_detect(
 
 
 def torch_detections(net, frames, cfg: EvalConfig | None = None, batch: int = 16) -> list[Detections]:
-    """Float PyTorch detections of every frame (batched forward, NumPy decoding of edge.detector_decode)."""
+    """Float PyTorch detections of every frame (batched forward, NumPy decoding of edge.perception.detector_decode)."""
     import torch
 
-    from edge.detector_decode import DecodeConfig, decode
+    from edge.perception.detector_decode import DecodeConfig, decode
     from training.models.detector import preprocess_torch
 
     cfg = cfg or EvalConfig()
@@ -200,7 +200,7 @@ def torch_detect(net, cfg: EvalConfig | None = None) -> Callable[[np.ndarray, np
     """A detect(rgb, depth_m) callable of a float PyTorch DetectorNet (one frame at a time)."""
     import torch
 
-    from edge.detector_decode import DecodeConfig, decode
+    from edge.perception.detector_decode import DecodeConfig, decode
     from training.models.detector import preprocess_torch
 
     cfg = cfg or EvalConfig()
@@ -284,11 +284,11 @@ def detector_report(data, checkpoint, model_file=None, part: str = "test", cfg: 
     int8_note = "not evaluated: "
     if model_file is not None and Path(model_file).is_file():
         try:
-            from edge.detector import Detector  # the int8 NumPy runtime (another module's job)
+            from edge.perception.detector import Detector  # the int8 NumPy runtime (another module's job)
         except ModuleNotFoundError:
-            int8_note += "edge/detector.py is not there yet"
+            int8_note += "edge/perception/detector.py is not there yet"
         else:
-            from edge.detector_decode import DecodeConfig, decode
+            from edge.perception.detector_decode import DecodeConfig, decode
 
             runtime = Detector.load(Path(model_file))
             dcfg = DecodeConfig(score_threshold=cfg.score_threshold, max_detections=cfg.max_detections)

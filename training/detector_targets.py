@@ -1,4 +1,4 @@
-"""Ground-truth boxes -> the detector head's training targets (the contract of edge.detector_config).
+"""Ground-truth boxes -> the detector head's training targets (the contract of edge.perception.detector_config).
 
     t = box_targets(boxes_px, classes, config)   # one frame
     t.heatmap   (2, Hg, Wg) float32  per class: 1 at each box's centre cell, an elliptical Gaussian around it
@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from edge.detector_config import CLASSES, HEATMAP, OFFSET, SIZE, DetectorConfig
+from edge.perception.detector_config import CLASSES, HEATMAP, OFFSET, SIZE, DetectorConfig
 
 MIN_SIGMA_CELLS = 0.5
 REG_FIRST_CHANNEL = HEATMAP.stop  # reg[k] is head channel k + 2 (heatmaps come first)

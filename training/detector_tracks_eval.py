@@ -7,10 +7,11 @@
 
 Why. The detector's single-frame group boxes score AP@0.5 ~0.55 on the held-out test scenes: one frame
 shows who is near whom, not who walks with whom. `edge-run`'s camera path therefore does not use them
-(`edge.pipeline.DetectorPerception`, group_source "tracks"): person boxes -> `edge.projection.BoxProjector`
--> `edge.tracker.Tracker` (person detections only, odometry frame) -> `edge.pipeline.partition_tracks` with
-the `edge.pipeline.TrackGrouper` (trajectory grouping, `edge.grouping.OnlineGrouper`, linked within 2.5 m
-now). This module measures the group boxes that path implies, with the same VOC AP as the single-frame
+(`edge.runtime.pipeline.DetectorPerception`, group_source "tracks"): person boxes ->
+`edge.perception.projection.BoxProjector` -> `edge.perception.tracker.Tracker` (person detections only, odometry
+frame) -> `edge.runtime.pipeline.partition_tracks` with the `edge.runtime.pipeline.TrackGrouper` (trajectory
+grouping, `edge.grouping.online.OnlineGrouper`, linked within 2.5 m now). This module measures the group boxes that
+path implies, with the same VOC AP as the single-frame
 figures (`training.detector_eval.class_ap`, IoU 0.5, the same "difficult" rules).
 
 Sequences (`render_clips`). The detector's test scenes only (zara02, hotel: `DatasetConfig.test_scenes`),
@@ -42,7 +43,7 @@ dataset, frames with nobody in view are all kept (a sequence has no gaps); that 
 figure here, so the single-frame and the runtime figures stay comparable.
 
 The runtime path per clip and detector (fresh `Tracker`, `DetectorPerception`, `TrackGrouper` per clip,
-built by `edge.build.camera_perception`, as edge-run builds it):
+built by `edge.runtime.build.camera_perception`, as edge-run builds it):
     perception.detect   the detect function at the AP threshold (`EvalConfig.score_threshold`, so the
                         single-frame AP sees the whole PR curve), cut to what the runtime's decoder keeps
                         (`runtime_cut`: score > the model file's threshold, at most its max_detections;
@@ -79,10 +80,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from edge.detector_config import CLASSES, Detections
-from edge.detector_decode import DecodeConfig, decode
-from edge.group_linking import DEFAULT_LINK_M
-from edge.projection import PERSON
+from edge.grouping.linking import DEFAULT_LINK_M
+from edge.perception.detector_config import CLASSES, Detections
+from edge.perception.detector_decode import DecodeConfig, decode
+from edge.perception.projection import PERSON
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError
 from training.detector_data import CAMERA_CLEAR_M, DatasetConfig, FrameLabels, world_to_robot
@@ -108,7 +109,7 @@ class TracksEvalConfig(FrozenConfig):
     sweep_period_s: tuple[float, float] = (4.0, 9.0)
     yield_m: float = 1.5  # slow down (linearly, to a stop at yield_stop_m) for someone this near the camera, ahead
     yield_stop_m: float = 0.5
-    link_m: float = DEFAULT_LINK_M  # edge.pipeline.Pipeline's link distance
+    link_m: float = DEFAULT_LINK_M  # edge.runtime.pipeline.Pipeline's link distance
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -281,7 +282,7 @@ def eval_decode_config(eval_cfg: EvalConfig) -> DecodeConfig:
 def runtime_cut(detections: Detections, runtime: DecodeConfig) -> Detections:
     """What a decoder with `runtime`'s threshold and cap keeps of detections decoded at a lower threshold.
 
-    detections: best score first (as edge.detector_decode.decode returns them), boxes (n, 4), scores (n,),
+    detections: best score first (as edge.perception.detector_decode.decode returns them), boxes (n, 4), scores (n,),
     classes (n,). Keeps score > runtime.score_threshold, then the first runtime.max_detections.
     """
     scores = np.asarray(detections.scores)
@@ -407,9 +408,9 @@ def run_clip(frames: list[ClipFrame], detect: DetectFn | None, config, runtime: 
     config: the detector's config (`in_channels` decides whether depth is passed); the edge-side camera is
     the sim camera's (`sim.perception_check.pinhole_camera`).
     """
-    from edge.build import CV_HORIZON, camera_perception
-    from edge.pipeline import Frame, TrackGrouper, partition_tracks
-    from edge.projection import BoxProjector
+    from edge.perception.projection import BoxProjector
+    from edge.runtime.build import CV_HORIZON, camera_perception
+    from edge.runtime.pipeline import Frame, TrackGrouper, partition_tracks
     from sim.camera_config import CameraConfig
     from sim.perception_check import pinhole_camera
 
@@ -594,7 +595,7 @@ def detector_tracks_report(
     detects: dict[str, tuple[DetectFn | None, object]] = {"float": (torch_detect(net, eval_cfg), net.config)}
     runtime = DecodeConfig()
     if model_file is not None and Path(model_file).is_file():
-        from edge.detector import Detector
+        from edge.perception.detector import Detector
 
         int8 = Detector.load(Path(model_file))
         runtime = int8.decode_config  # what edge-run decodes with; AP is scored at the eval decode

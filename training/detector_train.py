@@ -2,7 +2,7 @@
 
     result = train_detector(DetectorTrainConfig(data=Path("runs/detector_data")), out=Path("checkpoints/detector"))
 
-Losses (per batch, the head contract of edge.detector_config):
+Losses (per batch, the head contract of edge.perception.detector_config):
 - heatmaps: the penalty-reduced focal loss of CenterNet (alpha 2, beta 4) over both class maps,
   divided by the number of box centres;
 - offset and log-size: L1 at the centre cells of each class (reg_mask), divided by their number.
@@ -35,8 +35,8 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from edge.detector_config import CLASSES, HEATMAP, DetectorConfig
 from edge.paths import REPO_ROOT, RUNS_DIR
+from edge.perception.detector_config import CLASSES, HEATMAP, DetectorConfig
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError
 from training.detector_data import DetectorFrames

@@ -2,7 +2,7 @@
 
 `load_edge_predictor(name, split, protocol)` returns a predictor for
 `training.evaluate` (`(WindowSet) -> (n_samples, pred_len, 2)` means) that runs
-`models/<protocol>/<name>_<split>.sgm` with `edge.predictor.Predictor` one
+`models/<protocol>/<name>_<split>.sgm` with `edge.predict.predictor.Predictor` one
 window (= one scene) at a time, exactly as the robot would: SG-LSTM forms its
 entities itself from the window's group labels (`training.agents.window_labels`:
 groups.txt where the ids allow, else the online detector on the observed
@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from edge.paths import model_path, models_dir
-from edge.predictor import Predictor
+from edge.predict.predictor import Predictor
 
 
 def predict_windows_edge(predictor: Predictor, ws) -> np.ndarray:

@@ -31,9 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-from edge.classical import predict_cv
-from edge.metrics import displacement_errors
-from edge.predictor_grid import heading_rotations
+from edge.predict.classical import predict_cv
+from edge.predict.grid import heading_rotations
+from edge.predict.metrics import displacement_errors
 from edge.replay.ethucy import TrackTable, load_split_tables
 from training.protocols import WindowSet, get_protocol, sample_windows
 

@@ -13,8 +13,8 @@ from collections.abc import Callable, Iterable
 
 import numpy as np
 
-from edge.classical import CLASSICAL
-from edge.metrics import displacement_errors
+from edge.predict.classical import CLASSICAL
+from edge.predict.metrics import displacement_errors
 from edge.replay.ethucy import SPLITS, load_split_tables
 from training.agents import label_source
 from training.protocols import SGAN_MIN_PEDS, Protocol, WindowSet, get_protocol, sample_windows

@@ -21,7 +21,7 @@ from functools import cached_property
 
 import numpy as np
 
-from edge.grouping import (
+from edge.grouping.online import (
     GroupDetector,
     GroupingConfig,
     OnlineGrouper,

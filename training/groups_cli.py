@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from edge.grouping import DEFAULT_CONFIG, GroupingConfig
+from edge.grouping.online import DEFAULT_CONFIG, GroupingConfig
 from edge.replay.ethucy import DataFormatError, load_raw_scene
 from training.group_scoring import SCENES, WINDOW_FRAMES, Counts, SceneRun, count, fit_config, run_scene
 
@@ -34,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", type=Path, help="also write the figures as JSON here")
     p.add_argument("--markdown", action="store_true", help="print the table as Markdown")
     p.add_argument("--fit-all", action="store_true",
-                   help="also fit on all five scenes and print the config (the defaults in edge/grouping.py)")
+                   help="also fit on all five scenes and print the config (the defaults in edge/grouping/online.py)")
     return p
 
 

@@ -53,7 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def train_detector_cli(args) -> int:
     """`sgnav train --model detector`: train the group/person detector on the rendered frames."""
-    from edge.detector_config import DetectorConfig
+    from edge.perception.detector_config import DetectorConfig
     from firmware_bridge.errors import ConfigError
     from training.detector_data import DatasetError
     from training.detector_train import DATA_DIR, DetectorTrainConfig, train_detector

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from edge.group_linking import DEFAULT_LINK_M, link_groups
+from edge.grouping.linking import DEFAULT_LINK_M, link_groups
 from edge.replay.ethucy import RAW_DT_S, load_raw_scene
 
 SCENES: tuple[str, ...] = ("eth", "hotel", "zara01", "zara02", "students03")

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from edge.pipeline import Frame
+from edge.runtime.pipeline import Frame
 
 FORMAT = "sgnav-rgbd"
 VERSION = 1

@@ -26,7 +26,7 @@ from firmware_bridge.host.can_bus import parse_bus_spec
 class Column:
     """A preallocated, pre-touched float64/int64 column: appending never allocates until it is full (a
     measuring loop that keeps allocating fresh memory measures the allocator as well; also used by
-    `edge.wake_latency`'s monitor)."""
+    `edge.runtime.wake_latency`'s monitor)."""
 
     def __init__(self, dtype, capacity: int = 1 << 17) -> None:  # 2**17 commands: 43 min at 50 Hz
         self._a = np.full(capacity, 0, dtype=dtype)  # full(), not zeros(): every page written now

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from edge.classical import predict_cv, predict_linear, predict_static
-from edge.metrics import displacement_errors
+from edge.predict.classical import predict_cv, predict_linear, predict_static
+from edge.predict.metrics import displacement_errors
 from training.evaluate import evaluate
 
 

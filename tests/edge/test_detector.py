@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from edge.detector_config import CLASSES, OUT_CHANNELS, DetectorConfig, conv_layout
-from edge.detector_decode import DecodeConfig, box_iou, decode, max3x3, nms
-from edge.detector_input import DetectorInputError, preprocess
+from edge.perception.detector_config import CLASSES, OUT_CHANNELS, DetectorConfig, conv_layout
+from edge.perception.detector_decode import DecodeConfig, box_iou, decode, max3x3, nms
+from edge.perception.detector_input import DetectorInputError, preprocess
 from training.models.detector import DetectorNet, fold_batch_norm, preprocess_torch
 
 TINY = DetectorConfig(
@@ -236,8 +236,8 @@ def random_net(config, seed=0, batch_norm=False):
 
 def runtimes(net):
     """(int8 Detector from the file's bytes, float Detector on the unquantised weights, file bytes)."""
-    from edge.detector import Detector
     from edge.model_file import ModelFile, decode_model_bytes
+    from edge.perception.detector import Detector
     from quantize.detector_convert import float_tensors, net_bytes
 
     blob = net_bytes(net)
@@ -290,8 +290,8 @@ def test_int8_weights_agree_with_float_and_buffers_are_reused():
 
 
 def test_int8_activations_agree_with_float():
-    from edge.detector import Detector
     from edge.model_file import decode_model_bytes
+    from edge.perception.detector import Detector
     from quantize.detector_convert import calibrate, net_bytes
 
     net = random_net(TINY, seed=3)
@@ -331,10 +331,10 @@ def test_detector_refuses_wrong_frames():
 
 
 def test_file_refusals_name_the_problem(tmp_path):
-    from edge.detector import Detector
     from edge.model_file import ModelFileError, decode_model_bytes, encode_model_bytes
-    from edge.predictor import Predictor
-    from edge.predictor_config import example_model
+    from edge.perception.detector import Detector
+    from edge.predict.config import example_model
+    from edge.predict.predictor import Predictor
 
     _, _, blob = runtimes(random_net(TINY))
     path = tmp_path / "detector.sgm"

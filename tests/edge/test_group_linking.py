@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from edge.group_linking import link_groups
+from edge.grouping.linking import link_groups
 
 
 def test_far_members_of_one_label_are_separate_entities():

@@ -4,7 +4,7 @@ import sys
 import numpy as np
 import pytest
 
-from edge.grouping import (
+from edge.grouping.online import (
     DEFAULT_CONFIG,
     FEATURE_NAMES,
     N_WEIGHTS,
@@ -201,6 +201,6 @@ def test_config_is_frozen_and_strict():
 
 def test_imports_without_torch_or_mujoco():
     code = ("import sys; sys.modules['torch'] = None; sys.modules['mujoco'] = None; "
-            "import edge.grouping as g; print(g.N_WEIGHTS)")
+            "import edge.grouping.online as g; print(g.N_WEIGHTS)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == str(N_WEIGHTS)

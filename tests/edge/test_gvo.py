@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 from edge.entities import PERSON_RADIUS_M, Entity, group_entity
-from edge.gvo import Controller, preferred_control
-from edge.gvo_config import CarConfig, GVOConfig
-from edge.gvo_kinematics import RobotState, Rollout, arc_displacement, car_step
-from edge.gvo_predict import ConstantVelocityPredictor
+from edge.plan.config import CarConfig, GVOConfig
+from edge.plan.gvo import Controller, preferred_control
+from edge.plan.kinematics import RobotState, Rollout, arc_displacement, car_step
+from edge.predict.registry import ConstantVelocityPredictor
 
 DT_S = 0.4
 INSTANT = CarConfig(speed_max_mps=1.2, accel_max_mps2=1e4, brake_max_mps2=1e4, steer_rate_max_radps=1e4)
@@ -248,8 +248,8 @@ def test_trap_goal_straight_behind_turns_around_instead_of_driving_away():
 
 def test_sg_lstm_model_file_plugs_into_the_controller():
     """The shipped int8 SG-LSTM file behind the GVO predictor interface: finite, shaped, used by step()."""
-    from edge.gvo_predict import make_predictor
     from edge.paths import model_path
+    from edge.predict.registry import make_predictor
 
     path = model_path("sg-lstm", "eth", "standard")
     predictor = make_predictor("sg-lstm", model_path=str(path))
@@ -262,7 +262,7 @@ def test_sg_lstm_model_file_plugs_into_the_controller():
 
 
 def test_bad_gvo_configs_are_refused_with_the_field_named():
-    from edge.gvo_config import ConfigError
+    from edge.plan.config import ConfigError
 
     for data, field in (
         ({"horizon_s": 1e308}, "plan segments"),  # found by sgnav bench fuzz: an OverflowError before

@@ -1,7 +1,7 @@
 """Learned parts fed out-of-range inputs: finite outputs or a clear refusal, never a NaN command.
 
-The int8 SG-LSTM runtime (edge.predictor.Predictor), the GVO predictor adapters (edge.gvo_predict)
-and the controller that consumes them (edge.gvo.Controller), on: positions 1 km away, histories
+The int8 SG-LSTM runtime (edge.predict.predictor.Predictor), the GVO predictor adapters (edge.predict.registry)
+and the controller that consumes them (edge.plan.gvo.Controller), on: positions 1 km away, histories
 of one row and of zero rows, 500 entities, NaN / inf positions, and absurdly far positions.
 """
 
@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from edge.entities import PERSON_RADIUS_M, Entity, EntityError
-from edge.gvo import Controller
-from edge.gvo_kinematics import RobotState
-from edge.gvo_predict import EdgeModelPredictor, make_predictor
 from edge.paths import model_path
-from edge.predictor import MAX_ABS_POSITION_M, Predictor
+from edge.plan.gvo import Controller
+from edge.plan.kinematics import RobotState
+from edge.predict.predictor import MAX_ABS_POSITION_M, Predictor
+from edge.predict.registry import EdgeModelPredictor, make_predictor
 
 MODEL = model_path("sg-lstm", "eth", "standard")
 pytestmark = pytest.mark.skipif(not MODEL.is_file(), reason="the shipped int8 models are not in this checkout")

@@ -9,10 +9,10 @@ import sys
 import numpy as np
 import pytest
 
-from edge.gvo import Controller
-from edge.gvo_config import GVOConfig
-from edge.gvo_predict import ConstantVelocityPredictor
-from edge.pipeline import (
+from edge.plan.config import GVOConfig
+from edge.plan.gvo import Controller
+from edge.predict.registry import ConstantVelocityPredictor
+from edge.runtime.pipeline import (
     GROUP_ENTITY_BASE,
     TRACK_COAST_S,
     DryRunSink,
@@ -29,9 +29,9 @@ from edge.pipeline import (
     predictor_input,
     reuse_partition,
 )
-from edge.run_folder import write_run_folder
-from edge.scheduler import NOT_RUN, STAGE_INDEX, Scheduler, SchedulerConfig
-from edge.status_line import StatusLine, format_status
+from edge.runtime.run_folder import write_run_folder
+from edge.runtime.scheduler import NOT_RUN, STAGE_INDEX, Scheduler, SchedulerConfig
+from edge.runtime.status_line import StatusLine, format_status
 
 FPS = 30.0
 
@@ -245,7 +245,7 @@ def test_grouping_fallback_keeps_the_previous_partition_by_id():
 
 def test_predictor_input_pads_short_histories_backward():
     tracks = Tracks(1.0, 0.4, np.array([1]), np.array([[1.0, 0.0]]), [np.array([[0.6, 0.0], [0.8, 0.0], [1.0, 0.0]])])
-    from edge.pipeline import form_entities
+    from edge.runtime.pipeline import form_entities
 
     obs = predictor_input(form_entities(tracks, np.array([0])), 5)
     np.testing.assert_allclose(obs[0, :, 0], [0.2, 0.4, 0.6, 0.8, 1.0])
@@ -308,16 +308,16 @@ class StubDetector:
         in_channels = 4
 
     def detect(self, rgb, depth_m):
-        from edge.detector_config import Detections
+        from edge.perception.detector_config import Detections
 
         boxes = np.array([[100, 80, 120, 160], [130, 80, 150, 160], [95, 75, 155, 165]], np.float32)
         return Detections(boxes, np.array([0.9, 0.9, 0.8], np.float32), np.array([0, 0, 1], np.int64))
 
 
 def test_detector_path_hands_group_ownership_to_the_tracker():
-    from edge.pipeline import DetectorPerception
-    from edge.projection import BoxProjector, PinholeCamera
-    from edge.tracker import Tracker, TrackerConfig
+    from edge.perception.projection import BoxProjector, PinholeCamera
+    from edge.perception.tracker import Tracker, TrackerConfig
+    from edge.runtime.pipeline import DetectorPerception
 
     depth = np.zeros((240, 320), np.float32)
     depth[200:, :] = 1.5  # the floor in front of the robot (a frame with almost no returns is refused)
@@ -376,8 +376,8 @@ def test_track_grouper_groups_walkers_by_motion_once_per_predictor_step():
 
 
 def test_detector_perception_refuses_an_unknown_group_source():
-    from edge.pipeline import DetectorPerception
-    from edge.tracker import Tracker, TrackerConfig
+    from edge.perception.tracker import Tracker, TrackerConfig
+    from edge.runtime.pipeline import DetectorPerception
 
     with pytest.raises(PipelineError, match="group_source"):
         DetectorPerception(StubDetector(), None, Tracker(TrackerConfig()), "colour")

@@ -1,4 +1,4 @@
-"""edge.predictor: loading and refusing files, shapes and finiteness, sparse grid == dense grid,
+"""edge.predict.predictor: loading and refusing files, shapes and finiteness, sparse grid == dense grid,
 entity formation, bad input, buffer growth. NumPy only (random well-formed model files)."""
 
 import json
@@ -11,12 +11,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from edge.group_linking import link_groups
+from edge.grouping.linking import link_groups
 from edge.model_file import ModelFileError, decode_model_bytes, encode_model_bytes
-from edge.predictor import Predictor, form_entities
-from edge.predictor_classical import ClassicalPredictor, load_predictor
-from edge.predictor_config import MODEL_POOLING, example_model
-from edge.predictor_grid import dense_grid, grid_pairs, heading_rotations
+from edge.predict.classical_predictor import ClassicalPredictor, load_predictor
+from edge.predict.config import MODEL_POOLING, example_model
+from edge.predict.grid import dense_grid, grid_pairs, heading_rotations
+from edge.predict.predictor import Predictor, form_entities
 
 MODELS = tuple(MODEL_POOLING)
 
@@ -370,8 +370,9 @@ import sys
 for name in ("torch", "mujoco", "onnxruntime", "onnx"):
     sys.modules[name] = None
 import numpy as np
-import edge.predictor, edge.predictor_classical, edge.predictor_grid, edge.predictor_config, edge.int8_scheme
-p = edge.predictor.Predictor.load({str(path)!r})
+import edge.predict.predictor, edge.predict.classical_predictor, edge.predict.grid, edge.predict.config
+import edge.int8_scheme
+p = edge.predict.predictor.Predictor.load({str(path)!r})
 obs = np.cumsum(np.full((4, 8, 2), 0.4), axis=1) + np.arange(4)[:, None, None]
 mean, sigma, rho = p.predict(obs, np.array([0, 0, -1, -1]), 0.4)
 assert np.isfinite(mean).all() and mean.shape == (4, 12, 2)

@@ -5,8 +5,16 @@ import math
 import numpy as np
 import pytest
 
-from edge.detector_config import Detections
-from edge.projection import GROUP, PERSON, BoxProjector, PinholeCamera, ProjectionConfig, ProjectionError, box_owner
+from edge.perception.detector_config import Detections
+from edge.perception.projection import (
+    GROUP,
+    PERSON,
+    BoxProjector,
+    PinholeCamera,
+    ProjectionConfig,
+    ProjectionError,
+    box_owner,
+)
 from firmware_bridge.errors import ConfigError
 
 MOUNT_M = (0.34, 0.0, 0.03)

@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from edge.pipeline import Frame
 from edge.replay.recording import ReplayError, ReplayReader, ReplayWriter
+from edge.runtime.pipeline import Frame
 
 H, W = 24, 32
 

@@ -7,7 +7,7 @@ import heapq
 import numpy as np
 import pytest
 
-from edge.scheduler import (
+from edge.runtime.scheduler import (
     NOT_RUN,
     SKIP_ORDER,
     STAGE_INDEX,

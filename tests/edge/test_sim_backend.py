@@ -2,7 +2,7 @@
 
 import pytest
 
-from edge.sim_backend import BackendError, load_backend
+from edge.runtime.sim_backend import BackendError, load_backend
 
 
 def test_the_mujoco_backend_is_found_by_its_entry_point():

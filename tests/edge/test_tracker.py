@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from edge.assignment import AssignmentError, assign, hungarian
 from edge.entities import Entity
-from edge.tracker import GROUP_ID_BASE, Tracker, TrackerConfig, TrackerError
+from edge.perception.assignment import AssignmentError, assign, hungarian
+from edge.perception.tracker import GROUP_ID_BASE, Tracker, TrackerConfig, TrackerError
 from firmware_bridge.errors import ConfigError
 
 FPS = 15.0

@@ -1,11 +1,11 @@
-"""edge.wake_latency: the machine-stall monitor the budget bench reads command gaps against."""
+"""edge.runtime.wake_latency: the machine-stall monitor the budget bench reads command gaps against."""
 
 import os
 import time
 
 import numpy as np
 
-from edge.wake_latency import WakeMonitor, explained
+from edge.runtime.wake_latency import WakeMonitor, explained
 
 
 def test_a_gap_is_explained_only_by_an_overlapping_stall_long_enough():

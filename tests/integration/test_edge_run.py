@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 
 from edge.paths import model_path
-from edge.pipeline import Frame
 from edge.replay.recording import ReplayWriter
-from edge.run_folder import CAN_LOG
+from edge.runtime.pipeline import Frame
+from edge.runtime.run_folder import CAN_LOG
 from firmware_bridge.protocol.messages import EStop
 from firmware_bridge.protocol.spec import BY_TYPE
 
@@ -43,7 +43,7 @@ def crowd_replay(root: Path, seconds: float = 20.0, fps: float = 30.0) -> Path:
 
 
 def edge_run(*args: str) -> list[str]:
-    return [sys.executable, "-c", "import sys; from edge.cli import main; sys.exit(main())", *args]
+    return [sys.executable, "-c", "import sys; from edge.runtime.cli import main; sys.exit(main())", *args]
 
 
 def test_sigterm_leaves_a_complete_readable_run_folder(tmp_path):
@@ -84,7 +84,7 @@ def test_no_torch_or_mujoco_without_sim_and_startup_figures(tmp_path):
         "import sys\n"
         "for name in ('torch', 'mujoco'):\n"
         "    sys.modules[name] = None  # any import of them now fails\n"
-        "from edge.cli import main\n"
+        "from edge.runtime.cli import main\n"
         f"rc = main(['--replay', {str(replay)!r}, '--dry-run', '--out', {str(out)!r}, '--name', 'd', '--no-plots'])\n"
         "assert rc == 0, rc\n"
         "loaded = [m for m in ('torch', 'mujoco', 'sim', 'training') if sys.modules.get(m) is not None]\n"

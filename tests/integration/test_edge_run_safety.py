@@ -1,7 +1,7 @@
 """`edge-run`'s safety on what an outside test found: a stage that raises, the thread policy, the CAN log's
 clock and a killed log, the summary's counts, and a host with no firmware answering.
 
-Every run is a real edge-run process (`python -c "... edge.cli.main()"`) on real python-can buses; the
+Every run is a real edge-run process (`python -c "... edge.runtime.cli.main()"`) on real python-can buses; the
 CAN log each leaves is read back with python-can's own reader and decoded with the protocol's codec.
 """
 
@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from test_edge_run import ENV, ROOT, crowd_replay
 
-from edge.run_folder import CAN_LOG
+from edge.runtime.run_folder import CAN_LOG
 from firmware_bridge.host.can_log import meta_path
 from firmware_bridge.protocol.can_codec import decode_can_message
 from firmware_bridge.protocol.messages import Command, EStop, HostHeartbeat
@@ -33,20 +33,20 @@ HEARTBEAT_ID = BY_TYPE[HostHeartbeat].can_id
 # edge-run with one stage made to raise from 1 s of frame time on: the pipeline's own `predictor` stage
 RAISING_STAGE = (
     "import sys\n"
-    "import edge.pipeline as P\n"
+    "import edge.runtime.pipeline as P\n"
     "real = P.Pipeline._predict\n"
     "def broken(self, tracks, part, model):\n"
     "    if tracks.t_s >= 1.0:\n"
     "        raise RuntimeError('stage made to raise on purpose')\n"
     "    return real(self, tracks, part, model)\n"
     "P.Pipeline._predict = broken\n"
-    "from edge.cli import main\n"
+    "from edge.runtime.cli import main\n"
     "sys.exit(main(sys.argv[1:]))\n"
 )
 
 
 def run(args: list[str], code: str | None = None, env: dict | None = None, timeout: float = 180.0):
-    prog = code or "import sys; from edge.cli import main; sys.exit(main())"
+    prog = code or "import sys; from edge.runtime.cli import main; sys.exit(main())"
     return subprocess.run(
         [sys.executable, "-c", prog, *args], env=env or ENV, cwd=ROOT, capture_output=True, text=True, timeout=timeout
     )
@@ -124,7 +124,7 @@ def test_killed_run_leaves_a_log_with_absolute_timestamps(tmp_path):
     """SIGKILL to edge-run and its stream process at once: nothing is finalised, every line keeps its time."""
     replay = crowd_replay(tmp_path / "seq", seconds=20.0)
     out = tmp_path / "runs"
-    cmd = [sys.executable, "-c", "import sys; from edge.cli import main; sys.exit(main())"]
+    cmd = [sys.executable, "-c", "import sys; from edge.runtime.cli import main; sys.exit(main())"]
     cmd += ["--replay", str(replay), "--can", "virtual:kill-test", "--out", str(out), "--name", "k", "--no-plots"]
     t0 = time.time()
     proc = subprocess.Popen(

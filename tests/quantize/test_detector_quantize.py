@@ -8,10 +8,10 @@ import onnxruntime as ort
 import pytest
 import torch
 
-from edge.detector import Detector
-from edge.detector_config import DetectorConfig
-from edge.detector_input import preprocess
 from edge.model_file import decode_model_bytes, read_model_file
+from edge.perception.detector import Detector
+from edge.perception.detector_config import DetectorConfig
+from edge.perception.detector_input import preprocess
 from quantize import detector_convert
 from quantize.cli import main as quantize_main
 from quantize.detector_convert import DetectorQuantizeOptions, calibrate, float_tensors, net_bytes, quantize_detector

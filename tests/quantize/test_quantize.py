@@ -13,8 +13,8 @@ torch = pytest.importorskip("torch")
 
 from edge.model_file import decode_model_bytes, read_model_file  # noqa: E402
 from edge.paths import MODELS_DIR, model_path  # noqa: E402
-from edge.predictor import Predictor  # noqa: E402
-from edge.predictor_config import NetConfig  # noqa: E402
+from edge.predict.config import NetConfig  # noqa: E402
+from edge.predict.predictor import Predictor  # noqa: E402
 from edge.replay.ethucy import load_split_tables  # noqa: E402
 from quantize.cli import main as quantize_main  # noqa: E402
 from quantize.convert import QuantizeOptions, file_sha256, quantized_bytes  # noqa: E402

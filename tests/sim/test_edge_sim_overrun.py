@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import time
 
-from edge.gvo import Controller
-from edge.gvo_config import GVOConfig
-from edge.gvo_predict import EdgeModelPredictor
 from edge.paths import model_path
-from edge.pipeline import Pipeline, TruthPerception
-from edge.scheduler import Scheduler, SchedulerConfig
+from edge.plan.config import GVOConfig
+from edge.plan.gvo import Controller
+from edge.predict.registry import EdgeModelPredictor
+from edge.runtime.pipeline import Pipeline, TruthPerception
+from edge.runtime.scheduler import Scheduler, SchedulerConfig
 from sim.episode import EpisodeConfig, run_episode
 from sim.scenario import load_scenario
 

@@ -7,7 +7,7 @@ import can
 import numpy as np
 import pytest
 
-from edge.run_folder import CAN_LOG
+from edge.runtime.run_folder import CAN_LOG
 
 mujoco = pytest.importorskip("mujoco")
 

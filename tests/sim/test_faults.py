@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from edge.run_folder import CAN_LOG
+from edge.runtime.run_folder import CAN_LOG
 from firmware_bridge.clock import SimClock, s_to_ns
 from firmware_bridge.errors import TransportError
 from firmware_bridge.host.byte_port import BytePort
@@ -262,8 +262,8 @@ def _good_frame() -> Frame:
 
 def _problem(frame) -> str:
     """What edge-run's frame gate says about a camera frame (None: it never arrived)."""
-    from edge.pipeline import Frame as EdgeFrame
-    from edge.pipeline import FrameGate
+    from edge.runtime.pipeline import Frame as EdgeFrame
+    from edge.runtime.pipeline import FrameGate
 
     rgb, depth = (None, None) if frame is None else (frame.rgb, frame.depth_m)
     return FrameGate(require_image=True).problem(EdgeFrame(1.0, 0.0, 0.0, 0.0, 0.0, rgb, depth))

@@ -7,9 +7,9 @@ import pytest
 
 mujoco = pytest.importorskip("mujoco")
 
-from edge.detector_config import Detections  # noqa: E402
-from edge.projection import GROUP, PERSON, BoxProjector, box_owner  # noqa: E402
-from edge.tracker import Tracker  # noqa: E402
+from edge.perception.detector_config import Detections  # noqa: E402
+from edge.perception.projection import GROUP, PERSON, BoxProjector, box_owner  # noqa: E402
+from edge.perception.tracker import Tracker  # noqa: E402
 from sim.camera import RgbdCamera  # noqa: E402
 from sim.camera_config import CameraConfig  # noqa: E402
 from sim.go2_world import Go2World  # noqa: E402

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from edge.run_folder import CAN_LOG
+from edge.runtime.run_folder import CAN_LOG
 from sim.cli import main
 
 
@@ -24,8 +24,8 @@ def test_perception_needs_the_suite_and_known_names(capsys):
 
 
 def test_the_suite_refuses_an_unknown_group_source():
-    from edge.build import PipelineConfig
-    from edge.errors import StartupError
+    from edge.runtime.build import PipelineConfig
+    from edge.runtime.errors import StartupError
 
     with pytest.raises(StartupError, match="group source must be one of tracks, boxes"):
         PipelineConfig(perception="detector", group_source="labels")

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from edge.detector_config import Detections
-from edge.detector_decode import DecodeConfig
 from edge.paths import DETECTOR_FILE
+from edge.perception.detector_config import Detections
+from edge.perception.detector_decode import DecodeConfig
 from firmware_bridge.errors import ConfigError
 from training.detector_data import FrameLabels
 from training.detector_eval import EvalConfig
@@ -127,7 +127,7 @@ def test_runtime_cut_keeps_what_the_runtime_decoder_keeps_and_refuses_what_it_ca
 @pytest.mark.skipif(not MODEL.is_file(), reason="no int8 detector file models/detector.sgm")
 def test_a_tiny_real_clip_through_the_int8_runtime_path(monkeypatch):
     pytest.importorskip("mujoco")
-    from edge.detector import Detector
+    from edge.perception.detector import Detector
 
     monkeypatch.setenv("MUJOCO_GL", "egl")
     cfg = TracksEvalConfig(clips=1, clip_s=1.2, burn_in_s=0.5, fps=10.0)

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from edge.detector_config import CLASSES, HEATMAP, OFFSET, OUT_CHANNELS, SIZE, Detections, DetectorConfig
-from edge.detector_decode import DecodeConfig, decode
+from edge.perception.detector_config import CLASSES, HEATMAP, OFFSET, OUT_CHANNELS, SIZE, Detections, DetectorConfig
+from edge.perception.detector_decode import DecodeConfig, decode
 from training.detector_eval import EvalConfig, FrameTruth, class_ap, evaluate_detect, voc_ap
 from training.detector_targets import box_targets, flip_boxes
 from training.detector_train import DetectorTrainConfig, focal_loss, head_losses, train_detector

@@ -5,7 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from edge.classical import predict_cv
+from edge.predict.classical import predict_cv
 from training.bench_predictors import floor_study, load_or_init, one_window_set
 from training.eth_ceiling import eth_halves, format_report, linear_oracle, main, study
 from training.protocols import get_protocol, sample_windows

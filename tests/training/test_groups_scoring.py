@@ -4,7 +4,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from edge.grouping import DEFAULT_CONFIG
+from edge.grouping.online import DEFAULT_CONFIG
 from edge.replay.ethucy import TrackTable, load_raw_scene
 from training.group_scoring import (
     SCENES,

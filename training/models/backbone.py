@@ -46,7 +46,7 @@ class BackboneConfig:
     pool_motion: bool = True  # social grid cells also sum neighbours' relative position and velocity
     decoder: str = "direct"  # "direct": one head for all future steps; "rollout": LSTM fed its own predictions
     pred_len: int = 12  # used by the direct decoder only
-    # SG-LSTM entity formation at the last observed step (edge.group_linking.link_groups)
+    # SG-LSTM entity formation at the last observed step (edge.grouping.linking.link_groups)
     group_link_m: float = 2.5
     group_link_dv_mps: float = 0.15  # detected labels only (annotated link by distance); training sets it per protocol
 

@@ -1,14 +1,14 @@
-"""The group/person detector in PyTorch, exactly the architecture of edge.detector_config.
+"""The group/person detector in PyTorch, exactly the architecture of edge.perception.detector_config.
 
     net = DetectorNet(config)                      # conv + bias + ReLU everywhere (what the runtime runs)
     net = DetectorNet(config, batch_norm=True)     # conv + BN + ReLU for training
     plain = fold_batch_norm(net)                   # -> DetectorNet(config) with BN folded into conv weights
-    x = preprocess_torch(rgb_u8, depth_m, config)  # (B, C_in, H, W), bit-identical to edge.detector_input
+    x = preprocess_torch(rgb_u8, depth_m, config)  # (B, C_in, H, W), bit-identical to edge.perception.detector_input
     y = plain(x)                                   # (B, OUT_CHANNELS, Hg, Wg) raw head output
 
 Parameter names (state dict) are stable: `layers.{i}.conv`, `layers.{i}.bn` (only with batch norm) for
 every conv followed by ReLU in order (stem, stages, extra convs, neck, head), then `out` (the last 1x1).
-`edge.detector_config.conv_layout(config)` lists those convs with kernel, stride and channels: this
+`edge.perception.detector_config.conv_layout(config)` lists those convs with kernel, stride and channels: this
 module, the converter and the NumPy runtime walk the same list.
 """
 
@@ -21,9 +21,9 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from edge.detector_config import ConvSpec, DetectorConfig, conv_layout
-from edge.detector_input import RGB_SCALE, depth_scale
 from edge.paths import CHECKPOINTS_DIR
+from edge.perception.detector_config import ConvSpec, DetectorConfig, conv_layout
+from edge.perception.detector_input import RGB_SCALE, depth_scale
 
 CHECKPOINT_DIR = CHECKPOINTS_DIR / "detector"  # the float detector's checkpoint folder
 
@@ -104,7 +104,7 @@ def load_state_dict_folded(config: DetectorConfig, state: dict[str, torch.Tensor
 def preprocess_torch(rgb: torch.Tensor, depth_m: torch.Tensor | None, config: DetectorConfig) -> torch.Tensor:
     """rgb (B, H, W, 3) uint8, depth_m (B, H, W) float32 metres or None -> (B, C_in, H, W) float32.
 
-    Bit-identical to edge.detector_input.preprocess: channel = value * float32 scale (a float32 product,
+    Bit-identical to edge.perception.detector_input.preprocess: channel = value * float32 scale (a float32 product,
     so both sides round the same way); depth that is not finite or not > 0 is no return (0).
     """
     if rgb.dtype != torch.uint8 or rgb.ndim != 4 or rgb.shape[-1] != 3:

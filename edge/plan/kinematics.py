@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from edge.gvo_config import CarConfig
+from edge.plan.config import CarConfig
 
 
 @dataclass(frozen=True)

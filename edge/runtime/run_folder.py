@@ -22,7 +22,7 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
-from edge.scheduler import STAGES, LatencyLog
+from edge.runtime.scheduler import STAGES, LatencyLog
 from firmware_bridge.host.can_log import DEFAULT_LOG_NAME
 
 SUMMARY = "summary.json"

@@ -18,14 +18,14 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from edge.errors import StartupError
-from edge.gvo import Controller
-from edge.gvo_config import GVOConfig
-from edge.gvo_predict import ConstantVelocityPredictor, EdgeModelPredictor, Predictor
 from edge.model_file import ModelFileError
 from edge.paths import DETECTOR_FILE, model_path
-from edge.pipeline import DetectorPerception, FrameGate, Perception, Pipeline, TruthPerception
-from edge.scheduler import Scheduler, SchedulerConfig
+from edge.plan.config import GVOConfig
+from edge.plan.gvo import Controller
+from edge.predict.registry import ConstantVelocityPredictor, EdgeModelPredictor, Predictor
+from edge.runtime.errors import StartupError
+from edge.runtime.pipeline import DetectorPerception, FrameGate, Perception, Pipeline, TruthPerception
+from edge.runtime.scheduler import Scheduler, SchedulerConfig
 from firmware_bridge.robot import HEAD_CAMERA_FOVY_DEG, HEAD_CAMERA_MOUNT_M
 
 LEARNED_PREDICTORS = ("lstm", "o-lstm", "s-lstm", "sg-lstm")
@@ -46,7 +46,7 @@ class PipelineConfig:
     group_source: str = "tracks"  # detector perception: groups from the tracks' motion or the boxes
     fps: float = 30.0
     camera: dict | None = None  # detector perception: {"fovy_deg", "mount_m", "pitch_down_deg"}
-    require_image: bool = False  # refuse frames without a trustworthy camera image (edge.pipeline.FrameGate)
+    require_image: bool = False  # refuse frames without a trustworthy camera image (edge.runtime.pipeline.FrameGate)
     gvo: GVOConfig = field(default_factory=GVOConfig)
 
     def __post_init__(self) -> None:
@@ -87,9 +87,9 @@ def make_perception(config: PipelineConfig, obs_len: int, dt_s: float) -> tuple[
     if config.perception == "truth":
         return TruthPerception(obs_len, dt_s, config.fps), ""
     try:  # the camera path's stages are an optional part of a robot build
-        from edge.detector import Detector
-        from edge.projection import BoxProjector, PinholeCamera
-        from edge.tracker import Tracker  # noqa: F401 - checked here so a build without it fails at start-up
+        from edge.perception.detector import Detector
+        from edge.perception.projection import BoxProjector, PinholeCamera
+        from edge.perception.tracker import Tracker  # noqa: F401 - checked here so a build without it fails at start-up
     except ImportError as exc:
         raise StartupError(f"the detector stages are not in this build ({exc}); use --perception truth") from exc
     path = Path(config.detector_file)
@@ -116,7 +116,7 @@ def camera_perception(
     """The camera path as edge-run configures it: `detector` (anything with detect(rgb, depth) and a config),
     `projector` (BoxProjector, or a wrapper of one), the tracker keeping the predictor's window at `fps`.
     The detector evaluation builds its perception here too, with its own detect functions."""
-    from edge.tracker import Tracker, TrackerConfig  # the camera path's stage, optional in a robot build
+    from edge.perception.tracker import Tracker, TrackerConfig  # the camera path's stage, optional in a robot build
 
     tracker = Tracker(TrackerConfig(dt_s=dt_s, obs_len=obs_len, max_frame_hz=max(60.0, fps)))
     return DetectorPerception(detector, projector, tracker, group_source)

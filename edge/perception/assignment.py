@@ -12,7 +12,7 @@ in the Jonker-Volgenant form, O(n^2 m)), the inner scan over columns vectorised.
 `warm_start=True` it starts from each row's cheapest column where no other row wants it, and only the
 remaining rows are augmented (in tracking, the few in real conflict): the same optimum, but where
 several assignments tie exactly it may return another of them than the cold start (which adds the
-rows in order); callers whose costs are built to tie (edge.tracker's member matching) keep the default.
+rows in order); callers whose costs are built to tie (edge.perception.tracker's member matching) keep the default.
 Not-allowed pairs cost a penalty larger than any sum of allowed costs, so a solution with fewer allowed
 matches always costs more. Before that, the easy part is taken directly: a row whose only allowed
 column allows only that row is matched without search (in tracking with a sensible gate that is most

@@ -1,6 +1,6 @@
 """What an edge predictor file holds: the network's frozen config and its exact tensor layout.
 
-One definition for the writer (`quantize/`) and the reader (`edge.predictor`).
+One definition for the writer (`quantize/`) and the reader (`edge.predict.predictor`).
 The config mirrors `training.models.backbone.BackboneConfig` field for field;
 the file must carry every field and nothing else (an unknown or missing key is
 a `ModelFileError`), so a model trained with a hyperparameter this runtime does

@@ -8,13 +8,13 @@
 
 It serves every learned model of `training.models` (lstm, o-lstm, s-lstm,
 sg-lstm: one class, the file says which). SG-LSTM forms its entities here, as
-training does (`edge.group_linking.link_groups` at the last observed step with
+training does (`edge.grouping.linking.link_groups` at the last observed step with
 velocity coherence; entity track = members' centroid; each member = the
 entity's prediction + its offset from the centroid at the last observed step).
 
 How a prediction runs (float activations, the shipped mode):
   - geometry in float64: heading frames, normalised displacements, and the
-    sparse social grid for all encoder steps at once (`edge.predictor_grid`);
+    sparse social grid for all encoder steps at once (`edge.predict.grid`);
   - activations are kept transposed, one column per agent, so every gate and
     state slice is one contiguous block;
   - everything that does not depend on the recurrent state is computed before
@@ -53,10 +53,10 @@ import os
 
 import numpy as np
 
-from edge.group_linking import link_roots, number_by_first
+from edge.grouping.linking import link_roots, number_by_first
 from edge.int8_scheme import MAX_EXACT_K, dequantize_weight, inverse_scale, quantize_activation
 from edge.model_file import ModelFile, ModelFileError, decode_model_bytes, read_model_bytes
-from edge.predictor_config import (
+from edge.predict.config import (
     ENTITY_MODELS,
     LAYOUT,
     LAYOUT_VERSION,
@@ -67,7 +67,7 @@ from edge.predictor_config import (
     check_quant_meta,
     file_schema,
 )
-from edge.predictor_grid import GridPairs, grid_pairs, heading_rotations
+from edge.predict.grid import GridPairs, grid_pairs, heading_rotations
 
 MAX_ABS_POSITION_M = 1.0e5  # odometry frames are metres from the start; beyond this float32 offsets lose cm
 DT_RATIO_RANGE = (0.5, 2.0)  # accepted observation step relative to the model's training step

@@ -18,7 +18,7 @@ Perception is pluggable (`Perception`): `TruthPerception` feeds ground-truth pos
 (the sim's, or a replay's) through the same tracker/grouping/predictor/GVO stages;
 the camera detector, projection and tracker modules plug in as `DetectorPerception`.
 
-Overrun fallbacks (`edge.scheduler.FALLBACKS`), when the scheduler says a stage does not run:
+Overrun fallbacks (`edge.runtime.scheduler.FALLBACKS`), when the scheduler says a stage does not run:
 detector -> no new detections (projection does not run either; the tracker extrapolates);
 predictor -> constant-velocity predictions; grouping -> the previous frame's partition by
 track id. A fallback's cost is part of the frame's end-to-end time, not of the stage.
@@ -35,14 +35,14 @@ from typing import Any, Protocol
 import numpy as np
 
 from edge.entities import PERSON_RADIUS_M, Entity, group_entity
-from edge.group_linking import link_groups
-from edge.gvo import Command, Controller
-from edge.gvo_kinematics import RobotState
-from edge.gvo_predict import ConstantVelocityPredictor, Predictor
-from edge.scheduler import FrameReport, Scheduler
+from edge.grouping.linking import link_groups
+from edge.plan.gvo import Command, Controller
+from edge.plan.kinematics import RobotState
+from edge.predict.registry import ConstantVelocityPredictor, Predictor
+from edge.runtime.scheduler import FrameReport, Scheduler
 
 GROUP_ENTITY_BASE = 1_000_000  # a group entity's id: base + its smallest member id (as the sim's tracker)
-TRACK_COAST_S = 0.8  # an unseen person is extrapolated this long, then dropped (edge.tracker's max_coast_s)
+TRACK_COAST_S = 0.8  # an unseen person is extrapolated this long, then dropped (edge.perception.tracker's max_coast_s)
 PERCEPTION_HOLD_S = 0.5  # no trusted frame this long: command a stop until one arrives
 MIN_VALID_DEPTH_FRACTION = 0.05  # a forward camera in a room sees something
 MIN_RGB_MEAN = 2.0  # darker than this (of 255) is a dead sensor, not a dark room
@@ -281,7 +281,7 @@ class TruthPerception:
 class TrackGrouper:
     """Groups from the tracks' own motion, for perception that labels nobody (the camera path).
 
-    `edge.grouping.OnlineGrouper` (the trajectory group detector scored in `sgnav groups`) over every
+    `edge.grouping.online.OnlineGrouper` (the trajectory group detector scored in `sgnav groups`) over every
     track's observed window, obs_len rows dt_s apart (a shorter history is extended backward at its
     first velocity, a single row stands still). The grouper's evidence is per predictor step, so it
     is updated once per dt_s of frame time, not every frame; between updates each track keeps the
@@ -289,7 +289,7 @@ class TrackGrouper:
     """
 
     def __init__(self, obs_len: int, dt_s: float) -> None:
-        from edge.grouping import OnlineGrouper
+        from edge.grouping.online import OnlineGrouper
 
         self.obs_len, self.dt_s = int(obs_len), float(dt_s)
         self.grouper = OnlineGrouper()
@@ -493,7 +493,7 @@ class Pipeline:
         self.goal_m = np.asarray(goal_m, dtype=np.float64).reshape(2)
         self.link_m = float(link_m)
         self.gate = gate or FrameGate()
-        self.files: dict[str, str] = {}  # the model files it was built from (edge.build)
+        self.files: dict[str, str] = {}  # the model files it was built from (edge.runtime.build)
         self.planned = PlannedPredictions(predictor.obs_len, predictor.pred_len, predictor.dt_s, predictor.name)
         self.cv = ConstantVelocityPredictor(obs_len=predictor.obs_len, pred_len=predictor.pred_len, dt_s=predictor.dt_s)
         controller.predictor = self.planned
@@ -572,7 +572,8 @@ class Pipeline:
 
 
 class DetectorPerception:
-    """The camera path: `edge.detector.Detector` -> `edge.projection.BoxProjector` -> `edge.tracker.Tracker`.
+    """The camera path: `edge.perception.detector.Detector` -> `edge.perception.projection.BoxProjector` ->
+    `edge.perception.tracker.Tracker`.
 
     detect: boxes of people and groups from RGB (+ depth for an RGB-D model); project: boxes +
     depth -> positions in the base frame (a frame without depth projects nothing and is counted
@@ -610,7 +611,7 @@ class DetectorPerception:
         return self.detector.detect(frame.rgb, frame.depth_m if uses_depth else None)
 
     def project(self, frame: Frame, detections: Any) -> Observations:
-        from edge.projection import box_owner
+        from edge.perception.projection import box_owner
 
         if frame.depth_m is None:
             self.frames_without_depth += 1

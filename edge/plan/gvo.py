@@ -8,12 +8,12 @@ feasible control nearest the preferred one.
 One `Controller.step(robot_state, entities, goal)`:
 1. roll out K = n_speeds x n_steers held controls with the car model the
    firmware enforces (speed, braking and steering-rate limits; see
-   `gvo_kinematics`), sampled every plan_dt_s over horizon_s;
-2. turn entities into obstacles (`gvo_obstacles`): predicted mean + a margin
+   `plan.kinematics`), sampled every plan_dt_s over horizon_s;
+2. turn entities into obstacles (`plan.obstacles`): predicted mean + a margin
    growing with sigma, growing disks for new entities, one footprint per
    group (its members' inflated hull);
 3. time to collision of every control, with the exact minimum distance
-   inside every sample interval (`gvo_check`); with someone already inside
+   inside every sample interval (`plan.check`); with someone already inside
    the margin, a control that moves toward them at once collides now;
 4. among the feasible controls (no collision within the horizon) minimise
 
@@ -66,11 +66,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from edge.entities import Entity
-from edge.gvo_check import CollisionCheck, path_clearance_m
-from edge.gvo_config import CarConfig, GVOConfig
-from edge.gvo_kinematics import RobotState, Rollout
-from edge.gvo_obstacles import build_obstacles
-from edge.gvo_predict import ConstantVelocityPredictor, Predictor
+from edge.plan.check import CollisionCheck, path_clearance_m
+from edge.plan.config import CarConfig, GVOConfig
+from edge.plan.kinematics import RobotState, Rollout
+from edge.plan.obstacles import build_obstacles
+from edge.predict.registry import ConstantVelocityPredictor, Predictor
 
 STOPPED_MPS = 0.05  # at or below this speed the robot counts as standing still
 

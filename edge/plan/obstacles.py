@@ -43,8 +43,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from edge.entities import Entity
-from edge.gvo_config import GVOConfig
-from edge.gvo_predict import Predictor
+from edge.plan.config import GVOConfig
+from edge.predict.registry import Predictor
 
 HULL_SPACING_M = 0.5
 GROUP_WALKING_MPS = 0.3  # a group predicted to move at least this fast is walking

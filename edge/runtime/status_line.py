@@ -11,7 +11,7 @@ import time
 from collections import deque
 from typing import TextIO
 
-from edge.scheduler import NOT_RUN, STAGES, FrameReport
+from edge.runtime.scheduler import NOT_RUN, STAGES, FrameReport
 
 SHORT = {
     "capture": "cap",

@@ -61,7 +61,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from edge.detector_config import CLASSES, Detections
+from edge.perception.detector_config import CLASSES, Detections
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError
 
@@ -165,7 +165,7 @@ class Projection:
     range_m: np.ndarray  # (k,) horizontal distance from the camera
     bearing_rad: np.ndarray  # (k,) from the optical axis, positive to the left
     box_index: np.ndarray  # (k,) int64 row of the input box
-    classes: np.ndarray  # (k,) int64 index into edge.detector_config.CLASSES
+    classes: np.ndarray  # (k,) int64 index into edge.perception.detector_config.CLASSES
     n_no_depth: int  # boxes dropped: no valid depth inside
 
 

@@ -2,7 +2,7 @@
 
     dets = decode(head, config, DecodeConfig())   # head (OUT_CHANNELS, Hg, Wg) float32 raw net output
 
-Per class c (edge.detector_config.CLASSES):
+Per class c (edge.perception.detector_config.CLASSES):
     score   = sigmoid(head[c])
     peaks   = cells whose logit equals the max of its 3x3 neighbourhood and whose score > score_threshold;
               at most `max_candidates` best of them go on (sigmoid is monotonic: peaks are found on logits)
@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from edge.detector_config import CLASSES, HEATMAP, OFFSET, OUT_CHANNELS, SIZE, Detections, DetectorConfig
+from edge.perception.detector_config import CLASSES, HEATMAP, OFFSET, OUT_CHANNELS, SIZE, Detections, DetectorConfig
 from firmware_bridge.config import FrozenConfig
 from firmware_bridge.errors import ConfigError
 

@@ -32,8 +32,8 @@ import time
 import traceback
 from pathlib import Path
 
-from edge.errors import StartupError
 from edge.paths import DETECTOR_FILE, model_path
+from edge.runtime.errors import StartupError
 
 BLAS_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 DEFAULT_THREADS = 1  # BLAS/OpenMP threads per process on a 2-core board (see the module docstring)
@@ -248,8 +248,8 @@ def _main(args: argparse.Namespace) -> int:
 
 # ---- start-up: models, perception, scheduler ---------------------------------------------------------
 def pipeline_config(args: argparse.Namespace, split: str):
-    """edge-run's flags as the typed config edge.build assembles the pipeline from."""
-    from edge.build import PipelineConfig
+    """edge-run's flags as the typed config edge.runtime.build assembles the pipeline from."""
+    from edge.runtime.build import PipelineConfig
 
     return PipelineConfig(
         predictor=args.predictor,
@@ -270,7 +270,7 @@ def _output_label(args: argparse.Namespace, sim_channel: str = "") -> str:
 
 
 def _summary(args, pipeline, cpus, model_path, detector_path, extra: dict, output: str) -> dict:
-    from edge.scheduler import FALLBACKS, SKIP_ORDER
+    from edge.runtime.scheduler import FALLBACKS, SKIP_ORDER
 
     timing = pipeline.scheduler.summary()
     return {
@@ -326,7 +326,7 @@ def _print_timing(summary: dict, out_dir: Path) -> None:
 
 def _note_rss_after_plots(out_dir: Path, summary: dict) -> dict:
     """peak_rss_mb is the runtime's (taken before plotting); matplotlib adds its own on top."""
-    from edge.run_folder import write_summary
+    from edge.runtime.run_folder import write_summary
 
     if summary.get("plots"):
         summary = {**summary, "peak_rss_mb_with_plots": round(peak_rss_mb(), 1)}
@@ -345,10 +345,10 @@ def _run_name(args: argparse.Namespace) -> str:
 # ---- --sim: lockstep in simulated time -----------------------------------------------------------------
 def _sim_episode(args: argparse.Namespace, backend, scenario, config, parts, out_dir: Path, stop: StopFlag):
     """The episode on the simulator backend, with the status line; a refused setting is a StartupError."""
-    from edge.build import build_pipeline
-    from edge.run_folder import CAN_LOG
-    from edge.sim_backend import SimRun
-    from edge.status_line import StatusLine, format_status
+    from edge.runtime.build import build_pipeline
+    from edge.runtime.run_folder import CAN_LOG
+    from edge.runtime.sim_backend import SimRun
+    from edge.runtime.status_line import StatusLine, format_status
     from firmware_bridge.errors import ConfigError
 
     status = StatusLine()
@@ -386,7 +386,7 @@ def _sim_episode(args: argparse.Namespace, backend, scenario, config, parts, out
 
 def _sim_extra(result, scenario, stopped_by: str, loaded_s: float) -> dict:
     """The sim run's part of summary.json."""
-    from edge.run_folder import CAN_LOG
+    from edge.runtime.run_folder import CAN_LOG
 
     m = result.metrics
     return {
@@ -404,10 +404,10 @@ def _sim_extra(result, scenario, stopped_by: str, loaded_s: float) -> dict:
 
 
 def _run_sim(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main: float) -> int:
-    from edge.build import load_parts
     from edge.replay.crowd import HELD_OUT_SPLIT
-    from edge.run_folder import write_run_folder
-    from edge.sim_backend import BackendError, load_backend
+    from edge.runtime.build import load_parts
+    from edge.runtime.run_folder import write_run_folder
+    from edge.runtime.sim_backend import BackendError, load_backend
     from firmware_bridge.errors import ConfigError
 
     try:
@@ -497,7 +497,7 @@ class _CameraSource:
         self.t0 = time.monotonic()
 
     def read(self):
-        from edge.pipeline import Frame
+        from edge.runtime.pipeline import Frame
 
         ok, bgr = self.cap.read()
         if not ok:
@@ -511,8 +511,8 @@ class _CameraSource:
 
 
 def _open_sink(args: argparse.Namespace, out_dir: Path):
-    from edge.pipeline import DryRunSink
-    from edge.run_folder import CAN_LOG
+    from edge.runtime.pipeline import DryRunSink
+    from edge.runtime.run_folder import CAN_LOG
     from firmware_bridge.errors import BridgeError
     from firmware_bridge.host.process_host import ProcessHost
     from firmware_bridge.host.transport import open_host_transport
@@ -590,9 +590,9 @@ class _LiveRun:
     """edge-run on a recording or a camera in real time: frames at --fps, commands to CAN/MAVLink/dry-run."""
 
     def __init__(self, args: argparse.Namespace, reader) -> None:
-        from edge.build import build_pipeline, load_parts
-        from edge.scheduler import FrameTicker
-        from edge.status_line import StatusLine
+        from edge.runtime.build import build_pipeline, load_parts
+        from edge.runtime.scheduler import FrameTicker
+        from edge.runtime.status_line import StatusLine
 
         self.args, self.reader = args, reader
         config = pipeline_config(args, DEFAULT_SPLIT)
@@ -628,7 +628,7 @@ class _LiveRun:
 
     def _after_frame(self, result, t_rel_s: float) -> None:
         """Firmware silence, start-up time (process start to the first planned command on the wire), status."""
-        from edge.status_line import format_status
+        from edge.runtime.status_line import format_status
 
         self.path.append((result.frame.x_m, result.frame.y_m))
         now = self.stats() if self.stats is not None else None
@@ -729,7 +729,7 @@ class _LiveRun:
 
 
 def _run_live(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main: float) -> int:
-    from edge.run_folder import write_run_folder
+    from edge.runtime.run_folder import write_run_folder
 
     run = _LiveRun(args, _open_replay(args))
     print(

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from edge.detector_config import DetectorConfig
+from edge.perception.detector_config import DetectorConfig
 
 RGB_SCALE = np.float32(1.0 / 255.0)
 

@@ -6,7 +6,7 @@
 
 How a frame runs (activations channels-last, (rows, cols, channels), every buffer allocated at load):
   - the input is written into the stem's zero-padded buffer, which alone is planar (C, H + 2, W + 2)
-    (RGB * 1/255, depth / scale, edge.detector_input's rule, so it equals the training tensor bit for bit);
+    (RGB * 1/255, depth / scale, edge.perception.detector_input's rule, so it equals the training tensor bit for bit);
   - each 3x3 conv: im2col as ONE copy from a strided view of the padded input (for a fixed kernel
     row ky, the kx * C_in values of an output pixel are contiguous in the padded buffer; the stem,
     with 3-4 channels, builds the matrix transposed from its planes, see `_im2col`), then one
@@ -18,7 +18,7 @@ How a frame runs (activations channels-last, (rows, cols, channels), every buffe
     computed from the previous, smaller pool
     (pool_b = pool_{b - a + 1}(pool_a) exactly, as SPPF), padding 0 (inputs are >= 0 after ReLU, and
     the centre is in every window, so a zero border never wins where the -inf of max_pool2d would not);
-  - neck (1x1) and out (1x1) are plain products; decode (edge.detector_decode) runs on the head.
+  - neck (1x1) and out (1x1) are plain products; decode (edge.perception.detector_decode) runs on the head.
 
 int8 activations (files written with --activations int8): each conv's input (all but the stem's)
 is quantised with its calibrated scale s_x when the previous layer writes it (clip(rint(relu(y) / s_x),
@@ -36,12 +36,12 @@ import os
 import numpy as np
 from numpy.lib.stride_tricks import as_strided
 
-from edge.detector_config import OUT_CHANNELS, ConvSpec, Detections, conv_layout
-from edge.detector_decode import DecodeConfig, decode
-from edge.detector_file import check_meta, file_schema, tensor_layout
-from edge.detector_input import RGB_SCALE, check_frame, depth_scale
 from edge.int8_scheme import QMAX, dequantize_weight, inverse_scale
 from edge.model_file import ModelFile, ModelFileError, decode_model_bytes, read_model_bytes
+from edge.perception.detector_config import OUT_CHANNELS, ConvSpec, Detections, conv_layout
+from edge.perception.detector_decode import DecodeConfig, decode
+from edge.perception.detector_file import check_meta, file_schema, tensor_layout
+from edge.perception.detector_input import RGB_SCALE, check_frame, depth_scale
 
 TRANSPOSED_IM2COL_MIN_C = 8  # convs with fewer input channels build their im2col matrix transposed
 
@@ -281,5 +281,5 @@ class Detector:
         return self._head
 
     def detect(self, rgb: np.ndarray, depth_m: np.ndarray | None = None) -> Detections:
-        """Boxes of one frame after decoding and NMS, best score first (edge.detector_decode)."""
+        """Boxes of one frame after decoding and NMS, best score first (edge.perception.detector_decode)."""
         return decode(self.forward(rgb, depth_m), self.config, self.decode_config)

@@ -4,10 +4,10 @@
     entities = tracker.update(t_s, (x_m, y_m, yaw_rad), person_xy_m, group_xy_m, person_group)
         t_s           frame time, odometry clock, strictly increasing
         pose          the robot's odometry pose at t_s
-        person_xy_m   (n, 2) person detections, robot (base) frame, x forward, y left (edge.projection)
+        person_xy_m   (n, 2) person detections, robot (base) frame, x forward, y left (edge.perception.projection)
         group_xy_m    (g, 2) group detections, same frame
         person_group  (n,) int: the group detection that owns each person detection (its box holds the
-                      person: edge.projection.box_owner), -1 = none; optional (all -1)
+                      person: edge.perception.projection.box_owner), -1 = none; optional (all -1)
     -> list[edge.entities.Entity], like sim.crowd_perception.GroundTruthTracker: persons not in a group as
        kind "person", each group as ONE group entity; odometry frame, history rows config.dt_s apart
        (the predictor's step), oldest first, last row at t_s, up to obs_len rows.
@@ -21,8 +21,8 @@ Detections are moved to the odometry frame with the pose first, so tracks (and t
 motion, not ego motion.
 
 Per class (persons, groups) one table of tracks in preallocated arrays: a constant-velocity Kalman filter
-per track (`edge.kalman`), gating on the squared Mahalanobis distance (`gate_chi2`) and on plain distance
-(`gate_max_m`), then optimal assignment (`edge.assignment`, Hungarian). A track is born tentative from
+per track (`edge.perception.kalman`), gating on the squared Mahalanobis distance (`gate_chi2`) and on plain distance
+(`gate_max_m`), then optimal assignment (`edge.perception.assignment`, Hungarian). A track is born tentative from
 an unmatched detection and confirmed after `birth_hits` matched frames; a tentative track that misses
 once is deleted. A confirmed track that misses is EXTRAPOLATED: the filter keeps predicting, it stays
 in the output at its predicted position for up to `max_coast_s` since it was last matched, then it is
@@ -60,9 +60,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from edge import kalman
-from edge.assignment import assign
 from edge.entities import PERSON_RADIUS_M, Entity, group_entity
+from edge.perception import kalman
+from edge.perception.assignment import assign
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError
 

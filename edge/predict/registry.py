@@ -9,7 +9,7 @@ runtime once it lands):
 `mean_m[:, k]` is the predicted position (k + 1) * dt_s after the last
 observation; `sigma_m` is a per-axis standard deviation in metres.
 
-Constant velocity ("cv") takes its mean from `edge.classical.predict_cv` (the
+Constant velocity ("cv") takes its mean from `edge.predict.classical.predict_cv` (the
 last two observed points) and models sigma as growing linearly with lead
 time at a rate that depends on the observed speed v:
 
@@ -30,7 +30,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from edge.classical import predict_cv
+from edge.predict.classical import predict_cv
 
 MOVING_SPEED_MPS = 0.3  # at and above this observed speed a person counts as walking
 
@@ -84,7 +84,7 @@ class ConstantVelocityPredictor:
 
 
 class EdgeModelPredictor:
-    """A learned model file (int8, `edge.predictor.Predictor`) behind the GVO predictor interface.
+    """A learned model file (int8, `edge.predict.predictor.Predictor`) behind the GVO predictor interface.
 
     GVO hands it entities that are already groups or people (a group's history is
     its members' centroid), so every entity is predicted as its own agent; the
@@ -92,7 +92,7 @@ class EdgeModelPredictor:
     """
 
     def __init__(self, model_path: str) -> None:
-        from edge.predictor import Predictor as EdgePredictor
+        from edge.predict.predictor import Predictor as EdgePredictor
 
         self._model = EdgePredictor.load(model_path)
         self.name = str(self._model.name)

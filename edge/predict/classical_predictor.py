@@ -4,9 +4,9 @@
     p = load_predictor("models/standard/sg-lstm_eth.sgm")      # a learned model file
     mean_m, sigma_m, rho = p.predict(obs_m, labels, dt_s)
 
-Means come from `edge.classical` (the same functions `sgnav eval` scores). The
+Means come from `edge.predict.classical` (the same functions `sgnav eval` scores). The
 classical predictors have no uncertainty model of their own; they report the
-constant-velocity error model of `edge.gvo_predict.ConstantVelocityPredictor`
+constant-velocity error model of `edge.predict.registry.ConstantVelocityPredictor`
 (sigma growing linearly with lead time, faster for walkers) on both axes, rho 0.
 """
 
@@ -17,9 +17,9 @@ import os
 
 import numpy as np
 
-from edge.classical import CLASSICAL
-from edge.gvo_predict import ConstantVelocityPredictor
-from edge.predictor import MAX_ABS_POSITION_M, Predictor
+from edge.predict.classical import CLASSICAL
+from edge.predict.predictor import MAX_ABS_POSITION_M, Predictor
+from edge.predict.registry import ConstantVelocityPredictor
 
 
 class ClassicalPredictor:

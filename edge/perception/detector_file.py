@@ -3,7 +3,7 @@
 The file is an `edge.model_file` file whose meta["layout"] is LAYOUT ("sgnav-detector"); a predictor
 file (layout "sgnav-trajectory-lstm") is refused here and a detector file is refused by the predictor.
 
-Tensors, in file order, for every conv of `edge.detector_config.conv_layout(config)` (stem, stage1..,
+Tensors, in file order, for every conv of `edge.perception.detector_config.conv_layout(config)` (stem, stage1..,
 extra0.., neck, head, out):
 
     {conv}.weight_q      int8    (C_out, k * k * C_in)  column (ky * k + kx) * C_in + c  (im2col row order)
@@ -26,12 +26,12 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from edge.detector_config import DetectorConfig, conv_layout
-from edge.detector_decode import DecodeConfig
 from edge.int8_scheme import ACTIVATION_MODES, MAX_EXACT_K
 from edge.model_file import ModelFileError, Schema
 from edge.model_file import check_meta as check_meta_types  # this module's check_meta reads the whole meta
 from edge.paths import MODEL_SUFFIX
+from edge.perception.detector_config import DetectorConfig, conv_layout
+from edge.perception.detector_decode import DecodeConfig
 
 LAYOUT = "sgnav-detector"
 LAYOUT_VERSION = 1

@@ -1,0 +1,1 @@
+"""Who walks with whom: online trajectory-based group detection and group linking."""
