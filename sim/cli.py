@@ -4,11 +4,11 @@
     sgnav sim --scenario NAME [--out DIR] [--video] [--json PATH]
     sgnav sim --suite [--episodes-per-scene 10] [--scenes a,b] [--workers N | --ray auto] [--json PATH]
     sgnav sim --suite --perception truth,detector    perceptions side by side on the same crossings
-    sgnav sim --suite --faults SPEC|all [...]      the suite per fault class (sim.fault_suite)
-    sgnav sim --scenario NAME [--faults SPEC]        one episode (with faults: sim.faults SPEC grammar)
+    sgnav sim --suite --faults SPEC|all [...]      the suite per fault class (sim.suites.fault_suite)
+    sgnav sim --scenario NAME [--faults SPEC]        one episode (with faults: sim.faults.spec SPEC grammar)
     sgnav sim --soak MINUTES [--seed 0]              crowd crossings back to back with random faults
 
-Every episode runs edge-run's pipeline against the Go2 (sim.episode): `--predictor` (default
+Every episode runs edge-run's pipeline against the Go2 (sim.episodes.episode): `--predictor` (default
 sg-lstm, held out from the scene; cv and the other learned models by name), `--perception`
 (default truth), `--fps` (default 30).
     sgnav sim --scenario NAME --record DIR [--camera-hz 30] [--duration S]   an RGB-D sequence (edge.replay.recording)
@@ -76,7 +76,7 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
     if args.list:
-        from sim.scenario import scenario_names
+        from sim.crowd.scenario import scenario_names
 
         print("\n".join(scenario_names()))
         return 0
@@ -113,7 +113,7 @@ def _bench(args: argparse.Namespace) -> int:
     if args.minutes <= 0:
         print("sgnav sim: --minutes must be > 0", file=sys.stderr)
         return 2
-    from sim.bench_gait import GaitBenchConfig, print_result, run_gait_bench, write_json
+    from sim.suites.bench_gait import GaitBenchConfig, print_result, run_gait_bench, write_json
 
     result = run_gait_bench(GaitBenchConfig(minutes=args.minutes, seed=args.seed, estimator=args.estimator))
     print_result(result)
@@ -128,7 +128,7 @@ def _bench(args: argparse.Namespace) -> int:
 def _suite_config(args: argparse.Namespace):
     """The suites' settings from the flags; ValueError naming the flag that is wrong."""
     from edge.replay.crowd import SCENES
-    from sim.suite import SuiteConfig
+    from sim.suites.suite import SuiteConfig
 
     scenes = tuple(s for s in args.scenes.split(",") if s) or SCENES
     bad = [s for s in scenes if s not in SCENES]
@@ -161,14 +161,14 @@ def _suite(args: argparse.Namespace, config, scenes: tuple[str, ...]) -> int:
         f"{config.fps:g} fps, predictor {config.predictor}, perception {', '.join(config.perceptions)}, {where}"
     )
     if args.faults:
-        from sim.fault_suite import run_fault_suite
+        from sim.suites.fault_suite import run_fault_suite
 
         figures = run_fault_suite(
             args.faults, scenes, args.episodes_per_scene, args.seed, config, args.out / "faults"
         )
         ok = not any(r["broken"] for r in figures["rows"])
     else:
-        from sim.suite import run_suite
+        from sim.suites.suite import run_suite
 
         figures = run_suite(scenes, args.episodes_per_scene, args.seed, config, args.out / "suite")
         ok = True
@@ -178,7 +178,7 @@ def _suite(args: argparse.Namespace, config, scenes: tuple[str, ...]) -> int:
 
 
 def _soak(args: argparse.Namespace, config) -> int:
-    from sim.soak import SoakConfig, run_soak
+    from sim.suites.soak import SoakConfig, run_soak
 
     result = run_soak(SoakConfig(minutes=args.soak, seed=args.seed), config, args.out / "soak")
     if args.json:
@@ -187,8 +187,8 @@ def _soak(args: argparse.Namespace, config) -> int:
 
 
 def _scenario(args: argparse.Namespace, config) -> int:
-    from sim.scenario import load_scenario
-    from sim.tasks import run_task, suite_task
+    from sim.crowd.scenario import load_scenario
+    from sim.episodes.tasks import run_task, suite_task
 
     if not args.scenario:
         print("sgnav sim: give --scenario NAME, --suite or --soak MINUTES", file=sys.stderr)
@@ -227,8 +227,8 @@ def _scenario(args: argparse.Namespace, config) -> int:
 
 def _record(args: argparse.Namespace) -> int:
     from firmware_bridge.errors import ConfigError
-    from sim.record import record_scenario
-    from sim.scenario import load_scenario
+    from sim.crowd.scenario import load_scenario
+    from sim.sensors.record import record_scenario
 
     if not args.scenario or args.camera_hz <= 0 or args.duration < 0:
         print("sgnav sim: --record needs --scenario NAME, --camera-hz > 0 and --duration >= 0", file=sys.stderr)

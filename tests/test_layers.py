@@ -107,10 +107,12 @@ def test_a_wrong_import_and_a_circle_are_caught():
     """Temporary modules beside the real tree: an edge module that imports sim inside a function, and two
     training modules that import each other."""
     extra = {
-        "edge/_layer_probe.py": "def f():\n    from sim.scenario import load_scenario\n    return load_scenario\n",
+        "edge/_layer_probe.py": (
+            "def f():\n    from sim.crowd.scenario import load_scenario\n    return load_scenario\n"
+        ),
         "training/_probe_a.py": "import training._probe_b\n",
         "training/_probe_b.py": "from training._probe_a import something\n",
     }
     graph = imports(sources(ROOT, extra))
-    assert against_the_order(graph) == ["edge._layer_probe -> sim.scenario"]
+    assert against_the_order(graph) == ["edge._layer_probe -> sim.crowd.scenario"]
     assert circles(graph) == [["training._probe_a", "training._probe_b"]]

@@ -4,7 +4,7 @@ Scenario suite: each of eth, hotel, zara01, zara02, students03 crossed 20
 times (100 episodes; `--episodes N` spreads N over the scenes instead) by a
 car-model robot with the speed, steering-rate and 2 m/s^2 braking limits the
 planner knows, against pedestrians replayed from the raw obsmat with their
-groups (see `sim.car_crowd` for the replay, the tracker model -- 10 Hz
+groups (see `sim.crowd.car_loop` for the replay, the tracker model -- 10 Hz
 by default, `--observation-hz 2.5` for the annotation rate -- and the exact
 metric definitions). The predictor is pluggable by name
 (`--predictors cv`, from `edge.predict.registry.PREDICTORS`).
@@ -51,7 +51,7 @@ from edge.plan.gvo import Controller  # noqa: E402
 from edge.plan.kinematics import RobotState  # noqa: E402
 from edge.predict.registry import PREDICTORS, make_predictor  # noqa: E402
 from edge.replay.crowd import HELD_OUT_SPLIT, SCENES, load_replay, select_episodes  # noqa: E402
-from sim.car_crowd import EpisodeResult, RunConfig, run_episode  # noqa: E402
+from sim.crowd.car_loop import EpisodeResult, RunConfig, run_episode  # noqa: E402
 
 EPISODES_PER_SCENE = 20
 TIMING_ENTITY_COUNTS: tuple[int, ...] = (10, 50, 100)

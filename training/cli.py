@@ -27,7 +27,7 @@ BENCHES: dict[str, str] = {
     "gvo": "training.bench_gvo:main",
     "predictors": "training.bench_predictors:main",
     "runtime": "quantize.bench_runtime:main",
-    "budget": "sim.bench_budget:main",
+    "budget": "sim.suites.bench_budget:main",
     "fuzz": "training.bench_fuzz:main",
 }
 

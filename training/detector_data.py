@@ -3,9 +3,9 @@
     manifest = render_dataset(Path("runs/detector_data"), DatasetConfig(frames=6000))
     frames = DetectorFrames.load(Path("runs/detector_data"), "train")   # in memory, torch Dataset
 
-Episodes. Each episode is one real ETH/UCY scene (`sim.car_crowd`) from a start step drawn
+Episodes. Each episode is one real ETH/UCY scene (`sim.crowd.car_loop`) from a start step drawn
 with weight ~ people present (busy periods are likelier), replayed as mocap capsules
-(`sim.crowd.CrowdReplay`). The robot is placed kinematically (no physics, no gait): it starts 1-9 m
+(`sim.crowd.replay.CrowdReplay`). The robot is placed kinematically (no physics, no gait): it starts 1-9 m
 from a person present at the start, heads roughly toward them, walks at 0-1.3 m/s with a random yaw
 rate, and bobs in height / roll / pitch a little as a trotting base does. One frame every
 `frame_spacing_s` (jittered). Frames where the camera sits inside a person are skipped; frames with
@@ -15,7 +15,7 @@ Appearance (so colour never identifies a group): every person gets a random colo
 random saturation and value) and a random radius and height per episode, independent of the group
 label; the headlight, the directional light and the floor tint are random per episode.
 
-Labels per frame (pixel boxes x0, y0, x1, y1 with x1, y1 exclusive, as `sim.camera`):
+Labels per frame (pixel boxes x0, y0, x1, y1 with x1, y1 exclusive, as `sim.sensors.camera`):
 - persons: every person with a box from the segmentation render (`RgbdCamera.ground_truth_boxes`);
 - groups: the people who walk together NOW: labelled members present at that instant linked within
   2.5 m (`edge.grouping.linking.link_groups` on current positions); a part of >= 2 members with >= 2 of
@@ -259,8 +259,8 @@ def _shoot(world, camera, crowd, people: np.ndarray, xy: np.ndarray, z: float, y
            rng: np.random.Generator):
     """Robot at (xy, z, yaw) with orientation q, people at their positions: (frame, labels) rendered when
     the camera sees someone (a frame with nobody only with probability empty_keep), else None."""
-    from sim.crowd import parked
-    from sim.mujoco_gl import mujoco
+    from sim.crowd.replay import parked
+    from sim.robot.mujoco_gl import mujoco
 
     world.data.qpos[0:3] = (xy[0], xy[1], z)
     world.data.qpos[3:7] = q
@@ -314,9 +314,9 @@ class _EpisodeFrames:
 
 def render_episode(replay, part: str, episode: int, cfg: DatasetConfig) -> dict | None:
     """Render one episode: dict of arrays for the .npz (None when no frame was kept)."""
-    from sim.camera import RgbdCamera
-    from sim.crowd import CrowdReplay
-    from sim.go2_world import Go2World
+    from sim.crowd.replay import CrowdReplay
+    from sim.robot.world import Go2World
+    from sim.sensors.camera import RgbdCamera
 
     rng = np.random.default_rng([cfg.seed, SCENES.index(replay.scene), PARTS.index(part), episode])
     k0, span_steps = _episode_window(replay, part, cfg, rng)

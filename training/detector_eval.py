@@ -270,7 +270,7 @@ def detector_report(data, checkpoint, model_file=None, part: str = "test", cfg: 
 
     Returns {"group_ap50": {"float": .., "int8": ..}, "person_ap50": {..}, "position_error_m": None,
     "details": {...}}; "int8" is None when the runtime or its model file is not there. The position error
-    is measured elsewhere (projection of boxes with depth, sim/perception_check.py) and left None here.
+    is measured elsewhere (projection of boxes with depth, sim/sensors/perception_check.py) and left None here.
     """
     from pathlib import Path
 
@@ -302,7 +302,7 @@ def detector_report(data, checkpoint, model_file=None, part: str = "test", cfg: 
     for name in CLASSES:
         doc[f"{name}_ap50"] = {k: runs[k]["all"][name]["ap"] if k in runs else None for k in ("float", "int8")}
     doc = {"group_ap50": doc["group_ap50"], "person_ap50": doc["person_ap50"]}
-    doc["position_error_m"] = None  # {"median": .., "p90": ..}: from sim/perception_check.py (projection)
+    doc["position_error_m"] = None  # {"median": .., "p90": ..}: from sim/sensors/perception_check.py (projection)
     doc["details"] = {
         "part": part,
         "scenes": manifest["split"][part]["scenes"],

@@ -16,8 +16,8 @@ figures (`training.detector_eval.class_ap`, IoU 0.5, the same "difficult" rules)
 
 Sequences (`render_clips`). The detector's test scenes only (zara02, hotel: `DatasetConfig.test_scenes`),
 never seen in training. Clips start at the busiest periods of each scene and follow the crossings the
-closed-loop suite walks (`edge.replay.crowd.select_episodes`, as `sim.perception_check`), `clips`
-clips in all, spread over the scenes in turn, `clip_s` seconds each, rendered with `sim.camera.RgbdCamera`
+closed-loop suite walks (`edge.replay.crowd.select_episodes`, as `sim.sensors.perception_check`), `clips`
+clips in all, spread over the scenes in turn, `clip_s` seconds each, rendered with `sim.sensors.camera.RgbdCamera`
 at `fps`. The robot is placed kinematically (home pose, `Go2World.rehome`: no gait) on a plausible path:
 it walks at a speed drawn per clip (`speed_mps`), its heading sweeping smoothly around the crossing's
 direction (amplitude `sweep_rad`, period `sweep_period_s`, so people appear at every bearing and the
@@ -191,9 +191,9 @@ def _clip_plan(cfg: TracksEvalConfig) -> list[tuple[str, int]]:
 def render_clips(cfg: TracksEvalConfig) -> Iterator[list[ClipFrame]]:
     """Every clip of `cfg`, one list of ClipFrame per clip, in order."""
     from edge.replay.crowd import SCENES, load_replay, select_episodes
-    from sim.camera import RgbdCamera
-    from sim.crowd import CrowdReplay, parked
-    from sim.go2_world import Go2World
+    from sim.crowd.replay import CrowdReplay, parked
+    from sim.robot.world import Go2World
+    from sim.sensors.camera import RgbdCamera
     from training.detector_data import frame_labels, random_appearance, randomise_lighting
 
     plan = _clip_plan(cfg)
@@ -406,13 +406,13 @@ def run_clip(frames: list[ClipFrame], detect: DetectFn | None, config, runtime: 
     """The runtime path over one clip (fresh tracker and grouper); detect=None: ground-truth person boxes.
 
     config: the detector's config (`in_channels` decides whether depth is passed); the edge-side camera is
-    the sim camera's (`sim.perception_check.pinhole_camera`).
+    the sim camera's (`sim.sensors.perception_check.pinhole_camera`).
     """
     from edge.perception.projection import BoxProjector
     from edge.runtime.build import CV_HORIZON, camera_perception
     from edge.runtime.pipeline import Frame, TrackGrouper, partition_tracks
-    from sim.camera_config import CameraConfig
-    from sim.perception_check import pinhole_camera
+    from sim.sensors.camera_config import CameraConfig
+    from sim.sensors.perception_check import pinhole_camera
 
     camera = pinhole_camera(CameraConfig())
     obs_len, _, dt_s = CV_HORIZON  # the predictors' window (models/standard: observe 8, 0.4 s), as edge-run

@@ -63,7 +63,7 @@ def _add_position_errors(doc: dict, model_file: Path) -> None:
     """Position error of projected boxes (robot frame, within 8 m) on fresh renders of the test scenes:
     the int8 detector's boxes (what the robot runs), and ground-truth boxes for reference."""
     from edge.perception.detector import Detector
-    from sim.perception_check import ground_truth_boxes, measure_position_error
+    from sim.sensors.perception_check import ground_truth_boxes, measure_position_error
 
     detector = Detector.load(model_file)
     uses_depth = detector.config.in_channels == 4

@@ -11,7 +11,7 @@
     box_owner(person_boxes_px, group_boxes_px) -> (n,) the group box holding each person box, -1 = none
                       (the tracker's `person_group`, after mapping both through out.box_index)
 
-Depth is the distance ALONG each pixel's ray (what sim.camera.RgbdCamera gives; a camera that reports
+Depth is the distance ALONG each pixel's ray (what sim.sensors.camera.RgbdCamera gives; a camera that reports
 planar z, as RealSense does, needs depth * sqrt(1 + u^2 + v^2) first), 0 = no return; non-finite
 values are ignored like 0. A pixel (col, row) looks along
 

@@ -1,7 +1,7 @@
 """The simulator `edge-run --sim` drives, found by name: edge never imports sim.
 
 Backends register under the entry point group `sgnav.sim` (pyproject.toml: `mujoco =
-"sim.edge_backend:MujocoBackend"`), the way python-can finds its bus backends. A backend has
+"sim.episodes.edge_backend:MujocoBackend"`), the way python-can finds its bus backends. A backend has
 `load_scenario(name)`, `run(scenario, make_pipeline, SimRun, stop, on_frame)` (one lockstep episode
 whose result carries `metrics`, `host`, `trace`, `error`, ...) and `draw_topdown(path, result,
 scenario, title)`.

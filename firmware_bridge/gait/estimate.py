@@ -2,7 +2,7 @@
 
 On a real Go2 this comes from the robot's state estimator (leg kinematics +
 IMU); against the sim it may come from the sim's odometry channel
-(`sim.truth_estimator.TruthBaseEstimator`), which is how the gait bench runs
+(`sim.robot.truth_estimator.TruthBaseEstimator`), which is how the gait bench runs
 by default. `LegOdometryEstimator` is such an estimator from LowState alone.
 The gait only ever sees a `BaseEstimate`, through this protocol.
 """

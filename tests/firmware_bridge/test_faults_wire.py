@@ -32,7 +32,7 @@ from firmware_bridge.protocol.messages import (
     StateTwist,
 )
 from firmware_bridge.protocol.spec import BY_TYPE
-from sim.faults import FaultPlan, FaultyBus, FaultyPort, JumpClock, StopMonitor, parse_fault_spec
+from sim.faults.spec import FaultPlan, FaultyBus, FaultyPort, JumpClock, StopMonitor, parse_fault_spec
 
 TICK_NS = s_to_ns(0.002)
 PERIOD_S = FirmwareConfig().command_period_s

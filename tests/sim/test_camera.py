@@ -5,10 +5,10 @@ import pytest
 
 mujoco = pytest.importorskip("mujoco")
 
-from sim.camera import RgbdCamera  # noqa: E402
-from sim.camera_config import CameraConfig  # noqa: E402
-from sim.go2_world import Go2World  # noqa: E402
-from sim.world_objects import PersonBody, StaticBox  # noqa: E402
+from sim.robot.world import Go2World  # noqa: E402
+from sim.robot.world_objects import PersonBody, StaticBox  # noqa: E402
+from sim.sensors.camera import RgbdCamera  # noqa: E402
+from sim.sensors.camera_config import CameraConfig  # noqa: E402
 
 WALL_DISTANCE_M = 2.5  # from the camera to the wall's face, along the optical axis
 

@@ -18,8 +18,8 @@ from edge.plan.gvo import Controller
 from edge.predict.registry import EdgeModelPredictor
 from edge.runtime.pipeline import Pipeline, TruthPerception
 from edge.runtime.scheduler import Scheduler, SchedulerConfig
-from sim.episode import EpisodeConfig, run_episode
-from sim.scenario import load_scenario
+from sim.crowd.scenario import load_scenario
+from sim.episodes.episode import EpisodeConfig, run_episode
 
 SLOW_DETECTOR_NS = 34_000_000
 

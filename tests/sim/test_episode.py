@@ -15,11 +15,11 @@ from edge.replay.crowd import load_replay  # noqa: E402
 from firmware_bridge.host.streaming import STOP_PERIODS  # noqa: E402
 from firmware_bridge.protocol.can_codec import decode_can_message  # noqa: E402
 from firmware_bridge.protocol.messages import Command, StatePose  # noqa: E402
-from sim.crowd import CrowdReplay  # noqa: E402
-from sim.episode import STOP_TICKS  # noqa: E402
-from sim.episode_metrics import EpisodeMetrics, MetricsRecorder, point_hull_distance  # noqa: E402
-from sim.scenario import Scenario, load_scenario, scenario_names  # noqa: E402
-from sim.tasks import run_task, suite_task  # noqa: E402
+from sim.crowd.replay import CrowdReplay  # noqa: E402
+from sim.crowd.scenario import Scenario, load_scenario, scenario_names  # noqa: E402
+from sim.episodes.episode import STOP_TICKS  # noqa: E402
+from sim.episodes.metrics import EpisodeMetrics, MetricsRecorder, point_hull_distance  # noqa: E402
+from sim.episodes.tasks import run_task, suite_task  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,7 @@ from firmware_bridge.clock import SimClock, s_to_ns
 from firmware_bridge.errors import TransportError
 from firmware_bridge.host.byte_port import BytePort
 from firmware_bridge.protocol.messages import Fault, Mode, VelocityCommand
-from sim.faults import (
+from sim.faults.spec import (
     CAN_LINE_RATE_FPS,
     FAULT_CLASSES,
     FLOOD_IDS,
@@ -345,8 +345,8 @@ def test_jump_clock_and_stop_monitor():
 
 def test_episode_with_faults_keeps_the_contract(tmp_path):
     pytest.importorskip("mujoco")
-    from sim.scenario import Scenario, load_scenario
-    from sim.tasks import run_task, suite_task
+    from sim.crowd.scenario import Scenario, load_scenario
+    from sim.episodes.tasks import run_task, suite_task
 
     base = load_scenario("zara01_00")
     sc = Scenario(base.name, base.scene, base.start_step, base.start_m, base.goal_m, time_limit_s=5.0)
@@ -374,8 +374,8 @@ def _report(**over):
 
 
 def test_fault_suite_rows_carry_the_issue_keys_and_the_verdict_names_each_broken_line():
-    from sim.episode_metrics import EpisodeMetrics
-    from sim.fault_suite import row_summary, stop_limit_periods, verdict
+    from sim.episodes.metrics import EpisodeMetrics
+    from sim.suites.fault_suite import row_summary, stop_limit_periods, verdict
 
     def metrics(at_fault=0, base=0, fell=False):
         m = EpisodeMetrics("x_00", "x", success=not (at_fault or fell), at_fault_collisions=at_fault)

@@ -11,11 +11,11 @@ mujoco = pytest.importorskip("mujoco")
 from firmware_bridge.gait.estimate import LegOdometryEstimator  # noqa: E402
 from firmware_bridge.gait.trot import GaitMode, TrotGait  # noqa: E402
 from firmware_bridge.protocol.messages import Fault, Mode, VelocityCommand  # noqa: E402
-from sim.bench_gait import GaitBenchConfig, run_gait_bench, write_json  # noqa: E402
-from sim.go2_world import Go2World  # noqa: E402
-from sim.sim_lowlevel import SimLowLevel  # noqa: E402
-from sim.sim_robot import SimRobot  # noqa: E402
-from sim.truth_estimator import TruthBaseEstimator  # noqa: E402
+from sim.robot.lowlevel import SimLowLevel  # noqa: E402
+from sim.robot.sim_robot import SimRobot  # noqa: E402
+from sim.robot.truth_estimator import TruthBaseEstimator  # noqa: E402
+from sim.robot.world import Go2World  # noqa: E402
+from sim.suites.bench_gait import GaitBenchConfig, run_gait_bench, write_json  # noqa: E402
 
 DT_NS = 2_000_000
 

@@ -7,9 +7,9 @@ mujoco = pytest.importorskip("mujoco")
 
 from firmware_bridge.firmware.lowlevel import damped_stand_lowcmd  # noqa: E402
 from firmware_bridge.protocol.lowlevel_structs import MOTOR_NAMES, N_MOTORS, LowCmd, pack_lowcmd  # noqa: E402
-from sim import go2_constants as K  # noqa: E402
-from sim.go2_world import Go2World  # noqa: E402
-from sim.sim_lowlevel import SimLowLevel  # noqa: E402
+from sim.robot import constants as K  # noqa: E402
+from sim.robot.lowlevel import SimLowLevel  # noqa: E402
+from sim.robot.world import Go2World  # noqa: E402
 
 
 @pytest.fixture(scope="module")

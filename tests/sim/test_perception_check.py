@@ -10,10 +10,10 @@ mujoco = pytest.importorskip("mujoco")
 from edge.perception.detector_config import Detections  # noqa: E402
 from edge.perception.projection import GROUP, PERSON, BoxProjector, box_owner  # noqa: E402
 from edge.perception.tracker import Tracker  # noqa: E402
-from sim.camera import RgbdCamera  # noqa: E402
-from sim.camera_config import CameraConfig  # noqa: E402
-from sim.go2_world import Go2World  # noqa: E402
-from sim.perception_check import (  # noqa: E402
+from sim.robot.world import Go2World  # noqa: E402
+from sim.sensors.camera import RgbdCamera  # noqa: E402
+from sim.sensors.camera_config import CameraConfig  # noqa: E402
+from sim.sensors.perception_check import (  # noqa: E402
     box_iou,
     check_frames,
     ground_truth_boxes,

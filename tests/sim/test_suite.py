@@ -69,8 +69,8 @@ def test_two_workers_give_the_serial_runs_episodes():
     """Episodes are independent tasks: in 2 processes they give what one process gives, episode by episode.
     At 5 fps with constant-velocity prediction a frame has 200 ms of budget, so the overrun policy, the one
     timing-dependent part, does not act; the outcomes say when it did and those are told apart."""
-    from sim.scenario import Scenario, load_scenario
-    from sim.tasks import run_tasks, suite_task
+    from sim.crowd.scenario import Scenario, load_scenario
+    from sim.episodes.tasks import run_tasks, suite_task
 
     tasks = []
     for name in ("zara01_00", "eth_00"):
@@ -92,8 +92,8 @@ def test_episodes_on_a_local_ray_instance_match_the_serial_run():
     pytest.importorskip("ray")
     import ray
 
-    from sim.scenario import Scenario, load_scenario
-    from sim.tasks import run_tasks, suite_task
+    from sim.crowd.scenario import Scenario, load_scenario
+    from sim.episodes.tasks import run_tasks, suite_task
 
     base = load_scenario("zara01_00")
     sc = Scenario("zara01_00", base.scene, base.start_step, base.start_m, base.goal_m, time_limit_s=3.0)

@@ -105,7 +105,7 @@ def test_reader_names_a_missing_dataset(tmp_path):
 
 def test_person_bodies_take_appearance_independent_of_group():
     from edge.replay.crowd import load_replay
-    from sim.crowd import CrowdReplay
+    from sim.crowd.replay import CrowdReplay
 
     crowd = CrowdReplay.window(load_replay("zara01"), 100, 110)
     n = crowd.n_people

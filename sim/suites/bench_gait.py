@@ -29,8 +29,8 @@ from firmware_bridge.clock import s_to_ns
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError
 from firmware_bridge.gait.trot import TrotConfig
-from sim.go2_world import Go2World
-from sim.sim_robot import SimRobot
+from sim.robot.sim_robot import SimRobot
+from sim.robot.world import Go2World
 
 
 @dataclass(frozen=True)

@@ -1,11 +1,11 @@
 """`sgnav sim --suite --faults SPEC`: the suite once per fault class, one table row each.
 
-SPEC `all` runs every class of `sim.faults.FAULT_CLASSES` (a fault-free `none`
+SPEC `all` runs every class of `sim.faults.spec.FAULT_CLASSES` (a fault-free `none`
 row first, the baseline); any other spec runs `none` and that spec. Every row
 runs the same scenarios (the suite's draw) through the one closed loop
-(sim.episode: edge-run's pipeline, SG-LSTM by default); each episode gets its own
+(sim.episodes.episode: edge-run's pipeline, SG-LSTM by default); each episode gets its own
 seeded fault plan: sensor faults go into the frames the pipeline captures, wire
-faults into the bus. Episodes are independent tasks (sim.tasks). Per row:
+faults into the bus. Episodes are independent tasks (sim.episodes.tasks). Per row:
 
     episodes, at_fault_collisions, falls, failsafe_stops (DRIVE -> stop with a fault),
     fault_to_stop_periods_max (command periods from the last command the firmware accepted to its
@@ -26,10 +26,10 @@ import time
 from pathlib import Path
 
 from edge.plan.config import GVOConfig
-from sim.faults import fault_classes
-from sim.scenario import suite_scenarios
-from sim.suite import LOOP, SuiteConfig
-from sim.tasks import run_tasks, suite_task
+from sim.crowd.scenario import suite_scenarios
+from sim.episodes.tasks import run_tasks, suite_task
+from sim.faults.spec import fault_classes
+from sim.suites.suite import LOOP, SuiteConfig
 
 TICK_S = 0.002  # the firmware's control period (500 Hz): a timeout is seen at the first tick after it
 

@@ -16,8 +16,8 @@ import numpy as np
 from firmware_bridge.errors import ConfigError
 from firmware_bridge.firmware.lowlevel import LowLevel
 from firmware_bridge.protocol.lowlevel_structs import N_MOTOR_SLOTS, N_MOTORS, LowCmd, LowState, pack_lowcmd
-from sim.go2_world import Go2World
-from sim.motor_driver import MotorDriverConfig, MotorDrivers
+from sim.robot.motor_driver import MotorDriverConfig, MotorDrivers
+from sim.robot.world import Go2World
 
 CONTROL_DT_S = 0.002  # Unitree low-level rate, 500 Hz
 

@@ -61,16 +61,16 @@ from firmware_bridge.host.can_log import CanLog
 from firmware_bridge.host.mavlink_host import MavlinkHostConfig
 from firmware_bridge.host.streaming import STOP_PERIODS, HostStats
 from firmware_bridge.protocol.messages import EStopReason
-from sim.camera import RgbdCamera
-from sim.crowd import CrowdReplay, parked
-from sim.crowd_contact import CrowdContact
-from sim.episode_hosts import CanSide, CommandProxy, MavSide
-from sim.episode_metrics import EpisodeMetrics, MetricsRecorder
-from sim.faults import FaultPlan, FaultyBus, JumpClock, StopMonitor
-from sim.go2_world import Go2World
-from sim.scenario import Scenario
-from sim.sim_robot import ESTIMATORS, SimRobot
-from sim.topdown import Trace
+from sim.crowd.contact import CrowdContact
+from sim.crowd.replay import CrowdReplay, parked
+from sim.crowd.scenario import Scenario
+from sim.episodes.hosts import CanSide, CommandProxy, MavSide
+from sim.episodes.metrics import EpisodeMetrics, MetricsRecorder
+from sim.episodes.topdown import Trace
+from sim.faults.spec import FaultPlan, FaultyBus, JumpClock, StopMonitor
+from sim.robot.sim_robot import ESTIMATORS, SimRobot
+from sim.robot.world import Go2World
+from sim.sensors.camera import RgbdCamera
 
 _CHANNELS = itertools.count()
 STOP_TICKS = 50  # 0.1 s of sim after an EStop so the firmware takes it before the bus closes

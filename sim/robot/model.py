@@ -15,10 +15,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from sim import go2_constants as K
-from sim.camera_config import CameraConfig
-from sim.mujoco_gl import mujoco
-from sim.world_objects import PersonBody, StaticBox
+from sim.robot import constants as K
+from sim.robot.mujoco_gl import mujoco
+from sim.robot.world_objects import PersonBody, StaticBox
+from sim.sensors.camera_config import CameraConfig
 
 FOOT_TOUCH_RADIUS_M = 0.032  # > foot radius 0.022: holds the contact point under the foot
 

@@ -23,7 +23,7 @@ import numpy as np
 
 from edge.entities import PERSON_RADIUS_M
 from edge.replay.crowd import Replay
-from sim.world_objects import PersonBody
+from sim.robot.world_objects import PersonBody
 
 SOLO_GROUP_BASE = 1_000_000  # group id of a person in no labelled group: base + person id
 PARKED_XY_M = (1.0e4, 1.0e4)  # where absent people wait, far outside any camera's range

@@ -26,10 +26,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim import go2_constants as K
-from sim.go2_model import person_body_name
-from sim.go2_world import Go2World
-from sim.mujoco_gl import mujoco
+from sim.robot import constants as K
+from sim.robot.model import person_body_name
+from sim.robot.mujoco_gl import mujoco
+from sim.robot.world import Go2World
 
 
 @dataclass(frozen=True)

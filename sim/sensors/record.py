@@ -16,8 +16,8 @@ from pathlib import Path
 from edge.replay.crowd import HELD_OUT_SPLIT
 from edge.replay.recording import ReplayWriter
 from edge.runtime.build import PipelineConfig, build_pipeline, load_parts
-from sim.episode import EpisodeConfig, run_episode
-from sim.scenario import Scenario
+from sim.crowd.scenario import Scenario
+from sim.episodes.episode import EpisodeConfig, run_episode
 
 
 @dataclass(frozen=True)

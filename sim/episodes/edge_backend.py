@@ -6,7 +6,7 @@ as python-can finds its bus backends, so a bare install without the sim extra st
 
     backend = MujocoBackend()
     scenario = backend.load_scenario("students03_00")        # ConfigError naming the problem
-    result = backend.run(scenario, make_pipeline, SimRun(...))  # one lockstep episode (sim.episode)
+    result = backend.run(scenario, make_pipeline, SimRun(...))  # one lockstep episode (sim.episodes.episode)
     backend.draw_topdown(path, result, scenario, title)
 """
 
@@ -17,13 +17,13 @@ from collections.abc import Callable
 from pathlib import Path
 
 from edge.runtime.sim_backend import SimRun
-from sim.episode import EpisodeConfig, EpisodeResult, run_episode
-from sim.scenario import Scenario, load_scenario
-from sim.topdown import draw_topdown
+from sim.crowd.scenario import Scenario, load_scenario
+from sim.episodes.episode import EpisodeConfig, EpisodeResult, run_episode
+from sim.episodes.topdown import draw_topdown
 
 
 class MujocoBackend:
-    """The MuJoCo Go2, its firmware and the replayed crowd (`sim.episode.run_episode`)."""
+    """The MuJoCo Go2, its firmware and the replayed crowd (`sim.episodes.episode.run_episode`)."""
 
     name = "mujoco"
 

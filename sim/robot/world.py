@@ -2,7 +2,7 @@
 
 `Go2World` is hardware and world only: it applies joint torques, steps the
 physics and reports what sensors and ground truth say. Motor drivers
-(`motor_driver`) and the LowLevel interface (`sim_lowlevel`) sit on top.
+(`motor_driver`) and the LowLevel interface (`lowlevel`) sit on top.
 
 Index maps (all in motor-slot order FR, FL, RR, RL x hip, thigh, calf):
     actuator_ids  actuator of each slot, found by name
@@ -20,11 +20,11 @@ import numpy as np
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError
 from firmware_bridge.protocol.messages import Odometry
-from sim import go2_constants as K
-from sim.camera_config import CameraConfig
-from sim.go2_model import build_spec, compile_model, person_body_name
-from sim.mujoco_gl import mujoco
-from sim.world_objects import PersonBody, StaticBox
+from sim.robot import constants as K
+from sim.robot.model import build_spec, compile_model, person_body_name
+from sim.robot.mujoco_gl import mujoco
+from sim.robot.world_objects import PersonBody, StaticBox
+from sim.sensors.camera_config import CameraConfig
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""Seeded, composable fault injection for the lockstep episode (sim.episode) and the wire tests.
+"""Seeded, composable fault injection for the lockstep episode (sim.episodes.episode) and the wire tests.
 
     spec = parse_fault_spec("loss=0.1,delay_ms=50,jitter_ms=20,dup=0.02,reorder=0.02,bitflip=0.001,flood,busoff@5s")
     plan = FaultPlan(spec, seed=3)                      # one plan per episode: its own random streams
@@ -288,7 +288,7 @@ class FaultPlan:
         self.stall = spec.get("stall")
         self.clock_jump = spec.get("clock_jump")
         self.counters: dict[str, int] = {}
-        self.report: dict = {}  # filled by sim.episode.run_episode
+        self.report: dict = {}  # filled by sim.episodes.episode.run_episode
 
     def rng(self, stream: str) -> np.random.Generator:
         """An independent random stream per fault family, fixed by (seed, name)."""

@@ -22,11 +22,11 @@ from firmware_bridge.firmware.runtime import FirmwareRuntime
 from firmware_bridge.gait.estimate import LegOdometryEstimator
 from firmware_bridge.gait.trot import TrotConfig, TrotGait
 from firmware_bridge.protocol.messages import VelocityCommand
-from sim.direct_link import DirectLink
-from sim.go2_world import Go2World
-from sim.motor_driver import MotorDriverConfig
-from sim.sim_lowlevel import CONTROL_DT_S, SimLowLevel
-from sim.truth_estimator import TruthBaseEstimator
+from sim.robot.direct_link import DirectLink
+from sim.robot.lowlevel import CONTROL_DT_S, SimLowLevel
+from sim.robot.motor_driver import MotorDriverConfig
+from sim.robot.truth_estimator import TruthBaseEstimator
+from sim.robot.world import Go2World
 
 ESTIMATORS = ("truth", "legs")
 

@@ -1,11 +1,11 @@
 """`sgnav sim --suite`: crossings of the real scenes through edge-run's pipeline, one run folder each.
 
 Scenes eth, hotel, zara01, zara02, students03 x `per_scene` crossings (drawn as the GVO bench draws
-them), each an episode of the one closed loop (sim.episode): edge-run's pipeline at `fps` with its
+them), each an episode of the one closed loop (sim.episodes.episode): edge-run's pipeline at `fps` with its
 scheduler, the predictor held out from the scene (SG-LSTM by default), GVO, the CAN host, the
 firmware, the trot gait, MuJoCo. Perception `truth` (the sim's people into the tracker and grouping
 stages) by default; several perceptions run side by side on the same crossings. Episodes are
-independent tasks (sim.tasks): `workers` local processes or a Ray cluster.
+independent tasks (sim.episodes.tasks): `workers` local processes or a Ray cluster.
 
 Prints one row per scene and the total per perception; the JSON is
 
@@ -29,11 +29,11 @@ import numpy as np
 
 from edge.plan.config import GVOConfig
 from edge.runtime.build import PERCEPTIONS, PREDICTOR_NAMES
-from sim.episode_metrics import EpisodeMetrics
-from sim.scenario import suite_scenarios
-from sim.tasks import Outcome, run_tasks, suite_task
+from sim.crowd.scenario import suite_scenarios
+from sim.episodes.metrics import EpisodeMetrics
+from sim.episodes.tasks import Outcome, run_tasks, suite_task
 
-LOOP = "edge-run"  # what every suite episode runs: edge-run's pipeline (sim.episode)
+LOOP = "edge-run"  # what every suite episode runs: edge-run's pipeline (sim.episodes.episode)
 
 
 @dataclass(frozen=True)

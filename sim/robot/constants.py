@@ -11,7 +11,7 @@ from pathlib import Path
 
 from firmware_bridge.protocol.lowlevel_structs import LEGS, MOTOR_NAMES
 
-ASSETS_DIR = Path(__file__).resolve().parent / "assets"
+ASSETS_DIR = Path(__file__).resolve().parents[1] / "assets"  # sim/assets
 GO2_DIR = ASSETS_DIR / "unitree_go2"
 GO2_XML = GO2_DIR / "go2.xml"
 SCENE_XML = GO2_DIR / "scene.xml"  # go2.xml + floor, light, sky
@@ -26,7 +26,7 @@ JOINT_NAMES = tuple(f"{name}_joint" for name in MOTOR_NAMES)  # (12,) slot order
 FOOT_GEOMS = LEGS  # foot spheres are named FR, FL, RR, RL
 CALF_BODIES = tuple(f"{leg}_calf" for leg in LEGS)
 
-# Added by sim.go2_model (not in the copied XML):
+# Added by sim.robot.model (not in the copied XML):
 FOOT_SITES = tuple(f"{leg}_foot_touch" for leg in LEGS)  # touch-sensor volumes around each foot
 SENSOR_QUAT = "imu_quat"
 SENSOR_GYRO = "imu_gyro"

@@ -11,7 +11,7 @@ import numpy as np
 
 from firmware_bridge.gait.estimate import BaseEstimate
 from firmware_bridge.protocol.lowlevel_structs import LowState
-from sim.go2_world import Go2World
+from sim.robot.world import Go2World
 
 
 class TruthBaseEstimator:

@@ -21,8 +21,8 @@ from firmware_bridge.host.byte_port import BytePort, SerialPort, open_pty_pair
 from firmware_bridge.host.can_host import CanHost, CanHostConfig
 from firmware_bridge.host.can_log import CanLog
 from firmware_bridge.host.mavlink_host import MavlinkHost, MavlinkHostConfig
-from sim.faults import FaultPlan, FaultyBus, FaultyPort
-from sim.sim_robot import sync_host
+from sim.faults.spec import FaultPlan, FaultyBus, FaultyPort
+from sim.robot.sim_robot import sync_host
 
 
 class CommandProxy:

@@ -62,8 +62,8 @@ class CrowdFrames:
 
     def __init__(self, scenario_name: str, fps: float) -> None:
         from edge.replay.crowd import load_replay
-        from sim.crowd import CrowdReplay
-        from sim.scenario import load_scenario
+        from sim.crowd.replay import CrowdReplay
+        from sim.crowd.scenario import load_scenario
 
         self.scenario = load_scenario(scenario_name)
         replay = load_replay(self.scenario.scene)

@@ -17,7 +17,7 @@ from edge.replay.crowd import SCENES, load_replay, select_episodes
 from firmware_bridge.config import FrozenConfig
 from firmware_bridge.errors import ConfigError
 
-SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
+SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"  # sim/scenarios
 
 
 @dataclass(frozen=True)

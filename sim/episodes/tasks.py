@@ -26,11 +26,11 @@ import numpy as np
 from edge.replay.crowd import HELD_OUT_SPLIT
 from edge.runtime.build import PipelineConfig, build_pipeline, load_parts
 from edge.runtime.run_folder import CAN_LOG
-from sim.episode import EpisodeConfig, EpisodeResult, run_episode
-from sim.episode_metrics import EpisodeMetrics
-from sim.faults import FaultPlan, parse_fault_spec
-from sim.scenario import Scenario
-from sim.topdown import draw_topdown
+from sim.crowd.scenario import Scenario
+from sim.episodes.episode import EpisodeConfig, EpisodeResult, run_episode
+from sim.episodes.metrics import EpisodeMetrics
+from sim.episodes.topdown import draw_topdown
+from sim.faults.spec import FaultPlan, parse_fault_spec
 
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
@@ -40,7 +40,7 @@ class EpisodeTask:
     scenario: Scenario
     pipeline: PipelineConfig
     episode: EpisodeConfig = field(default_factory=EpisodeConfig)
-    fault_spec: str = ""  # sim.faults grammar; "": no faults
+    fault_spec: str = ""  # sim.faults.spec grammar; "": no faults
     fault_seed: int = 0
     out_dir: str = ""  # the run folder (metrics.json, can.log, topdown.png); "": none
     video: bool = False  # camera.mp4 of the head camera (renders every frame)

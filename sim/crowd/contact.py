@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim.go2_model import person_body_name
-from sim.go2_world import Go2World
-from sim.mujoco_gl import mujoco
+from sim.robot.model import person_body_name
+from sim.robot.mujoco_gl import mujoco
+from sim.robot.world import Go2World
 
 ROBOT_REACH_M = 0.5  # farther than any robot geom reaches from the base origin in the plane
 

@@ -19,7 +19,7 @@
 - robot-caused group split: while the robot moves, its centre crosses the
   segment joining two members of one labelled group that are both present, in
   one linked part (links <= 2.5 m now) and at most 3 m apart (the bench's own
-  check, `sim.car_crowd`), sampled per control period;
+  check, `sim.crowd.car_loop`), sampled per control period;
 - group space: time the robot's centre spends inside a linked group's convex
   hull inflated by one body radius (`PERSON_RADIUS_M`);
 - min distance: smallest robot-centre to person-centre distance;

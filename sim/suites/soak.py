@@ -1,9 +1,9 @@
 """`sgnav sim --soak MINUTES`: crowd crossings back to back, each with a random fault class, until
-MINUTES of simulated time have passed, through the one closed loop (sim.episode: edge-run's
+MINUTES of simulated time have passed, through the one closed loop (sim.episodes.episode: edge-run's
 pipeline, SG-LSTM by default), in this process (its memory is what the soak watches).
 
 Per episode: a crossing of the suite's draw (scenes in turn), a fault class drawn from
-`sim.faults.FAULT_CLASSES` (seeded), its run folder (can.log read back: frames_logged must equal
+`sim.faults.spec.FAULT_CLASSES` (seeded), its run folder (can.log read back: frames_logged must equal
 frames_sent), and the process's resident memory after it (`/proc/self/statm`, after a GC).
 Checks: no crash (an exception in an episode is recorded and the soak goes on), no fall, every log
 readable and complete, and resident memory at most `max_rss_growth` above its value at the end of
@@ -26,10 +26,10 @@ from edge.plan.config import GVOConfig
 from edge.replay.crowd import SCENES
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError
-from sim.faults import FAULT_CLASSES
-from sim.scenario import suite_scenarios
-from sim.suite import LOOP, SuiteConfig
-from sim.tasks import run_task, suite_task
+from sim.crowd.scenario import suite_scenarios
+from sim.episodes.tasks import run_task, suite_task
+from sim.faults.spec import FAULT_CLASSES
+from sim.suites.suite import LOOP, SuiteConfig
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
 """Position error of box -> robot-frame projection on real renders of real crowd replays.
 
-    from sim.perception_check import measure_position_error, ground_truth_boxes, check_frames
+    from sim.sensors.perception_check import measure_position_error, ground_truth_boxes, check_frames
     figures = measure_position_error()                     # ground-truth boxes, scenes zara02 and hotel
     figures = measure_position_error(boxes_for=my_detector) # boxes_for(frame) -> (boxes_px, classes) or Detections
     figures["median"], figures["p90"]                      # metres, persons and groups together
@@ -10,7 +10,7 @@
 The robot is placed kinematically (home pose, no gait) along crossings of the busiest periods of each
 scene, drawn like the closed-loop suite's (`edge.replay.crowd.select_episodes`), at `speed_mps` along
 the path with a random heading jitter so people appear at every bearing; the crowd is the real replay at
-the matching replay time. Each frame is rendered with `sim.camera.RgbdCamera` (ray depth, 0 = no return).
+the matching replay time. Each frame is rendered with `sim.sensors.camera.RgbdCamera` (ray depth, 0 = no return).
 
 Ground truth per frame: a person box per visible person (the camera's segmentation boxes) with the truth
 at the person's centre; groups as the detector's labels define them (`training.detector_data`): the
@@ -38,10 +38,10 @@ from edge.grouping.linking import DEFAULT_LINK_M, link_groups
 from edge.perception.detector_config import CLASSES, Detections
 from edge.perception.projection import GROUP, PERSON, BoxProjector, PinholeCamera, ProjectionConfig
 from edge.replay.crowd import load_replay, select_episodes
-from sim.camera import RgbdCamera
-from sim.camera_config import CameraConfig
-from sim.crowd import CrowdReplay, parked
-from sim.go2_world import Go2World
+from sim.crowd.replay import CrowdReplay, parked
+from sim.robot.world import Go2World
+from sim.sensors.camera import RgbdCamera
+from sim.sensors.camera_config import CameraConfig
 
 DEFAULT_SCENES: tuple[str, ...] = ("zara02", "hotel")  # the detector's held-out test scenes
 

@@ -1,0 +1,1 @@
+"""Many episodes and benches: the suite, the fault suite, the soak, the gait and budget benches."""
