@@ -67,7 +67,9 @@ from sim.crowd.scenario import Scenario
 from sim.episodes.hosts import CanSide, CommandProxy, MavSide
 from sim.episodes.metrics import EpisodeMetrics, MetricsRecorder
 from sim.episodes.topdown import Trace
-from sim.faults.spec import FaultPlan, FaultyBus, JumpClock, StopMonitor
+from sim.faults.clock import JumpClock, StopMonitor
+from sim.faults.plan import FaultPlan
+from sim.faults.wire import FaultyBus
 from sim.robot.sim_robot import ESTIMATORS, SimRobot
 from sim.robot.world import Go2World
 from sim.sensors.camera import RgbdCamera

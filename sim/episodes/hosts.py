@@ -21,7 +21,9 @@ from firmware_bridge.host.byte_port import BytePort, SerialPort, open_pty_pair
 from firmware_bridge.host.can_host import CanHost, CanHostConfig
 from firmware_bridge.host.can_log import CanLog
 from firmware_bridge.host.mavlink_host import MavlinkHost, MavlinkHostConfig
-from sim.faults.spec import FaultPlan, FaultyBus, FaultyPort
+from sim.faults.plan import FaultPlan
+from sim.faults.serial import FaultyPort
+from sim.faults.wire import FaultyBus
 from sim.robot.sim_robot import sync_host
 
 

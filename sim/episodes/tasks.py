@@ -30,7 +30,8 @@ from sim.crowd.scenario import Scenario
 from sim.episodes.episode import EpisodeConfig, EpisodeResult, run_episode
 from sim.episodes.metrics import EpisodeMetrics
 from sim.episodes.topdown import draw_topdown
-from sim.faults.spec import FaultPlan, parse_fault_spec
+from sim.faults.plan import FaultPlan
+from sim.faults.spec import parse_fault_spec
 
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 

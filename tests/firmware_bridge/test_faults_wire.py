@@ -32,7 +32,11 @@ from firmware_bridge.protocol.messages import (
     StateTwist,
 )
 from firmware_bridge.protocol.spec import BY_TYPE
-from sim.faults.spec import FaultPlan, FaultyBus, FaultyPort, JumpClock, StopMonitor, parse_fault_spec
+from sim.faults.clock import JumpClock, StopMonitor
+from sim.faults.plan import FaultPlan
+from sim.faults.serial import FaultyPort
+from sim.faults.spec import parse_fault_spec
+from sim.faults.wire import FaultyBus
 
 TICK_NS = s_to_ns(0.002)
 PERIOD_S = FirmwareConfig().command_period_s

@@ -16,23 +16,12 @@ from firmware_bridge.clock import SimClock, s_to_ns
 from firmware_bridge.errors import TransportError
 from firmware_bridge.host.byte_port import BytePort
 from firmware_bridge.protocol.messages import Fault, Mode, VelocityCommand
-from sim.faults.spec import (
-    CAN_LINE_RATE_FPS,
-    FAULT_CLASSES,
-    FLOOD_IDS,
-    GHOST_ID_BASE,
-    GHOST_PEOPLE,
-    KEYS,
-    FaultPlan,
-    FaultSpecError,
-    FaultyBus,
-    FaultyPort,
-    JumpClock,
-    PerceptionFaults,
-    StopMonitor,
-    fault_classes,
-    parse_fault_spec,
-)
+from sim.faults.clock import JumpClock, StopMonitor
+from sim.faults.perception import GHOST_ID_BASE, GHOST_PEOPLE, PerceptionFaults
+from sim.faults.plan import FaultPlan
+from sim.faults.serial import FaultyPort
+from sim.faults.spec import FAULT_CLASSES, KEYS, FaultSpecError, fault_classes, parse_fault_spec
+from sim.faults.wire import CAN_LINE_RATE_FPS, FLOOD_IDS, FaultyBus
 
 _CH = itertools.count()
 
