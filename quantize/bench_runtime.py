@@ -4,7 +4,7 @@ One full prediction = SG-LSTM entity formation + observe + predict for every
 pedestrian of one scene (`quantize.runtimes`: edge-int8, edge-fp32,
 torch-fp32, torch-dynamic-int8, ort-fp32, ort-int8). Scenes: synthetic scenes
 of 10, 50, 100, 200 pedestrians (40 % in groups of 2-4,
-`training.scenes_synthetic`) and the densest real univ test windows (labels
+`training.studies.scenes_synthetic`) and the densest real univ test windows (labels
 from the online detector on the observed window, computed outside the timed
 call). Runtimes are timed round-robin, rep by rep, so background load falls
 on all of them alike; BLAS threads are set with threadpoolctl, torch with
@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from quantize.runtimes import EDGE_RUNTIMES, RUNTIMES, matmul_paths
-from training.bench_predictors import above_floor
+from training.studies.bench_predictors import above_floor
 
 SYNTHETIC_N = (10, 50, 100, 200)
 WARMUP = 3
@@ -59,8 +59,8 @@ def sgemm_peak_gflops(threads: int, size: int = 1024, reps: int = 5) -> float:
 
 def _scenes(obs_len: int, sizes: list[int], dense_windows: int):
     from edge.grouping.online import detect_window_labels
-    from training.bench_predictors import densest_univ_windows
-    from training.scenes_synthetic import synthetic_scene
+    from training.studies.bench_predictors import densest_univ_windows
+    from training.studies.scenes_synthetic import synthetic_scene
 
     scenes = []  # (kind, obs, labels)
     for obs in densest_univ_windows(obs_len, dense_windows) if dense_windows else []:
@@ -109,7 +109,7 @@ def run_bench(models: list[str], protocol: str, split: str, threads_list: list[i
     from threadpoolctl import threadpool_limits
 
     from quantize.runtimes import build_runtimes
-    from training.protocols import get_protocol
+    from training.data.protocols import get_protocol
 
     proto = get_protocol(protocol)
     scenes = _scenes(proto.obs_len, sizes, dense_windows)

@@ -16,9 +16,9 @@ import torch
 
 from edge.int8_scheme import INT8_SITES, activation_scale
 from edge.replay.ethucy import load_split_tables
-from training.agents import build_agents
-from training.protocols import WindowSet, get_protocol, sample_windows
-from training.train import WindowBatches
+from training.data.agents import build_agents
+from training.data.protocols import WindowSet, get_protocol, sample_windows
+from training.predictors.train import WindowBatches
 
 ONNX_SITES = ("grid_h", "grid_m", "occ")
 

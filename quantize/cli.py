@@ -80,7 +80,7 @@ def export_onnx(model: str, split: str, protocol: str, checkpoint_root: Path, mo
     from edge.predict.config import NetConfig
     from quantize.calibrate import calibrate, training_windows
     from quantize.onnx_export import build_onnx, float_tensors
-    from training.train import load_checkpoint
+    from training.predictors.train import load_checkpoint
 
     net, meta = load_checkpoint(model, split, protocol, checkpoint_root)
     cfg = NetConfig.from_dict(net.config.to_dict())
@@ -116,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sgnav quantize: {exc}", file=sys.stderr)
         return 2
     from quantize.convert import quantize_checkpoint
-    from training.train import CHECKPOINTS, checkpoint_paths
+    from training.predictors.train import CHECKPOINTS, checkpoint_paths
 
     ck_root = args.checkpoints or CHECKPOINTS
     todo, missing = [], []

@@ -149,7 +149,7 @@ def quantized_bytes(model: str, split: str, protocol: str, checkpoint_root: Path
 
     from edge.model_file import encode_model_bytes
     from quantize.calibrate import calibrate, training_windows
-    from training.train import checkpoint_paths, load_checkpoint
+    from training.predictors.train import checkpoint_paths, load_checkpoint
 
     torch.set_num_threads(1)
     paths = checkpoint_paths(model, split, protocol, Path(checkpoint_root))

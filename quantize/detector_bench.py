@@ -44,7 +44,7 @@ def conv_gflop(config) -> float:
 
 def bench_frames(dataset: Path, config, n: int) -> tuple[np.ndarray, np.ndarray | None, str]:
     try:
-        from training.detector_data import DatasetError, DetectorFrames
+        from training.detector.data import DatasetError, DetectorFrames
 
         frames = DetectorFrames.load(Path(dataset), "test", max_frames=n)
         rgb = np.ascontiguousarray(frames.rgb[:n])
@@ -66,7 +66,7 @@ def _calibration_scales(net, config, dataset: Path, frames_rgb, frames_depth) ->
     """Activation scales for the int8-activation runtimes, calibrated on the dataset's frames (or, with no
     dataset, on the bench frames), and what they were calibrated on."""
     from quantize.detector_convert import calibrate, calibration_frames
-    from training.detector_data import DatasetError
+    from training.detector.data import DatasetError
 
     try:
         calib_rgb, calib_depth, calib_what = calibration_frames(dataset, 200)

@@ -140,7 +140,7 @@ def _check_layout(tensors: dict[str, np.ndarray], config: DetectorConfig, int8: 
 
 def calibration_frames(dataset: Path, n_frames: int) -> tuple[np.ndarray, np.ndarray, str]:
     """(rgb (n, H, W, 3) uint8, depth_m (n, H, W) float32, description) of n evenly spaced training frames."""
-    from training.detector_data import DetectorFrames
+    from training.detector.data import DetectorFrames
 
     frames = DetectorFrames.load(Path(dataset), "train")
     idx = np.unique(np.linspace(0, len(frames) - 1, min(n_frames, len(frames))).round().astype(np.int64))

@@ -5,7 +5,7 @@ For every (protocol, model, split) with a model file, over the whole test split:
   - mean ADE and FDE of the edge int8 runtime vs the float PyTorch checkpoint, and their relative
     difference (limit 1 %).
 The edge runtime runs one window at a time through `Predictor.predict` (entities formed by the
-runtime); the reference and the float model run batched on `training.agents.build_agents`.
+runtime); the reference and the float model run batched on `training.data.agents.build_agents`.
 Exit status 1 when a limit is exceeded.
 """
 
@@ -25,7 +25,7 @@ RELATIVE_LIMIT = 0.01
 
 def reference_predictions(fq, model: str, ws, chunk_windows: int = 64) -> np.ndarray:
     """Fake-quant means for every sample, batched over windows."""
-    from training.agents import build_agents
+    from training.data.agents import build_agents
 
     agents = build_agents(model, ws, fq.cfg)
     a_start = np.concatenate([[0], np.cumsum(np.bincount(agents.scene, minlength=ws.n_windows))])
@@ -46,9 +46,9 @@ def parity_one(model: str, split: str, protocol: str, models_root: Path, checkpo
     from edge.predict.predictor import Predictor
     from edge.replay.ethucy import load_split_tables
     from quantize.fake_quant import FakeQuantNet
-    from training.edge_eval import predict_windows_edge
-    from training.protocols import get_protocol, sample_windows
-    from training.train import load_checkpoint, predict_windows
+    from training.data.protocols import get_protocol, sample_windows
+    from training.predictors.edge_eval import predict_windows_edge
+    from training.predictors.train import load_checkpoint, predict_windows
 
     torch.set_num_threads(1)
     path = model_path(model, split, protocol, models_root)
@@ -76,7 +76,7 @@ def parity_one(model: str, split: str, protocol: str, models_root: Path, checkpo
 def main(argv: list[str] | None = None) -> int:
     from edge.paths import MODELS_DIR, model_path
     from quantize.convert import LEARNED, PROTOCOLS, SPLITS, parse_list
-    from training.train import CHECKPOINTS
+    from training.predictors.train import CHECKPOINTS
 
     p = argparse.ArgumentParser(prog="sgnav quantize parity", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)

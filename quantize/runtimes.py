@@ -110,9 +110,9 @@ def _load_net(model: str, split: str, protocol: str, checkpoint_root: Path):
     import torch
 
     from quantize.convert import file_sha256
+    from training.data.protocols import get_protocol
     from training.models import BackboneConfig, build_model
-    from training.protocols import get_protocol
-    from training.train import checkpoint_paths, load_checkpoint
+    from training.predictors.train import checkpoint_paths, load_checkpoint
 
     proto = get_protocol(protocol)
     try:
@@ -213,8 +213,8 @@ def build_runtimes(model: str, split: str, protocol: str, checkpoint_root: Path 
                    calib_windows: int = 500) -> ModelRuntimes:
     from edge.paths import MODELS_DIR, model_path
     from quantize.onnx_export import build_onnx, float_tensors
-    from training.protocols import get_protocol
-    from training.train import CHECKPOINTS
+    from training.data.protocols import get_protocol
+    from training.predictors.train import CHECKPOINTS
 
     checkpoint_root = Path(checkpoint_root or CHECKPOINTS)
     models_root = Path(models_root or MODELS_DIR)

@@ -12,11 +12,11 @@ import sys
 
 # subcommand -> "module:function"
 COMMANDS: dict[str, str] = {
-    "data": "training.data_cli:main",
+    "data": "training.data.cli:main",
     "eval": "training.eval_cli:main",
-    "groups": "training.groups_cli:main",
+    "groups": "training.groups.cli:main",
     "train": "training.train_cli:main",
-    "ceiling": "training.eth_ceiling:main",
+    "ceiling": "training.studies.eth_ceiling:main",
     "quantize": "quantize.cli:main",
     "sim": "sim.cli:main",
 }
@@ -24,11 +24,11 @@ COMMANDS: dict[str, str] = {
 # `sgnav bench TOPIC` -> "module:function"
 BENCHES: dict[str, str] = {
     "bridge": "firmware_bridge.bench:main",
-    "gvo": "training.bench_gvo:main",
-    "predictors": "training.bench_predictors:main",
+    "gvo": "training.studies.bench_gvo:main",
+    "predictors": "training.studies.bench_predictors:main",
     "runtime": "quantize.bench_runtime:main",
     "budget": "sim.suites.bench_budget:main",
-    "fuzz": "training.bench_fuzz:main",
+    "fuzz": "training.studies.bench_fuzz:main",
 }
 
 USAGE = """usage: sgnav COMMAND [options]

@@ -9,8 +9,8 @@ from pathlib import Path
 
 from edge.paths import DETECTOR_FILE
 from edge.replay.ethucy import SPLITS, DataFormatError
-from training.evaluate import evaluate, format_table, known_models, parse_names
-from training.protocols import PROTOCOLS
+from training.data.protocols import PROTOCOLS
+from training.predictors.evaluate import evaluate, format_table, known_models, parse_names
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -80,7 +80,7 @@ def _add_tracks(doc: dict, checkpoint: Path, model_file: Path, clips: int) -> di
     """Group AP@0.5 of the boxes edge-run's camera path implies (person detections -> tracker -> trajectory
     grouping) on rendered test-scene clips, beside the single-frame figures on the same frames; added to
     doc, the full report returned. Raises TracksEvalError, FileNotFoundError or ValueError."""
-    from training.detector_tracks_eval import TracksEvalConfig, detector_tracks_report, summary
+    from training.detector.tracks_eval import TracksEvalConfig, detector_tracks_report, summary
 
     tracks = detector_tracks_report(checkpoint, model_file, TracksEvalConfig(clips=clips))
     doc.update(summary(tracks))
@@ -168,9 +168,9 @@ def _write_json(path: Path, doc: dict) -> None:
 
 def eval_detector(args) -> int:
     """`sgnav eval --detector`: group and person AP@0.5, float PyTorch beside int8 NumPy."""
-    from training.detector_data import DatasetError
-    from training.detector_eval import detector_report
-    from training.detector_train import DATA_DIR
+    from training.detector.data import DatasetError
+    from training.detector.evaluate import detector_report
+    from training.detector.train import DATA_DIR
     from training.models.detector import CHECKPOINT_DIR
 
     if not args.no_tracks and args.tracks_clips < 1:
@@ -185,7 +185,7 @@ def eval_detector(args) -> int:
         _add_position_errors(doc, args.model_file)
     tracks = None
     if not args.no_tracks:
-        from training.detector_tracks_eval import TracksEvalError
+        from training.detector.tracks_eval import TracksEvalError
 
         try:
             tracks = _add_tracks(doc, args.checkpoint or CHECKPOINT_DIR, args.model_file, args.tracks_clips)

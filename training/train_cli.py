@@ -10,8 +10,8 @@ import time
 from pathlib import Path
 
 from edge.replay.ethucy import SPLITS
-from training.evaluate import parse_names
-from training.protocols import PROTOCOLS
+from training.data.protocols import PROTOCOLS
+from training.predictors.evaluate import parse_names
 
 LEARNED_MODELS = ("lstm", "o-lstm", "s-lstm", "sg-lstm")
 
@@ -55,8 +55,8 @@ def train_detector_cli(args) -> int:
     """`sgnav train --model detector`: train the group/person detector on the rendered frames."""
     from edge.perception.detector_config import DetectorConfig
     from firmware_bridge.errors import ConfigError
-    from training.detector_data import DatasetError
-    from training.detector_train import DATA_DIR, DetectorTrainConfig, train_detector
+    from training.detector.data import DatasetError
+    from training.detector.train import DATA_DIR, DetectorTrainConfig, train_detector
     from training.models.detector import CHECKPOINT_DIR
 
     kw = {"data": str(args.data or DATA_DIR), "seed": args.seed, "max_steps": args.max_steps,
@@ -110,7 +110,7 @@ def _selection(args) -> tuple[list[str], list[str], list[str]] | None:
         print(f"sgnav train: {exc}", file=sys.stderr)
         return None
     if args.link_dv is not None:
-        from training.train import check_link_dv
+        from training.predictors.train import check_link_dv
 
         try:
             check_link_dv(args.link_dv)
@@ -125,7 +125,7 @@ def _selection(args) -> tuple[list[str], list[str], list[str]] | None:
 
 def _calibrate_all(protocols: list[str], models: list[str], splits: list[str], out: Path) -> int:
     """`--calibrate-existing`: calibrate every selected checkpoint (skipping calibrated ones); 1 on a refusal."""
-    from training.train import AlreadyCalibrated, calibrate_existing
+    from training.predictors.train import AlreadyCalibrated, calibrate_existing
 
     for protocol, model, split in itertools.product(protocols, models, splits):
         try:
@@ -201,7 +201,7 @@ def main(argv: list[str] | None = None) -> int:
     if selection is None:
         return 2
     models, splits, protocols = selection
-    from training.train import CHECKPOINTS
+    from training.predictors.train import CHECKPOINTS
 
     out = args.out or CHECKPOINTS
     if args.calibrate_existing:
@@ -219,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
 def _run_one(kw: dict, out: str, progress: bool) -> dict:
     import torch
 
-    from training.train import TrainConfig, train
+    from training.predictors.train import TrainConfig, train
 
     torch.set_num_threads(1)  # one thread per process is fastest on a shared 2-core machine
     return train(TrainConfig(**kw), out_root=Path(out), progress=progress)

@@ -29,7 +29,7 @@ the sum of weights, and scores
 
 so a pair with little evidence stays near the prior and a pair that has walked
 together keeps its link while it pauses. A pair is linked when score > 0. The
-weights are fitted by logistic regression (`training.group_scoring`, leave one
+weights are fitted by logistic regression (`training.groups.scoring`, leave one
 scene out when scored); the defaults below are the fit on all five scenes.
 
 Linked pairs give components (a group of six in single file is linked through

@@ -460,7 +460,7 @@ class Predictor:
 
 def form_entities(obs_m: np.ndarray, labels: np.ndarray, dt_s: float, link_m: float,
                   link_dv_mps: float) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
-    """SG-LSTM's entities of one scene, exactly as `training.agents.entity_agents` forms them.
+    """SG-LSTM's entities of one scene, exactly as `training.data.agents.entity_agents` forms them.
 
     obs_m (n, T, 2) float64, labels (n,) ints (-1 = no group). Returns ent (n,) entity ids numbered
     by first member, centroid (n_entities, T, 2) and offset (n, 2) = member - centroid at the last

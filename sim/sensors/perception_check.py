@@ -13,7 +13,7 @@ the path with a random heading jitter so people appear at every bearing; the cro
 the matching replay time. Each frame is rendered with `sim.sensors.camera.RgbdCamera` (ray depth, 0 = no return).
 
 Ground truth per frame: a person box per visible person (the camera's segmentation boxes) with the truth
-at the person's centre; groups as the detector's labels define them (`training.detector_data`): the
+at the person's centre; groups as the detector's labels define them (`training.detector.data`): the
 labelled people present now linked within 2.5 m (`edge.grouping.linking.link_groups`, over everyone present,
 seen or not); a linked part with two or more VISIBLE members is a group, its box the union of their
 boxes and its truth the centroid of those visible members. Truth is moved to the robot (base) frame with

@@ -5,7 +5,7 @@ import pytest
 
 from edge.predict.classical import predict_cv, predict_linear, predict_static
 from edge.predict.metrics import displacement_errors
-from training.evaluate import evaluate
+from training.predictors.evaluate import evaluate
 
 
 def test_ade_fde_by_hand():

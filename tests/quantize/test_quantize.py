@@ -20,16 +20,16 @@ from quantize.cli import main as quantize_main  # noqa: E402
 from quantize.convert import QuantizeOptions, file_sha256, quantized_bytes  # noqa: E402
 from quantize.fake_quant import FakeQuantNet  # noqa: E402
 from quantize.parity import PARITY_LIMIT_M, parity_one, reference_predictions  # noqa: E402
-from training.edge_eval import load_edge_predictor, predict_windows_edge  # noqa: E402
+from training.data.protocols import get_protocol, sample_windows  # noqa: E402
 from training.models import BackboneConfig, build_model  # noqa: E402
-from training.protocols import get_protocol, sample_windows  # noqa: E402
-from training.train import CHECKPOINTS, TrainConfig, checkpoint_paths, load_checkpoint, train  # noqa: E402
+from training.predictors.edge_eval import load_edge_predictor, predict_windows_edge  # noqa: E402
+from training.predictors.train import CHECKPOINTS, TrainConfig, checkpoint_paths, load_checkpoint, train  # noqa: E402
 
 MODELS = ("lstm", "o-lstm", "s-lstm", "sg-lstm")
 
 
 def random_checkpoint(root: Path, model: str, split: str, protocol: str, seed: int = 0) -> None:
-    """An untrained model with perturbed weights, saved the way `training.train` saves checkpoints."""
+    """An untrained model with perturbed weights, saved the way `training.predictors.train` saves checkpoints."""
     proto = get_protocol(protocol)
     torch.manual_seed(seed)
     net = build_model(model, BackboneConfig(pred_len=proto.pred_len))
@@ -159,7 +159,7 @@ def test_int8_activations_parity(ck_root, zara1_test):
 def test_fake_quant_reference_is_the_pytorch_model(ck_root, model):
     """With the float weights (unit scales) the reference computes what TrajectoryLSTM computes."""
     from quantize.onnx_export import float_tensors
-    from training.scenes_synthetic import synthetic_scene
+    from training.studies.scenes_synthetic import synthetic_scene
 
     net, _ = load_checkpoint(model, "zara1", "standard", ck_root)
     cfg = NetConfig.from_dict(net.config.to_dict())
@@ -178,7 +178,7 @@ def test_fake_quant_reference_is_the_pytorch_model(ck_root, model):
 def test_onnx_graphs(ck_root, models_root, model):
     ort = pytest.importorskip("onnxruntime")
     from quantize.onnx_export import build_onnx, float_tensors, scene_pair_indices
-    from training.scenes_synthetic import synthetic_scene
+    from training.studies.scenes_synthetic import synthetic_scene
 
     net, _ = load_checkpoint(model, "zara1", "standard", ck_root)
     cfg = NetConfig.from_dict(net.config.to_dict())

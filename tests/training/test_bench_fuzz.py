@@ -12,7 +12,7 @@ from firmware_bridge.errors import FrameError
 from firmware_bridge.protocol.can_codec import decode_can_message, encode
 from firmware_bridge.protocol.mavlink_codec import FIRMWARE_COMPONENT_ID, FIRMWARE_SYSTEM_ID, MavlinkCodec
 from firmware_bridge.protocol.messages import Command
-from training import bench_fuzz
+from training.studies import bench_fuzz
 
 
 @pytest.mark.parametrize("target", ["can", "mavlink", "model", "predictor"])

@@ -2,7 +2,7 @@
 
 import json
 
-from training.bench_gvo import main
+from training.studies.bench_gvo import main
 
 
 def test_two_episode_bench_writes_the_issue_json(tmp_path, capsys):

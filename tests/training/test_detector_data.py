@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from firmware_bridge.errors import ConfigError
-from training.detector_data import (
+from training.detector.data import (
     GROUP_ID_BASE,
     DatasetConfig,
     DatasetError,
@@ -120,7 +120,7 @@ def test_person_bodies_take_appearance_independent_of_group():
 
 @pytest.fixture(scope="module")
 def tiny_dataset(tmp_path_factory):
-    from training.detector_data import render_dataset
+    from training.detector.data import render_dataset
 
     root = tmp_path_factory.mktemp("det_data")
     cfg = DatasetConfig(frames=40, frames_per_episode=5, test_share=0.3, val_share=0.2, seed=3)

@@ -4,7 +4,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from training.detector_eval import EvalConfig, proximity_oracle
+from training.detector.evaluate import EvalConfig, proximity_oracle
 
 
 def _table(person_boxes, person_xy, group_boxes, group_xy):

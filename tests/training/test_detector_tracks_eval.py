@@ -7,9 +7,9 @@ from edge.paths import DETECTOR_FILE
 from edge.perception.detector_config import Detections
 from edge.perception.detector_decode import DecodeConfig
 from firmware_bridge.errors import ConfigError
-from training.detector_data import FrameLabels
-from training.detector_eval import EvalConfig
-from training.detector_tracks_eval import (
+from training.detector.data import FrameLabels
+from training.detector.evaluate import EvalConfig
+from training.detector.tracks_eval import (
     TRUTH_BOXES,
     SequenceFrames,
     TracksEvalConfig,

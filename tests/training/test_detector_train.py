@@ -11,9 +11,9 @@ import torch
 
 from edge.perception.detector_config import CLASSES, HEATMAP, OFFSET, OUT_CHANNELS, SIZE, Detections, DetectorConfig
 from edge.perception.detector_decode import DecodeConfig, decode
-from training.detector_eval import EvalConfig, FrameTruth, class_ap, evaluate_detect, voc_ap
-from training.detector_targets import box_targets, flip_boxes
-from training.detector_train import DetectorTrainConfig, focal_loss, head_losses, train_detector
+from training.detector.evaluate import EvalConfig, FrameTruth, class_ap, evaluate_detect, voc_ap
+from training.detector.targets import box_targets, flip_boxes
+from training.detector.train import DetectorTrainConfig, focal_loss, head_losses, train_detector
 from training.models.detector import load_detector
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -155,7 +155,7 @@ def test_evaluate_detect_scores_an_oracle_and_a_blind_detector():
 
 @pytest.fixture(scope="module")
 def tiny_data(tmp_path_factory):
-    from training.detector_data import DatasetConfig, render_dataset
+    from training.detector.data import DatasetConfig, render_dataset
 
     root = tmp_path_factory.mktemp("det_train_data")
     render_dataset(root, DatasetConfig(frames=30, frames_per_episode=5, val_share=0.3, seed=1), progress=False)

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from edge.predict.classical import predict_cv
-from training.bench_predictors import floor_study, load_or_init, one_window_set
-from training.eth_ceiling import eth_halves, format_report, linear_oracle, main, study
-from training.protocols import get_protocol, sample_windows
-from training.scenes_synthetic import synthetic_scene
+from training.data.protocols import get_protocol, sample_windows
+from training.studies.bench_predictors import floor_study, load_or_init, one_window_set
+from training.studies.eth_ceiling import eth_halves, format_report, linear_oracle, main, study
+from training.studies.scenes_synthetic import synthetic_scene
 
 
 def test_linear_oracle_works_in_the_heading_frame_and_least_ade_beats_least_squares_in_sample():

@@ -6,7 +6,7 @@ import pytest
 
 from edge.grouping.online import DEFAULT_CONFIG
 from edge.replay.ethucy import TrackTable, load_raw_scene
-from training.group_scoring import (
+from training.groups.scoring import (
     SCENES,
     Counts,
     count,
@@ -118,7 +118,7 @@ def test_students03_held_out_meets_the_target(runs):
 
 
 def test_cli_table_and_json(tmp_path, monkeypatch, capsys):
-    from training import groups_cli
+    from training.groups import cli as groups_cli
 
     figures = {key: {s: {"precision": 0.5, "recall": 0.5, "f1": 0.5, "pairs": 10} for s in ("eth", "mean")}
                for key, _ in groups_cli.COLUMNS}

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import torch
 
-from training.agents import entity_agents, per_pedestrian_agents
+from training.data.agents import entity_agents, per_pedestrian_agents
+from training.data.protocols import Protocol, WindowSet
 from training.models import MODEL_NAMES, BackboneConfig, build_model
 from training.models.backbone import bivariate_nll, grid_cells, heading_frames, scene_pairs
-from training.protocols import Protocol, WindowSet
 
 torch.set_num_threads(1)
 
@@ -131,7 +131,7 @@ def test_nll_matches_closed_form_and_torch():
 
 @pytest.mark.parametrize("name", ["lstm", "sg-lstm"])
 def test_twenty_training_steps_lower_the_loss(name, tmp_path):
-    from training.train import TrainConfig, train
+    from training.predictors.train import TrainConfig, train
 
     cfg = TrainConfig(model=name, split="zara1", protocol="paper", epochs=1, max_steps=20, batch_agents=256,
                       lr=3e-3, patience=1)
@@ -148,7 +148,7 @@ def test_twenty_training_steps_lower_the_loss(name, tmp_path):
 
 
 def test_group_link_rule_per_protocol_and_override(tmp_path):
-    from training.train import SG_LINK_DV_MPS, TrainConfig, train
+    from training.predictors.train import SG_LINK_DV_MPS, TrainConfig, train
 
     assert SG_LINK_DV_MPS == {"standard": 0.5, "paper": 0.15}
     cfg = TrainConfig(model="sg-lstm", split="zara1", protocol="standard", epochs=1, max_steps=2, batch_agents=256)
@@ -250,7 +250,7 @@ def test_training_on_given_tables_records_their_digest(tmp_path):
     import json
 
     from edge.replay.ethucy import load_split_tables
-    from training.train import TrainConfig, data_sha256, tables_sha256, train
+    from training.predictors.train import TrainConfig, data_sha256, tables_sha256, train
 
     tables = {"train": load_split_tables("zara1", "val"), "val": load_split_tables("zara1", "val")}
     cfg = TrainConfig(model="lstm", split="zara1", protocol="paper", epochs=1, max_steps=2, batch_agents=256)
@@ -267,7 +267,7 @@ def test_training_on_given_tables_records_their_digest(tmp_path):
 
 
 def test_residual_scale_shrinks_the_mean_toward_constant_velocity_only():
-    from training.train import scale_residual
+    from training.predictors.train import scale_residual
 
     obs, scene = toy_scene(n=6, obs_len=8, seed=9), torch.tensor([0, 0, 0, 1, 1, 1])
     torch.manual_seed(2)
@@ -289,7 +289,7 @@ def test_residual_scale_shrinks_the_mean_toward_constant_velocity_only():
 def test_training_picks_the_residual_scale_with_the_best_validation_ade(tmp_path):
     import json
 
-    from training.train import RESIDUAL_SCALES, TrainConfig, calibrate_existing, train
+    from training.predictors.train import RESIDUAL_SCALES, TrainConfig, calibrate_existing, train
 
     cfg = TrainConfig(model="lstm", split="zara1", protocol="paper", epochs=1, max_steps=20, batch_agents=256)
     res = train(cfg, out_root=tmp_path, progress=False)
@@ -304,7 +304,7 @@ def test_training_picks_the_residual_scale_with_the_best_validation_ade(tmp_path
 def test_calibrating_an_older_checkpoint_folds_the_chosen_scale_into_its_head(tmp_path, monkeypatch):
     import json
 
-    import training.train as tr
+    import training.predictors.train as tr
 
     monkeypatch.setattr(tr, "RESIDUAL_SCALES", (1.0,))  # train as before calibration existed
     cfg = tr.TrainConfig(model="lstm", split="zara1", protocol="paper", epochs=1, max_steps=20, batch_agents=256)
@@ -326,7 +326,7 @@ def test_calibrating_an_older_checkpoint_folds_the_chosen_scale_into_its_head(tm
 
 
 def test_calibrate_existing_cli_refuses_training_flags_and_skips_calibrated(tmp_path, capsys):
-    from training.train import TrainConfig, train
+    from training.predictors.train import TrainConfig, train
     from training.train_cli import main
 
     assert main(["--model", "detector", "--calibrate-existing"]) == 2
@@ -340,7 +340,7 @@ def test_calibrate_existing_cli_refuses_training_flags_and_skips_calibrated(tmp_
     # a checkpoint trained on other tables: its validation windows are unknown
     import json
 
-    import training.train as tr
+    import training.predictors.train as tr
 
     tables = {"train": tr.load_split_tables("zara1", "val"), "val": tr.load_split_tables("zara1", "val")}
     res = train(cfg, out_root=tmp_path / "t", progress=False, tables=tables)

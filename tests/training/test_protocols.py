@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from edge.replay.ethucy import SPLITS, TrackTable, load_split_tables
-from training.protocols import Protocol, get_protocol, sample_windows
+from training.data.protocols import Protocol, get_protocol, sample_windows
 
 
 def toy_table() -> TrackTable:

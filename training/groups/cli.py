@@ -20,7 +20,7 @@ import numpy as np
 
 from edge.grouping.online import DEFAULT_CONFIG, GroupingConfig
 from edge.replay.ethucy import DataFormatError, load_raw_scene
-from training.group_scoring import SCENES, WINDOW_FRAMES, Counts, SceneRun, count, fit_config, run_scene
+from training.groups.scoring import SCENES, WINDOW_FRAMES, Counts, SceneRun, count, fit_config, run_scene
 
 COLUMNS = (("detector", "online detector (LOSO fit)"), ("window_only", "same fit, no memory"),
            ("baseline", "threshold baseline"))

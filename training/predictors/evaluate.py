@@ -16,17 +16,17 @@ import numpy as np
 from edge.predict.classical import CLASSICAL
 from edge.predict.metrics import displacement_errors
 from edge.replay.ethucy import SPLITS, load_split_tables
-from training.agents import label_source
-from training.protocols import SGAN_MIN_PEDS, Protocol, WindowSet, get_protocol, sample_windows
+from training.data.agents import label_source
+from training.data.protocols import SGAN_MIN_PEDS, Protocol, WindowSet, get_protocol, sample_windows
 
 Predictor = Callable[[WindowSet], np.ndarray]
 
 # learned model name -> "module:factory"; factory(split, protocol, runtime) -> Predictor
 LEARNED: dict[str, str] = {
-    "lstm": "training.predictors:load_predictor",
-    "o-lstm": "training.predictors:load_predictor",
-    "s-lstm": "training.predictors:load_predictor",
-    "sg-lstm": "training.predictors:load_predictor",
+    "lstm": "training.predictors.checkpoints:load_predictor",
+    "o-lstm": "training.predictors.checkpoints:load_predictor",
+    "s-lstm": "training.predictors.checkpoints:load_predictor",
+    "sg-lstm": "training.predictors.checkpoints:load_predictor",
 }
 
 

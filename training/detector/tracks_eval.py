@@ -12,7 +12,7 @@ shows who is near whom, not who walks with whom. `edge-run`'s camera path theref
 frame) -> `edge.runtime.pipeline.partition_tracks` with the `edge.runtime.pipeline.TrackGrouper` (trajectory
 grouping, `edge.grouping.online.OnlineGrouper`, linked within 2.5 m now). This module measures the group boxes that
 path implies, with the same VOC AP as the single-frame
-figures (`training.detector_eval.class_ap`, IoU 0.5, the same "difficult" rules).
+figures (`training.detector.evaluate.class_ap`, IoU 0.5, the same "difficult" rules).
 
 Sequences (`render_clips`). The detector's test scenes only (zara02, hotel: `DatasetConfig.test_scenes`),
 never seen in training. Clips start at the busiest periods of each scene and follow the crossings the
@@ -25,7 +25,7 @@ ego-motion has a turn in it), and it slows down to a stop when someone is less t
 (measured from the camera, so a robot that stopped still sees; the crowd is a replay: people do not
 yield to it, and some walk into the camera). Appearance as the detector's training renders: a
 random colour, radius and height per person independent of the group label, random lights and floor
-tint (`training.detector_data.random_appearance`, `randomise_lighting`), per clip from the seed.
+tint (`training.detector.data.random_appearance`, `randomise_lighting`), per clip from the seed.
 
 Frame rate: 10 Hz by default. The tracker and the grouper work in seconds, not frames: the grouper is
 updated once per predictor step (dt 0.4 s, `TrackGrouper`), the tracker's coast limit is 0.8 s and its
@@ -34,7 +34,7 @@ history rows are resampled 0.4 s apart; only the birth (`birth_hits` = 3 frames:
 rate. 10 Hz gives 4 tracker frames per grouper step, a detector rate the 2-core board sustains beside
 the predictor and GVO (the scheduler skips detector frames under load), and a third of the render cost.
 
-Ground truth per frame exactly as the detector dataset (`training.detector_data`): person boxes from the
+Ground truth per frame exactly as the detector dataset (`training.detector.data`): person boxes from the
 camera's segmentation render (`RgbdCamera.ground_truth_boxes`), groups and true positions from
 `frame_labels` (labelled people present now linked within 2.5 m; a part with >= 2 visible members is a
 group, box = union of its visible members' boxes). Frames where the camera sits inside a person (the
@@ -86,8 +86,8 @@ from edge.perception.detector_decode import DecodeConfig, decode
 from edge.perception.projection import PERSON
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError
-from training.detector_data import CAMERA_CLEAR_M, DatasetConfig, FrameLabels, world_to_robot
-from training.detector_eval import EvalConfig, class_ap, evaluate_detections, frame_truths
+from training.detector.data import CAMERA_CLEAR_M, DatasetConfig, FrameLabels, world_to_robot
+from training.detector.evaluate import EvalConfig, class_ap, evaluate_detections, frame_truths
 
 DetectFn = Callable[[np.ndarray, np.ndarray | None], Detections]  # detect(rgb (H, W, 3) uint8, depth_m (H, W) | None)
 TRUTH_BOXES = "truth_boxes"  # name of the reference run fed with the ground-truth person boxes
@@ -163,7 +163,7 @@ class ClipFrame:
 
 @dataclass(eq=False)
 class SequenceFrames:
-    """Label tables of scored frames, in the shape `training.detector_eval` reads (`frames.tables`)."""
+    """Label tables of scored frames, in the shape `training.detector.evaluate` reads (`frames.tables`)."""
 
     tables: list[dict] = field(default_factory=list)
     scenes: list[str] = field(default_factory=list)
@@ -194,7 +194,7 @@ def render_clips(cfg: TracksEvalConfig) -> Iterator[list[ClipFrame]]:
     from sim.crowd.replay import CrowdReplay, parked
     from sim.robot.world import Go2World
     from sim.sensors.camera import RgbdCamera
-    from training.detector_data import frame_labels, random_appearance, randomise_lighting
+    from training.detector.data import frame_labels, random_appearance, randomise_lighting
 
     plan = _clip_plan(cfg)
     appearance_cfg = DatasetConfig()
@@ -275,7 +275,7 @@ def _yield_factor(xy: np.ndarray, yaw: float, people: np.ndarray, radius: np.nda
 
 # ---- the runtime path ------------------------------------------------------------------------------
 def eval_decode_config(eval_cfg: EvalConfig) -> DecodeConfig:
-    """The decoding `training.detector_eval` scores AP with (low threshold, 100 boxes)."""
+    """The decoding `training.detector.evaluate` scores AP with (low threshold, 100 boxes)."""
     return DecodeConfig(score_threshold=eval_cfg.score_threshold, max_detections=eval_cfg.max_detections)
 
 
@@ -587,7 +587,7 @@ def detector_tracks_report(
     file's (DecodeConfig() defaults without one)."""
     from pathlib import Path
 
-    from training.detector_eval import torch_detect
+    from training.detector.evaluate import torch_detect
     from training.models.detector import load_detector
 
     eval_cfg = eval_cfg or EvalConfig()

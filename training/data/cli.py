@@ -9,7 +9,7 @@ from pathlib import Path
 
 from edge.paths import RUNS_DIR
 from edge.replay.ethucy import RAW_SCENES, SPLITS, DataFormatError, data_root, load_raw_scene, load_split_tables
-from training.protocols import PROTOCOLS, sample_windows
+from training.data.protocols import PROTOCOLS, sample_windows
 
 
 def inventory() -> dict:
@@ -35,7 +35,7 @@ def render_detector_data(args) -> int:
     import os
 
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from training.detector_data import DatasetConfig, DatasetError, render_dataset
+    from training.detector.data import DatasetConfig, DatasetError, render_dataset
 
     try:
         cfg = DatasetConfig(frames=args.frames, seed=args.seed)

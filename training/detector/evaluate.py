@@ -274,7 +274,7 @@ def detector_report(data, checkpoint, model_file=None, part: str = "test", cfg: 
     """
     from pathlib import Path
 
-    from training.detector_data import DetectorFrames, read_manifest
+    from training.detector.data import DetectorFrames, read_manifest
     from training.models.detector import load_detector
 
     cfg = cfg or EvalConfig()

@@ -4,21 +4,21 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from training.protocols import Protocol, WindowSet
+from training.data.protocols import Protocol, WindowSet
 
 CHECKPOINT_ROOT_ENV = "SGNAV_CHECKPOINTS"
 
 
 def load_predictor(name: str, split: str, protocol: Protocol, runtime: str = "torch", root: Path | None = None):
     if runtime == "edge":  # the int8 model file through the NumPy runtime: no torch
-        from training.edge_eval import load_edge_predictor
+        from training.predictors.edge_eval import load_edge_predictor
 
         return load_edge_predictor(name, split, protocol)
     import os
 
     import torch
 
-    from training.train import CHECKPOINTS, load_checkpoint, predict_windows
+    from training.predictors.train import CHECKPOINTS, load_checkpoint, predict_windows
 
     torch.set_num_threads(1)
     root = root or Path(os.environ.get(CHECKPOINT_ROOT_ENV, CHECKPOINTS))

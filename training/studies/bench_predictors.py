@@ -46,7 +46,7 @@ def densest_univ_windows(obs_len: int, count: int) -> list[np.ndarray]:
 
 
 def one_window_set(obs: np.ndarray, labels: np.ndarray, pred_len: int, dt_s: float = 0.4):
-    from training.protocols import Protocol, WindowSet
+    from training.data.protocols import Protocol, WindowSet
 
     n = obs.shape[0]
     return WindowSet(Protocol("bench", obs.shape[1], pred_len), obs, np.zeros((n, pred_len, 2)), np.arange(n),
@@ -56,9 +56,9 @@ def one_window_set(obs: np.ndarray, labels: np.ndarray, pred_len: int, dt_s: flo
 
 def load_or_init(name: str, protocol: str, split: str):
     """A trained checkpoint when there is one (timing does not depend on the weights), else a fresh model."""
+    from training.data.protocols import get_protocol
     from training.models import BackboneConfig, build_model
-    from training.protocols import get_protocol
-    from training.train import load_checkpoint
+    from training.predictors.train import load_checkpoint
 
     try:
         net, _ = load_checkpoint(name, split, protocol)
@@ -71,7 +71,7 @@ def load_or_init(name: str, protocol: str, split: str):
 def time_prediction(net, name: str, ws, reps: int, warmup: int = 3) -> np.ndarray:
     import torch
 
-    from training.agents import build_agents
+    from training.data.agents import build_agents
 
     times = np.zeros(reps)
     with torch.no_grad():
@@ -137,8 +137,8 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from edge.grouping.online import detect_window_labels
-    from training.protocols import get_protocol
-    from training.scenes_synthetic import synthetic_scene
+    from training.data.protocols import get_protocol
+    from training.studies.scenes_synthetic import synthetic_scene
 
     proto = get_protocol(args.protocol)
     scenes = []  # (scene name, WindowSet)

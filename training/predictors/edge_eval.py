@@ -1,14 +1,14 @@
 """`sgnav eval --runtime edge`: learned models evaluated through the int8 NumPy runtime.
 
 `load_edge_predictor(name, split, protocol)` returns a predictor for
-`training.evaluate` (`(WindowSet) -> (n_samples, pred_len, 2)` means) that runs
+`training.predictors.evaluate` (`(WindowSet) -> (n_samples, pred_len, 2)` means) that runs
 `models/<protocol>/<name>_<split>.sgm` with `edge.predict.predictor.Predictor` one
 window (= one scene) at a time, exactly as the robot would: SG-LSTM forms its
-entities itself from the window's group labels (`training.agents.window_labels`:
+entities itself from the window's group labels (`training.data.agents.window_labels`:
 groups.txt where the ids allow, else the online detector on the observed
 window) and the window's observation step; annotated (groups.txt) labels link
 by distance alone, detected ones must also move together, as in
-`training.agents.entity_agents`.
+`training.data.agents.entity_agents`.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from edge.predict.predictor import Predictor
 
 def predict_windows_edge(predictor: Predictor, ws) -> np.ndarray:
     """(n_samples, pred_len, 2) world-frame means for every sample of a WindowSet."""
-    from training.agents import window_labels
+    from training.data.agents import window_labels
 
     if (ws.protocol.obs_len, ws.protocol.pred_len) != (predictor.obs_len, predictor.pred_len):
         raise ValueError(f"{predictor.path} observes {predictor.obs_len} / predicts {predictor.pred_len}, not "
@@ -39,7 +39,7 @@ def predict_windows_edge(predictor: Predictor, ws) -> np.ndarray:
 
 
 def load_edge_predictor(name: str, split: str, protocol, root: Path | None = None):
-    """A `training.evaluate` predictor running the int8 model file of (name, split, protocol)."""
+    """A `training.predictors.evaluate` predictor running the int8 model file of (name, split, protocol)."""
     protocol_name = getattr(protocol, "name", protocol)
     root = Path(root or models_dir())
     path = model_path(name, split, protocol_name, root)

@@ -15,7 +15,7 @@ random channel permutation with p = 0.2).
 
 Seeded (torch, NumPy, the batch order); AdamW with a linear warm-up and cosine decay over the
 planned steps. After every epoch the validation frames are decoded and scored (AP@0.5 per class,
-training.detector_eval); the epoch with the best mean of group and person AP is kept and training
+training.detector.evaluate); the epoch with the best mean of group and person AP is kept and training
 stops after `patience` epochs without a better one. Files in `out`: detector.pt (state dict, load
 with weights_only=True), detector.json (DetectorConfig, training config, validation scores, dataset
 manifest checksum), detector_bn.pt (the unfolded batch-norm state, to continue training from),
@@ -39,9 +39,9 @@ from edge.paths import REPO_ROOT, RUNS_DIR
 from edge.perception.detector_config import CLASSES, HEATMAP, DetectorConfig
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError
-from training.detector_data import DetectorFrames
-from training.detector_eval import EvalConfig, evaluate_detections, torch_detections
-from training.detector_targets import batch_targets, flip_boxes
+from training.detector.data import DetectorFrames
+from training.detector.evaluate import EvalConfig, evaluate_detections, torch_detections
+from training.detector.targets import batch_targets, flip_boxes
 from training.models.detector import (
     CHECKPOINT_DIR,
     DetectorNet,

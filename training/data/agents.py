@@ -5,7 +5,7 @@ sg-lstm: one agent per entity: the pedestrians of a window that share a group
 label and are linked within 2.5 m at the last observed step
 (`edge.predict.predictor.form_entities`), or a pedestrian alone. Members of a
 *detected* group must also move together at that step (velocities within
-`group_link_dv_mps`, set per protocol by `training.train.SG_LINK_DV_MPS`): the group-as-one-entity assumption
+`group_link_dv_mps`, set per protocol by `training.predictors.train.SG_LINK_DV_MPS`): the group-as-one-entity assumption
 only holds for them, and detected labels are noisier than annotated ones.
 Annotated labels (groups.txt) are linked by distance alone. The entity's track
 is the centroid of its members; each member is predicted as the entity's
@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from edge.grouping.linking import DEFAULT_LINK_M
-from training.protocols import WindowSet
+from training.data.protocols import WindowSet
 
 
 @dataclass(frozen=True)

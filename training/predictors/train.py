@@ -23,10 +23,10 @@ import torch
 
 from edge.paths import CHECKPOINTS_DIR
 from edge.replay.ethucy import TrackTable, load_split_tables, split_files
-from training.agents import Agents, build_agents
+from training.data.agents import Agents, build_agents
+from training.data.protocols import WindowSet, get_protocol, sample_windows
 from training.models import BackboneConfig, build_model
 from training.models.backbone import bivariate_nll
-from training.protocols import WindowSet, get_protocol, sample_windows
 
 CHECKPOINTS = CHECKPOINTS_DIR
 # SG-LSTM: members of a *detected* group form one entity only when their velocities at the last observed
