@@ -1,7 +1,7 @@
 """The one definition of the int8 arithmetic of the edge predictors (NumPy only).
 
 `quantize/` uses it to write model files, `edge.predict.predictor` to run them, and
-`quantize/fake_quant.py` mirrors it in PyTorch for the parity tests.
+`quantize/predictor/fake_quant.py` mirrors it in PyTorch for the parity tests.
 
 Weights, symmetric and per output channel (row o of a (out, in) matrix):
 

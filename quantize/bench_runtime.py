@@ -1,7 +1,7 @@
 """`sgnav bench runtime`: the edge runtime against PyTorch and ONNX Runtime on the same trained model.
 
 One full prediction = SG-LSTM entity formation + observe + predict for every
-pedestrian of one scene (`quantize.runtimes`: edge-int8, edge-fp32,
+pedestrian of one scene (`quantize.predictor.runtimes`: edge-int8, edge-fp32,
 torch-fp32, torch-dynamic-int8, ort-fp32, ort-int8). Scenes: synthetic scenes
 of 10, 50, 100, 200 pedestrians (40 % in groups of 2-4,
 `training.studies.scenes_synthetic`) and the densest real univ test windows (labels
@@ -17,7 +17,7 @@ S-LSTM time ratio, the matmul-path study (float32 BLAS on int8-valued data vs
 integer np.matmul) and the int8-activation variant of the edge runtime.
 Benchmarks print; tests never assert times.
 
-`--detector` adds the detector (`quantize.detector_bench`: one 320x240 frame -> Detections, edge int8 /
+`--detector` adds the detector (`quantize.detector.bench`: one 320x240 frame -> Detections, edge int8 /
 int8-activation / fp32 NumPy, PyTorch eager fp32, ONNX Runtime fp32 and int8 QDQ on the same weights) as
 rows with "model": "detector" in the same row list; alone it times only the detector (pass --models too
 for both).
@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from quantize.runtimes import EDGE_RUNTIMES, RUNTIMES, matmul_paths
+from quantize.predictor.runtimes import EDGE_RUNTIMES, RUNTIMES, matmul_paths
 from training.studies.bench_predictors import above_floor
 
 SYNTHETIC_N = (10, 50, 100, 200)
@@ -91,7 +91,7 @@ def _int8_activation_predictor(mr, split: str, protocol: str, calib_windows: int
     from edge.int8_scheme import INT8_SITES
     from edge.model_file import decode_model_bytes, encode_model_bytes
     from edge.predict.predictor import Predictor
-    from quantize.calibrate import calibrate, training_windows
+    from quantize.predictor.calibrate import calibrate, training_windows
 
     scales, record = calibrate(mr.net, mr.model, training_windows(split, protocol), calib_windows, 99.99)
     meta = dict(mr.int8_file.meta)
@@ -108,7 +108,7 @@ def run_bench(models: list[str], protocol: str, split: str, threads_list: list[i
     import torch
     from threadpoolctl import threadpool_limits
 
-    from quantize.runtimes import build_runtimes
+    from quantize.predictor.runtimes import build_runtimes
     from training.data.protocols import get_protocol
 
     proto = get_protocol(protocol)
@@ -322,7 +322,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--models-dir", type=Path, help="edge model files (default: models/)")
     p.add_argument("--json", type=Path)
     p.add_argument("--detector", action="store_true",
-                   help="time the detector (quantize.detector_bench) on <checkpoints>/detector/detector.pt")
+                   help="time the detector (quantize.detector.bench) on <checkpoints>/detector/detector.pt")
     p.add_argument("--detector-reps", type=int, default=100, help="timed frames per detector runtime")
     p.add_argument("--dataset", type=Path, help="detector dataset for frames/calibration (default runs/detector_data)")
     args = p.parse_args(argv)
@@ -344,7 +344,7 @@ def main(argv: list[str] | None = None) -> int:
                         progress=lambda msg: print(msg, file=sys.stderr, flush=True), calib_windows=args.calib_windows)
         print(format_report(doc))
     if args.detector:
-        from quantize.detector_bench import format_detector_report, run_detector_bench
+        from quantize.detector.bench import format_detector_report, run_detector_bench
 
         checkpoint = args.checkpoints / "detector" / "detector.pt" if args.checkpoints else None
         peaks = {int(t): v for t, v in doc["sgemm_peak_gflops_by_threads"].items()}

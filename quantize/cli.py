@@ -7,7 +7,7 @@
     sgnav quantize --detector               checkpoints/detector/detector.pt -> models/detector.sgm (<= 1 MB)
     sgnav quantize --detector --onnx        also <onnx-dir>/detector.{fp32,int8}.onnx
 
-The same checkpoints give bit-identical files (see quantize.convert).
+The same checkpoints give bit-identical files (see quantize.predictor.convert).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 from edge.paths import CHECKPOINTS_DIR, MODELS_DIR, RUNS_DIR
-from quantize.convert import LEARNED, PROTOCOLS, SPLITS, QuantizeOptions, parse_list
+from quantize.predictor.convert import LEARNED, PROTOCOLS, SPLITS, QuantizeOptions, parse_list
 
 SG_MAX_FILE_BYTES = 150 * 1024  # the budget of one shipped SG-LSTM file
 ONNX_DIR = RUNS_DIR / "onnx"
@@ -33,7 +33,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoints", type=Path, help="checkpoint root (default: checkpoints/)")
     p.add_argument("--out", type=Path, default=MODELS_DIR, help="model file root (default: models/)")
     p.add_argument("--activations", default="float32", choices=["float32", "int8"],
-                   help="float32 (shipped; see quantize.convert) or int8 with scales calibrated on training data")
+                   help="float32 (shipped; see quantize.predictor.convert) or int8 with scales calibrated on "
+                   "training data")
     p.add_argument("--calib-windows", type=int, default=QuantizeOptions.calib_windows)
     p.add_argument("--onnx", action="store_true", help="also export ONNX float32 and int8 QDQ graphs")
     p.add_argument("--onnx-dir", type=Path, default=ONNX_DIR)
@@ -47,8 +48,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main_detector(args) -> int:
-    """`sgnav quantize --detector`: see quantize.detector_convert."""
-    from quantize.detector_convert import DEFAULT_DATASET, DetectorQuantizeOptions, quantize_detector
+    """`sgnav quantize --detector`: see quantize.detector.convert."""
+    from quantize.detector.convert import DEFAULT_DATASET, DetectorQuantizeOptions, quantize_detector
 
     ck_root = args.checkpoints or CHECKPOINTS_DIR
     checkpoint = ck_root / "detector" / "detector.pt"
@@ -58,7 +59,7 @@ def main_detector(args) -> int:
                                           dataset=args.dataset or DEFAULT_DATASET)
         row = quantize_detector(checkpoint, out, options)
         if args.onnx:
-            from quantize.detector_onnx import export_detector_onnx
+            from quantize.detector.onnx_export import export_detector_onnx
 
             row["onnx"] = export_detector_onnx(checkpoint, out, args.onnx_dir, options)
     except (FileNotFoundError, ValueError) as exc:
@@ -78,8 +79,8 @@ def export_onnx(model: str, split: str, protocol: str, checkpoint_root: Path, mo
 
     from edge.model_file import read_model_file
     from edge.predict.config import NetConfig
-    from quantize.calibrate import calibrate, training_windows
-    from quantize.onnx_export import build_onnx, float_tensors
+    from quantize.predictor.calibrate import calibrate, training_windows
+    from quantize.predictor.onnx_export import build_onnx, float_tensors
     from training.predictors.train import load_checkpoint
 
     net, meta = load_checkpoint(model, split, protocol, checkpoint_root)
@@ -101,7 +102,7 @@ def export_onnx(model: str, split: str, protocol: str, checkpoint_root: Path, mo
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["parity"]:
-        from quantize.parity import main as parity_main
+        from quantize.predictor.parity import main as parity_main
 
         return parity_main(argv[1:])
     args = build_parser().parse_args(argv)
@@ -115,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"sgnav quantize: {exc}", file=sys.stderr)
         return 2
-    from quantize.convert import quantize_checkpoint
+    from quantize.predictor.convert import quantize_checkpoint
     from training.predictors.train import CHECKPOINTS, checkpoint_paths
 
     ck_root = args.checkpoints or CHECKPOINTS

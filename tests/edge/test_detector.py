@@ -238,7 +238,7 @@ def runtimes(net):
     """(int8 Detector from the file's bytes, float Detector on the unquantised weights, file bytes)."""
     from edge.model_file import ModelFile, decode_model_bytes
     from edge.perception.detector import Detector
-    from quantize.detector_convert import float_tensors, net_bytes
+    from quantize.detector.convert import float_tensors, net_bytes
 
     blob = net_bytes(net)
     mf = decode_model_bytes(blob)
@@ -292,7 +292,7 @@ def test_int8_weights_agree_with_float_and_buffers_are_reused():
 def test_int8_activations_agree_with_float():
     from edge.model_file import decode_model_bytes
     from edge.perception.detector import Detector
-    from quantize.detector_convert import calibrate, net_bytes
+    from quantize.detector.convert import calibrate, net_bytes
 
     net = random_net(TINY, seed=3)
     rgbs = np.stack([frame(TINY, s)[0] for s in range(4)])

@@ -1,4 +1,4 @@
-"""quantize.detector_convert / detector_onnx / `sgnav quantize --detector`: a randomly initialised tiny
+"""quantize.detector.convert / onnx_export / `sgnav quantize --detector`: a randomly initialised tiny
 checkpoint (with batch norm) converted end to end, bit-identical reruns, ONNX export parity."""
 
 import json
@@ -12,10 +12,10 @@ from edge.model_file import decode_model_bytes, read_model_file
 from edge.perception.detector import Detector
 from edge.perception.detector_config import DetectorConfig
 from edge.perception.detector_input import preprocess
-from quantize import detector_convert
 from quantize.cli import main as quantize_main
-from quantize.detector_convert import DetectorQuantizeOptions, calibrate, float_tensors, net_bytes, quantize_detector
-from quantize.detector_onnx import build_detector_onnx
+from quantize.detector import convert as detector_convert
+from quantize.detector.convert import DetectorQuantizeOptions, calibrate, float_tensors, net_bytes, quantize_detector
+from quantize.detector.onnx_export import build_detector_onnx
 from training.models.detector import DetectorNet, fold_batch_norm, preprocess_torch
 
 TINY = DetectorConfig(
@@ -147,7 +147,7 @@ def test_onnx_float_and_int8_qdq_match_torch_and_the_edge_runtime():
 
 
 def test_runtime_bench_rows_for_every_runtime(checkpoint, tmp_path):
-    from quantize.detector_bench import RUNTIMES, format_detector_report, run_detector_bench
+    from quantize.detector.bench import RUNTIMES, format_detector_report, run_detector_bench
 
     ck, _ = checkpoint
     doc = run_detector_bench(

@@ -17,9 +17,9 @@ from edge.predict.config import NetConfig  # noqa: E402
 from edge.predict.predictor import Predictor  # noqa: E402
 from edge.replay.ethucy import load_split_tables  # noqa: E402
 from quantize.cli import main as quantize_main  # noqa: E402
-from quantize.convert import QuantizeOptions, file_sha256, quantized_bytes  # noqa: E402
-from quantize.fake_quant import FakeQuantNet  # noqa: E402
-from quantize.parity import PARITY_LIMIT_M, parity_one, reference_predictions  # noqa: E402
+from quantize.predictor.convert import QuantizeOptions, file_sha256, quantized_bytes  # noqa: E402
+from quantize.predictor.fake_quant import FakeQuantNet  # noqa: E402
+from quantize.predictor.parity import PARITY_LIMIT_M, parity_one, reference_predictions  # noqa: E402
 from training.data.protocols import get_protocol, sample_windows  # noqa: E402
 from training.models import BackboneConfig, build_model  # noqa: E402
 from training.predictors.edge_eval import load_edge_predictor, predict_windows_edge  # noqa: E402
@@ -158,7 +158,7 @@ def test_int8_activations_parity(ck_root, zara1_test):
 @pytest.mark.parametrize("model", MODELS)
 def test_fake_quant_reference_is_the_pytorch_model(ck_root, model):
     """With the float weights (unit scales) the reference computes what TrajectoryLSTM computes."""
-    from quantize.onnx_export import float_tensors
+    from quantize.predictor.onnx_export import float_tensors
     from training.studies.scenes_synthetic import synthetic_scene
 
     net, _ = load_checkpoint(model, "zara1", "standard", ck_root)
@@ -177,7 +177,7 @@ def test_fake_quant_reference_is_the_pytorch_model(ck_root, model):
 @pytest.mark.parametrize("model", MODELS)
 def test_onnx_graphs(ck_root, models_root, model):
     ort = pytest.importorskip("onnxruntime")
-    from quantize.onnx_export import build_onnx, float_tensors, scene_pair_indices
+    from quantize.predictor.onnx_export import build_onnx, float_tensors, scene_pair_indices
     from training.studies.scenes_synthetic import synthetic_scene
 
     net, _ = load_checkpoint(model, "zara1", "standard", ck_root)
@@ -219,7 +219,7 @@ def test_load_edge_predictor(models_root, zara1_test):
 
 def test_bench_runtime_json(ck_root, models_root, tmp_path):
     from quantize.bench_runtime import format_report, run_bench
-    from quantize.runtimes import RUNTIMES
+    from quantize.predictor.runtimes import RUNTIMES
 
     doc = run_bench(["sg-lstm", "s-lstm"], "standard", "zara1", [1], reps=2, sizes=[10], dense_windows=1,
                     runtimes=RUNTIMES, checkpoint_root=ck_root, models_root=models_root, activation_study=False,

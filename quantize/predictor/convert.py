@@ -148,7 +148,7 @@ def quantized_bytes(model: str, split: str, protocol: str, checkpoint_root: Path
     import torch
 
     from edge.model_file import encode_model_bytes
-    from quantize.calibrate import calibrate, training_windows
+    from quantize.predictor.calibrate import calibrate, training_windows
     from training.predictors.train import checkpoint_paths, load_checkpoint
 
     torch.set_num_threads(1)

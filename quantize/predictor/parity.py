@@ -45,7 +45,7 @@ def parity_one(model: str, split: str, protocol: str, models_root: Path, checkpo
     from edge.predict.metrics import displacement_errors
     from edge.predict.predictor import Predictor
     from edge.replay.ethucy import load_split_tables
-    from quantize.fake_quant import FakeQuantNet
+    from quantize.predictor.fake_quant import FakeQuantNet
     from training.data.protocols import get_protocol, sample_windows
     from training.predictors.edge_eval import predict_windows_edge
     from training.predictors.train import load_checkpoint, predict_windows
@@ -75,7 +75,7 @@ def parity_one(model: str, split: str, protocol: str, models_root: Path, checkpo
 
 def main(argv: list[str] | None = None) -> int:
     from edge.paths import MODELS_DIR, model_path
-    from quantize.convert import LEARNED, PROTOCOLS, SPLITS, parse_list
+    from quantize.predictor.convert import LEARNED, PROTOCOLS, SPLITS, parse_list
     from training.predictors.train import CHECKPOINTS
 
     p = argparse.ArgumentParser(prog="sgnav quantize parity", description=__doc__,

@@ -9,7 +9,7 @@ every agent, and each member's prediction. All use the same trained weights:
     edge-fp32           edge.Predictor on the float checkpoint's weights (unit scales)
     torch-fp32          the PyTorch model, eager
     torch-dynamic-int8  torch.ao.quantization.quantize_dynamic(Linear, LSTMCell -> qint8)
-    ort-fp32            ONNX Runtime on `quantize.onnx_export` float graph
+    ort-fp32            ONNX Runtime on `quantize.predictor.onnx_export` float graph
     ort-int8            ONNX Runtime on the int8 QDQ graph (model-file weights, calibrated activations)
 
 The peers run the model's own formulation: every ordered pair of the scene
@@ -97,7 +97,7 @@ def _expand(pred: np.ndarray, ent, offset) -> np.ndarray:
 
 
 def edge_file_bytes(net, ck_meta: dict, checkpoint_sha256: str, config_sha256: str, dt_s: float) -> bytes:
-    from quantize.convert import build_meta, state_to_tensors
+    from quantize.predictor.convert import build_meta, state_to_tensors
 
     cfg = NetConfig.from_dict(net.config.to_dict())
     meta = build_meta(ck_meta, cfg, checkpoint_sha256, config_sha256, "float32", {}, None, dt_s)
@@ -109,7 +109,7 @@ def _load_net(model: str, split: str, protocol: str, checkpoint_root: Path):
     -> (net, checkpoint meta, "trained" | "untrained", weights sha256, config sha256)."""
     import torch
 
-    from quantize.convert import file_sha256
+    from quantize.predictor.convert import file_sha256
     from training.data.protocols import get_protocol
     from training.models import BackboneConfig, build_model
     from training.predictors.train import checkpoint_paths, load_checkpoint
@@ -178,7 +178,7 @@ def _dynamic_int8(net):
 def _ort_factory(blob: bytes, model: str, cfg: NetConfig) -> Callable[[int], Runtime]:
     """ONNX Runtime on the serialised graph (one session per thread count), the pair indices computed in
     NumPy inside the call."""
-    from quantize.onnx_export import scene_pair_indices
+    from quantize.predictor.onnx_export import scene_pair_indices
 
     sessions: dict[int, object] = {}
 
@@ -200,7 +200,7 @@ def _ort_factory(blob: bytes, model: str, cfg: NetConfig) -> Callable[[int], Run
 
 def _ort_int8_scales(net, model: str, split: str, protocol: str, trained: bool, calib_windows: int) -> dict:
     """Activation scales of the int8 QDQ graph: calibrated on training windows (trained weights), else 1/127."""
-    from quantize.calibrate import calibrate, training_windows
+    from quantize.predictor.calibrate import calibrate, training_windows
 
     if trained:
         scales, _ = calibrate(net, model, training_windows(split, protocol), calib_windows, 99.99)
@@ -212,7 +212,7 @@ def build_runtimes(model: str, split: str, protocol: str, checkpoint_root: Path 
                    models_root: Path | None = None, which: tuple[str, ...] = RUNTIMES,
                    calib_windows: int = 500) -> ModelRuntimes:
     from edge.paths import MODELS_DIR, model_path
-    from quantize.onnx_export import build_onnx, float_tensors
+    from quantize.predictor.onnx_export import build_onnx, float_tensors
     from training.data.protocols import get_protocol
     from training.predictors.train import CHECKPOINTS
 

@@ -45,7 +45,7 @@ def scene_pair_indices(n: int) -> tuple[np.ndarray, np.ndarray]:
 
 class Graph:
     """Nodes and initializers of an ONNX graph under construction, with unique generated names (also used
-    by `quantize.detector_onnx`)."""
+    by `quantize.detector.onnx_export`)."""
 
     def __init__(self):
         self.nodes: list[onnx.NodeProto] = []
@@ -92,7 +92,7 @@ class _Weights:
 
 def float_tensors(state: dict, cfg: NetConfig) -> dict[str, np.ndarray]:
     """The float checkpoint in the file's layout but unquantised: weight_q = W, weight_scale = 1."""
-    from quantize.convert import state_to_tensors  # the same split and names as the int8 file
+    from quantize.predictor.convert import state_to_tensors  # the same split and names as the int8 file
 
     q = state_to_tensors(state, cfg)
     out = dict(q)

@@ -9,7 +9,7 @@ the same NumPy code for every runtime), on the same weights:
     edge-fp32      edge.Detector on the float checkpoint's weights
     torch-fp32     the PyTorch DetectorNet (BN folded), eager, NCHW
     torch-fp32-cl  the same, channels_last (weights and input), often 2-4x faster on CPU
-    ort-fp32       ONNX Runtime on quantize.detector_onnx's float graph
+    ort-fp32       ONNX Runtime on quantize.detector.onnx_export's float graph
     ort-int8       ONNX Runtime on the int8 QDQ graph (the file's int8 weights, calibrated activations)
 
 Frames: the first test frames of the detector dataset (real peaks for the decoder), cycled; random frames
@@ -65,7 +65,7 @@ def bench_frames(dataset: Path, config, n: int) -> tuple[np.ndarray, np.ndarray 
 def _calibration_scales(net, config, dataset: Path, frames_rgb, frames_depth) -> tuple[dict, str]:
     """Activation scales for the int8-activation runtimes, calibrated on the dataset's frames (or, with no
     dataset, on the bench frames), and what they were calibrated on."""
-    from quantize.detector_convert import calibrate, calibration_frames
+    from quantize.detector.convert import calibrate, calibration_frames
     from training.detector.data import DatasetError
 
     try:
@@ -81,7 +81,7 @@ def _int8_detector_file(net, checkpoint: Path, shipped: Path, ck_sha: str):
     else the same bytes built in memory. -> (where it came from, ModelFile)."""
     from edge.model_file import decode_model_bytes
     from edge.perception.detector import Detector
-    from quantize.detector_convert import config_path, file_sha256, net_bytes
+    from quantize.detector.convert import config_path, file_sha256, net_bytes
 
     in_memory = net_bytes(net, "float32", {}, ck_sha, file_sha256(config_path(checkpoint)))
     source, blob = "in memory (same bytes as `sgnav quantize --detector` writes)", in_memory
@@ -96,7 +96,7 @@ def _edge_detectors(net, int8_file, scales: dict) -> dict:
     """The edge runtime's detectors: the int8 file, its weights with int8 activations, float weights."""
     from edge.model_file import ModelFile, decode_model_bytes
     from edge.perception.detector import Detector
-    from quantize.detector_convert import float_tensors, net_bytes
+    from quantize.detector.convert import float_tensors, net_bytes
 
     return {
         "edge-int8": Detector(int8_file),
@@ -135,7 +135,7 @@ def _torch_factories(net, config, dcfg) -> dict:
 def _ort_factory(graph_bytes: bytes, config, dcfg):
     """threads -> run(rgb, depth) on an ONNX Runtime session of the graph (one session per thread count)."""
     from edge.perception.detector_decode import decode
-    from quantize.runtimes import ort_session
+    from quantize.predictor.runtimes import ort_session
 
     sessions = {}
 
@@ -160,8 +160,8 @@ def build_detector_runtimes(
     checkpoint: Path | None, models_root: Path | None, dataset: Path, frames_rgb, frames_depth, which=RUNTIMES
 ):
     """-> (factories {runtime: threads -> callable(rgb, depth) -> Detections}, info dict)."""
-    from quantize.detector_convert import DEFAULT_CHECKPOINT, DEFAULT_OUT, file_sha256, float_tensors, load_float_net
-    from quantize.detector_onnx import build_detector_onnx
+    from quantize.detector.convert import DEFAULT_CHECKPOINT, DEFAULT_OUT, file_sha256, float_tensors, load_float_net
+    from quantize.detector.onnx_export import build_detector_onnx
 
     checkpoint = Path(checkpoint or DEFAULT_CHECKPOINT)
     shipped = Path(models_root) / "detector.sgm" if models_root else DEFAULT_OUT
@@ -238,7 +238,7 @@ def _thread_rows(times: dict[str, list[float]], runtimes: tuple[str, ...], threa
 
 def _bench_doc(what: str, info: dict, config, decode_ms: dict) -> dict:
     """The "detector" block: frames, files, calibration, decode time and the matmul paths at the largest conv."""
-    from quantize.runtimes import matmul_paths
+    from quantize.predictor.runtimes import matmul_paths
 
     biggest = max(conv_layout(config), key=lambda s: s.k_in)
     hg, wg = config.grid_hw
@@ -271,7 +271,7 @@ def run_detector_bench(
     import torch
     from threadpoolctl import threadpool_limits
 
-    from quantize.detector_convert import DEFAULT_CHECKPOINT, DEFAULT_DATASET, config_path, read_config
+    from quantize.detector.convert import DEFAULT_CHECKPOINT, DEFAULT_DATASET, config_path, read_config
 
     dataset = Path(dataset or DEFAULT_DATASET)
     config = read_config(config_path(Path(checkpoint or DEFAULT_CHECKPOINT)))

@@ -14,7 +14,7 @@ PyTorch formulation, NCHW:
 
 int8 QDQ: every weight is the file's int8 tensor behind a per-output-channel DequantizeLinear; every conv
 input but the stem's gets a per-tensor QuantizeLinear/DequantizeLinear pair with the calibrated scale
-s_x (quantize.detector_convert.calibrate) and a uint8 zero point 0: post-ReLU values are >= 0, so this
+s_x (quantize.detector.convert.calibrate) and a uint8 zero point 0: post-ReLU values are >= 0, so this
 is the edge runtime's grid clip(rint(x / s_x), 0, 127) (except that uint8 saturates at 255, not 127) and
 lets ONNX Runtime drop the ReLU and fuse DQ -> Conv -> Q into QLinearConv (measured: 5 QLinearConv, a
 QLinearConcat, uint8 max-pools). Biases are int32 on the accumulator's grid s_x * s_w, as QDQ tools
@@ -31,7 +31,7 @@ from onnx import TensorProto, helper
 
 from edge.int8_scheme import dequantize_weight
 from edge.perception.detector_config import OUT_CHANNELS, ConvSpec, DetectorConfig, conv_layout
-from quantize.onnx_export import Graph
+from quantize.predictor.onnx_export import Graph
 
 OPSET = 21
 IR_VERSION = 10
@@ -118,7 +118,7 @@ def export_detector_onnx(checkpoint: Path, model_file: Path, onnx_dir: Path, opt
     """Write <onnx_dir>/detector.fp32.onnx (the float checkpoint) and detector.int8.onnx (the model file's int8
     weights, activation scales calibrated on the dataset as `--activations int8` would); -> {kind: path, bytes}."""
     from edge.model_file import read_model_file
-    from quantize.detector_convert import calibrate, calibration_frames, float_tensors, load_float_net
+    from quantize.detector.convert import calibrate, calibration_frames, float_tensors, load_float_net
 
     net, config = load_float_net(checkpoint)
     rgb, depth, _ = calibration_frames(options.dataset, options.calib_frames)

@@ -1,0 +1,1 @@
+"""The detector: float checkpoint -> int8 edge detector file, its ONNX graphs, its runtime bench."""
