@@ -1,10 +1,10 @@
 """`sgnav bench runtime`: the edge runtime against PyTorch and ONNX Runtime on the same trained model.
 
 One full prediction = SG-LSTM entity formation + observe + predict for every
-pedestrian of one scene (`quantize.runtimes`: edge-int8, edge-fp32,
+pedestrian of one scene (`quantize.predictor.runtimes`: edge-int8, edge-fp32,
 torch-fp32, torch-dynamic-int8, ort-fp32, ort-int8). Scenes: synthetic scenes
 of 10, 50, 100, 200 pedestrians (40 % in groups of 2-4,
-`training.scenes_synthetic`) and the densest real univ test windows (labels
+`training.studies.scenes_synthetic`) and the densest real univ test windows (labels
 from the online detector on the observed window, computed outside the timed
 call). Runtimes are timed round-robin, rep by rep, so background load falls
 on all of them alike; BLAS threads are set with threadpoolctl, torch with
@@ -17,7 +17,7 @@ S-LSTM time ratio, the matmul-path study (float32 BLAS on int8-valued data vs
 integer np.matmul) and the int8-activation variant of the edge runtime.
 Benchmarks print; tests never assert times.
 
-`--detector` adds the detector (`quantize.detector_bench`: one 320x240 frame -> Detections, edge int8 /
+`--detector` adds the detector (`quantize.detector.bench`: one 320x240 frame -> Detections, edge int8 /
 int8-activation / fp32 NumPy, PyTorch eager fp32, ONNX Runtime fp32 and int8 QDQ on the same weights) as
 rows with "model": "detector" in the same row list; alone it times only the detector (pass --models too
 for both).
@@ -34,8 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
-from quantize.runtimes import EDGE_RUNTIMES, RUNTIMES, matmul_paths
-from training.bench_predictors import above_floor
+from quantize.predictor.runtimes import EDGE_RUNTIMES, RUNTIMES, matmul_paths
+from training.studies.bench_predictors import above_floor
 
 SYNTHETIC_N = (10, 50, 100, 200)
 WARMUP = 3
@@ -58,9 +58,9 @@ def sgemm_peak_gflops(threads: int, size: int = 1024, reps: int = 5) -> float:
 
 
 def _scenes(obs_len: int, sizes: list[int], dense_windows: int):
-    from edge.grouping import detect_window_labels
-    from training.bench_predictors import densest_univ_windows
-    from training.scenes_synthetic import synthetic_scene
+    from edge.grouping.online import detect_window_labels
+    from training.studies.bench_predictors import densest_univ_windows
+    from training.studies.scenes_synthetic import synthetic_scene
 
     scenes = []  # (kind, obs, labels)
     for obs in densest_univ_windows(obs_len, dense_windows) if dense_windows else []:
@@ -90,8 +90,8 @@ def _int8_activation_predictor(mr, split: str, protocol: str, calib_windows: int
     """The same int8 weights as an edge file with int8 activations (scales calibrated on training data)."""
     from edge.int8_scheme import INT8_SITES
     from edge.model_file import decode_model_bytes, encode_model_bytes
-    from edge.predictor import Int8Predictor
-    from quantize.calibrate import calibrate, training_windows
+    from edge.predict.predictor import Int8Predictor
+    from quantize.predictor.calibrate import calibrate, training_windows
 
     scales, record = calibrate(mr.net, mr.model, training_windows(split, protocol), calib_windows, 99.99)
     meta = dict(mr.int8_file.meta)
@@ -108,8 +108,8 @@ def run_bench(models: list[str], protocol: str, split: str, threads_list: list[i
     import torch
     from threadpoolctl import threadpool_limits
 
-    from quantize.runtimes import build_runtimes
-    from training.protocols import get_protocol
+    from quantize.predictor.runtimes import build_runtimes
+    from training.data.protocols import get_protocol
 
     proto = get_protocol(protocol)
     scenes = _scenes(proto.obs_len, sizes, dense_windows)
@@ -181,7 +181,7 @@ def run_bench(models: list[str], protocol: str, split: str, threads_list: list[i
 def _plain_lstm(split: str, protocol: str, models_root: Path | None):
     """The shipped plain LSTM (no pooling) edge file of this split, for its per-call floor; None if absent."""
     from edge.paths import MODELS_DIR, model_path
-    from edge.predictor import Int8Predictor
+    from edge.predict.predictor import Int8Predictor
 
     path = model_path("lstm", split, protocol, Path(models_root or MODELS_DIR))
     return Int8Predictor.load(path) if path.is_file() else None
@@ -194,7 +194,7 @@ def _entity_study(built: dict, scenes: list, reps: int, plain=None) -> dict | No
     and the SG / S ratio of the time above it."""
     from threadpoolctl import threadpool_limits
 
-    from edge.predictor import form_entities
+    from edge.predict.predictor import form_entities
 
     dense = [(obs, labels) for kind, obs, labels in scenes if kind == "univ-dense"]
     if not dense:
@@ -322,7 +322,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--models-dir", type=Path, help="edge model files (default: models/)")
     p.add_argument("--json", type=Path)
     p.add_argument("--detector", action="store_true",
-                   help="time the detector (quantize.detector_bench) on <checkpoints>/detector/detector.pt")
+                   help="time the detector (quantize.detector.bench) on <checkpoints>/detector/detector.pt")
     p.add_argument("--detector-reps", type=int, default=100, help="timed frames per detector runtime")
     p.add_argument("--dataset", type=Path, help="detector dataset for frames/calibration (default runs/detector_data)")
     args = p.parse_args(argv)
@@ -344,7 +344,7 @@ def main(argv: list[str] | None = None) -> int:
                         progress=lambda msg: print(msg, file=sys.stderr, flush=True), calib_windows=args.calib_windows)
         print(format_report(doc))
     if args.detector:
-        from quantize.detector_bench import format_detector_report, run_detector_bench
+        from quantize.detector.bench import format_detector_report, run_detector_bench
 
         checkpoint = args.checkpoints / "detector" / "detector.pt" if args.checkpoints else None
         peaks = {int(t): v for t, v in doc["sgemm_peak_gflops_by_threads"].items()}

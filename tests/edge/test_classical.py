@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from edge.classical import predict_cv, predict_linear, predict_static
-from edge.metrics import displacement_errors
-from training.evaluate import evaluate
+from edge.predict.classical import predict_cv, predict_linear, predict_static
+from edge.predict.metrics import displacement_errors
+from training.predictors.evaluate import evaluate
 
 
 def test_ade_fde_by_hand():

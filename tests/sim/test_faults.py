@@ -11,28 +11,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from edge.run_folder import CAN_LOG
-from firmware_bridge.byte_port import BytePort
+from edge.runtime.run_folder import CAN_LOG
 from firmware_bridge.clock import SimClock, s_to_ns
 from firmware_bridge.errors import TransportError
-from firmware_bridge.messages import Fault, Mode, VelocityCommand
-from sim.faults import (
-    CAN_LINE_RATE_FPS,
-    FAULT_CLASSES,
-    FLOOD_IDS,
-    GHOST_ID_BASE,
-    GHOST_PEOPLE,
-    KEYS,
-    FaultPlan,
-    FaultSpecError,
-    FaultyBus,
-    FaultyPort,
-    JumpClock,
-    PerceptionFaults,
-    StopMonitor,
-    fault_classes,
-    parse_fault_spec,
-)
+from firmware_bridge.host.byte_port import BytePort
+from firmware_bridge.protocol.messages import Fault, Mode, VelocityCommand
+from sim.faults.clock import JumpClock, StopMonitor
+from sim.faults.perception import GHOST_ID_BASE, GHOST_PEOPLE, PerceptionFaults
+from sim.faults.plan import FaultPlan
+from sim.faults.serial import FaultyPort
+from sim.faults.spec import FAULT_CLASSES, KEYS, FaultSpecError, fault_classes, parse_fault_spec
+from sim.faults.wire import CAN_LINE_RATE_FPS, FLOOD_IDS, FaultyBus
 
 _CH = itertools.count()
 
@@ -262,8 +251,8 @@ def _good_frame() -> Frame:
 
 def _problem(frame) -> str:
     """What edge-run's frame gate says about a camera frame (None: it never arrived)."""
-    from edge.pipeline import Frame as EdgeFrame
-    from edge.pipeline import FrameGate
+    from edge.runtime.pipeline import Frame as EdgeFrame
+    from edge.runtime.pipeline import FrameGate
 
     rgb, depth = (None, None) if frame is None else (frame.rgb, frame.depth_m)
     return FrameGate(require_image=True).problem(EdgeFrame(1.0, 0.0, 0.0, 0.0, 0.0, rgb, depth))
@@ -346,8 +335,8 @@ def test_jump_clock_and_stop_monitor():
 @pytest.mark.slow
 def test_episode_with_faults_keeps_the_contract(tmp_path):
     pytest.importorskip("mujoco")
-    from sim.scenario import Scenario, load_scenario
-    from sim.tasks import run_task, suite_task
+    from sim.crowd.scenario import Scenario, load_scenario
+    from sim.episodes.tasks import run_task, suite_task
 
     base = load_scenario("zara01_00")
     sc = Scenario(base.name, base.scene, base.start_step, base.start_m, base.goal_m, time_limit_s=5.0)
@@ -375,8 +364,8 @@ def _report(**over):
 
 
 def test_fault_suite_rows_carry_the_issue_keys_and_the_verdict_names_each_broken_line():
-    from sim.episode_metrics import EpisodeMetrics
-    from sim.fault_suite import row_summary, stop_limit_periods, verdict
+    from sim.episodes.metrics import EpisodeMetrics
+    from sim.suites.fault_suite import row_summary, stop_limit_periods, verdict
 
     def metrics(at_fault=0, base=0, fell=False):
         m = EpisodeMetrics("x_00", "x", success=not (at_fault or fell), at_fault_collisions=at_fault)

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from edge.run_folder import CAN_LOG
+from edge.runtime.run_folder import CAN_LOG
 from sim.cli import main
 
 
@@ -24,8 +24,8 @@ def test_perception_needs_the_suite_and_known_names(capsys):
 
 
 def test_the_suite_refuses_an_unknown_group_source():
-    from edge.build import PipelineConfig
-    from edge.errors import StartupError
+    from edge.runtime.build import PipelineConfig
+    from edge.runtime.errors import StartupError
 
     with pytest.raises(StartupError, match="group source must be one of tracks, boxes"):
         PipelineConfig(perception="detector", group_source="labels")
@@ -70,8 +70,8 @@ def test_two_workers_give_the_serial_runs_episodes():
     """Episodes are independent tasks: in 2 processes they give what one process gives, episode by episode.
     At 5 fps with constant-velocity prediction a frame has 200 ms of budget, so the overrun policy, the one
     timing-dependent part, does not act; the outcomes say when it did and those are told apart."""
-    from sim.scenario import Scenario, load_scenario
-    from sim.tasks import run_tasks, suite_task
+    from sim.crowd.scenario import Scenario, load_scenario
+    from sim.episodes.tasks import run_tasks, suite_task
 
     tasks = []
     for name in ("zara01_00", "eth_00"):
@@ -93,8 +93,8 @@ def test_episodes_on_a_local_ray_instance_match_the_serial_run():
     pytest.importorskip("ray")
     import ray
 
-    from sim.scenario import Scenario, load_scenario
-    from sim.tasks import run_tasks, suite_task
+    from sim.crowd.scenario import Scenario, load_scenario
+    from sim.episodes.tasks import run_tasks, suite_task
 
     base = load_scenario("zara01_00")
     sc = Scenario("zara01_00", base.scene, base.start_step, base.start_m, base.goal_m, time_limit_s=3.0)

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from training.bench_gvo import main
+from training.studies.bench_gvo import main
 
 
 @pytest.mark.slow

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from firmware_bridge.errors import ConfigError
-from training.detector_data import (
+from training.detector.data import (
     GROUP_ENTITY_BASE,
     DatasetConfig,
     DatasetError,
@@ -107,7 +107,7 @@ def test_reader_names_a_missing_dataset(tmp_path):
 
 def test_person_bodies_take_appearance_independent_of_group():
     from edge.replay.crowd import load_replay
-    from sim.crowd import CrowdReplay
+    from sim.crowd.replay import CrowdReplay
 
     crowd = CrowdReplay.window(load_replay("zara01"), 100, 110)
     n = crowd.n_people
@@ -122,7 +122,7 @@ def test_person_bodies_take_appearance_independent_of_group():
 
 @pytest.fixture(scope="module")
 def tiny_dataset(tmp_path_factory):
-    from training.detector_data import render_dataset
+    from training.detector.data import render_dataset
 
     root = tmp_path_factory.mktemp("det_data")
     cfg = DatasetConfig(frames=40, frames_per_episode=5, test_share=0.3, val_share=0.2, seed=3)
