@@ -8,7 +8,7 @@
         group_xy_m    (g, 2) group detections, same frame
         person_group  (n,) int: the group detection that owns each person detection (its box holds the
                       person: edge.perception.projection.box_owner), -1 = none; optional (all -1)
-    -> list[edge.entities.Entity], like sim.crowd_perception.GroundTruthTracker: persons not in a group as
+    -> list[edge.entities.Entity], as the pipeline forms them from tracks: persons not in a group as
        kind "person", each group as ONE group entity; odometry frame, history rows config.dt_s apart
        (the predictor's step), oldest first, last row at t_s, up to obs_len rows.
     tracker.group_members() -> {group id: (person ids,)}: who each reported group holds now.
