@@ -21,7 +21,6 @@ import argparse
 import datetime as dt
 import json
 import os
-import platform
 import re
 import subprocess
 import sys
@@ -32,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from edge.paths import REPO_ROOT
+from edge.provenance import git_commit, machine
 
 ROOT = REPO_ROOT
 CLASSICAL = ("static", "cv", "linear")
@@ -41,31 +41,6 @@ RESULTS = Path("results") / "RESULTS.md"
 
 
 # ---- provenance ----------------------------------------------------------------------------------
-
-
-def git_commit(root: Path = ROOT) -> str:
-    """`git rev-parse --short HEAD`, plus "+dirty" when a tracked file differs from it."""
-
-    def git(*argv: str) -> str:
-        proc = subprocess.run(["git", *argv], cwd=root, capture_output=True, text=True, check=False)
-        return proc.stdout.strip() if proc.returncode == 0 else ""
-
-    head = git("rev-parse", "--short", "HEAD") or "unknown"
-    dirty = git("status", "--porcelain", "--untracked-files=no")
-    return head + ("+dirty" if dirty else "")
-
-
-def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    blas = os.environ.get("OPENBLAS_NUM_THREADS", "unset")
-    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, OPENBLAS_NUM_THREADS={blas}"
 
 
 def utc_now() -> str:
@@ -633,8 +608,12 @@ def load_stored(item: Stored, root: Path) -> tuple[Any | None, str]:
         doc = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
         return None, f"*Unreadable:* `{item.path}` ({exc}). Make it again with {item.how()}, then `make readme`."
-    return doc, (f"Source: `{item.path}`, written {file_time(path)} by {item.how()}. The file does not record "
-                 "the machine or commit it was made on.")
+    made = (
+        f"made on {doc['machine']} at commit {doc['commit']}"
+        if isinstance(doc, dict) and doc.get("machine") and doc.get("commit")
+        else "the file does not record the machine or commit it was made on"
+    )
+    return doc, f"Source: `{item.path}`, written {file_time(path)} by {item.how()}; {made}."
 
 
 def render_stored(item: Stored, root: Path) -> tuple[str, Any | None]:

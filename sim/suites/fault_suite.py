@@ -26,6 +26,7 @@ import time
 from pathlib import Path
 
 from edge.plan.config import GVOConfig
+from edge.provenance import provenance
 from sim.crowd.scenario import suite_scenarios
 from sim.episodes.tasks import run_tasks, suite_task
 from sim.faults.spec import fault_classes
@@ -170,7 +171,7 @@ def run_fault_suite(
     wall = time.perf_counter() - t0
     log(f"{n_ep} episodes in {wall:.0f} s ({wall / max(n_ep, 1):.1f} s per episode, {config.workers} worker(s))")
     figures = {
-        "loop": LOOP, "predictor": config.predictor, "perception": perception, "rows": rows,
+        "loop": LOOP, "predictor": config.predictor, "perception": perception, **provenance(), "rows": rows,
         "stop_limit_periods": round(limit, 3), "wall_s": round(wall, 1),
     }
     out_root.mkdir(parents=True, exist_ok=True)

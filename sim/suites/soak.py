@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from edge.plan.config import GVOConfig
+from edge.provenance import provenance
 from edge.replay.crowd import SCENES
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError
@@ -95,7 +96,8 @@ def _broken(out: dict, growth: float | None, soak: SoakConfig) -> list[str]:
 
 def _totals(config: SuiteConfig, soak: SoakConfig) -> dict:
     return {
-        "loop": LOOP, "predictor": config.predictor, "perception": config.perceptions[0], "minutes": soak.minutes,
+        "loop": LOOP, "predictor": config.predictor, "perception": config.perceptions[0], **provenance(),
+        "minutes": soak.minutes,
         "episodes": 0, "sim_s": 0.0, "crashes": 0, "crash_examples": [], "falls": 0, "at_fault_collisions": 0,
         "failsafe_stops": 0, "logs_incomplete": 0, "frames_sent": 0, "frames_logged": 0, "faults": {}, "rss_mb": [],
     }

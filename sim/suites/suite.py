@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from edge.plan.config import GVOConfig
+from edge.provenance import provenance
 from edge.runtime.build import PERCEPTIONS, PREDICTOR_NAMES
 from sim.crowd.scenario import suite_scenarios
 from sim.episodes.metrics import EpisodeMetrics
@@ -153,7 +154,7 @@ def run_suite(
                 )
             )
     outcomes = run_tasks(tasks, config.workers, config.ray, on_done=lambda i, o: log(episode_line(o)))
-    out: dict = {"loop": LOOP, "predictor": config.predictor, "perception": config.perceptions[0]}
+    out: dict = {"loop": LOOP, "predictor": config.predictor, "perception": config.perceptions[0], **provenance()}
     per = {p: perception_summary([o for o in outcomes if o.perception == p], scenes) for p in config.perceptions}
     out.update(per[config.perceptions[0]])
     out["perceptions"] = per

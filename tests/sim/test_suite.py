@@ -50,6 +50,7 @@ def test_one_truth_episode_reports_the_suite_figures_and_stage_timing(tmp_path, 
     assert code == 0
     doc = json.loads(out_json.read_text())
     assert (doc["loop"], doc["predictor"], doc["perception"]) == ("edge-run", "sg-lstm", "truth")
+    assert "cores" in doc["machine"] and doc["commit"]  # where the figures were measured
     truth = doc["perceptions"]["truth"]
     assert doc["episodes"] == truth["episodes"] and doc["success_rate"] == truth["success_rate"]
     assert [e["name"] for e in doc["per_episode"]] == ["zara01_00"]
