@@ -188,7 +188,7 @@ def _soak(args: argparse.Namespace, config) -> int:
 
 def _scenario(args: argparse.Namespace, config) -> int:
     from sim.crowd.scenario import load_scenario
-    from sim.episodes.tasks import run_task, suite_task
+    from sim.episodes.tasks import run_task, suite_task, verdict
 
     if not args.scenario:
         print("sgnav sim: give --scenario NAME, --suite or --soak MINUTES", file=sys.stderr)
@@ -201,9 +201,8 @@ def _scenario(args: argparse.Namespace, config) -> int:
     )
     o = run_task(task)
     m = o.metrics
-    verdict = "ok" if m.success else ("ERROR" if o.error else ("FALL" if m.fell else "FAIL"))
     print(
-        f"{scenario.name}: {verdict}, {m.time_s:.1f} s (straight line {m.straight_s:.1f} s), "
+        f"{scenario.name}: {verdict(m, o.error)}, {m.time_s:.1f} s (straight line {m.straight_s:.1f} s), "
         f"at-fault {m.at_fault_collisions}, other {m.other_collisions}, splits {m.group_splits}, "
         f"group space {m.group_space_s:.1f} s, min distance {m.min_distance_m:.2f} m, "
         f"GVO p50 {m.controller_ms_p50:.2f} ms, realtime {m.realtime_factor:.2f}x "

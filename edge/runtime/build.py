@@ -89,7 +89,6 @@ def make_perception(config: PipelineConfig, obs_len: int, dt_s: float) -> tuple[
     try:  # the camera path's stages are an optional part of a robot build
         from edge.perception.detector import Detector
         from edge.perception.projection import BoxProjector, PinholeCamera
-        from edge.perception.tracker import Tracker  # noqa: F401 - checked here so a build without it fails at start-up
     except ImportError as exc:
         raise StartupError(f"the detector stages are not in this build ({exc}); use --perception truth") from exc
     path = Path(config.detector_file)
@@ -116,8 +115,10 @@ def camera_perception(
     """The camera path as edge-run configures it: `detector` (anything with detect(rgb, depth) and a config),
     `projector` (BoxProjector, or a wrapper of one), the tracker keeping the predictor's window at `fps`.
     The detector evaluation builds its perception here too, with its own detect functions."""
-    from edge.perception.tracker import Tracker, TrackerConfig  # the camera path's stage, optional in a robot build
-
+    try:  # the camera path's stage, an optional part of a robot build
+        from edge.perception.tracker import Tracker, TrackerConfig
+    except ImportError as exc:
+        raise StartupError(f"the detector stages are not in this build ({exc}); use --perception truth") from exc
     tracker = Tracker(TrackerConfig(dt_s=dt_s, obs_len=obs_len, max_frame_hz=max(60.0, fps)))
     return DetectorPerception(detector, projector, tracker, group_source)
 

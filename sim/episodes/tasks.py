@@ -70,6 +70,13 @@ class Outcome:
         }
 
 
+def verdict(metrics: EpisodeMetrics, error: str = "") -> str:
+    """One word per episode: ok, ERROR (a stage or the sim raised), FALL or FAIL."""
+    if metrics.success:
+        return "ok"
+    return "ERROR" if error else ("FALL" if metrics.fell else "FAIL")
+
+
 def suite_task(
     scenario: Scenario,
     predictor: str,
@@ -141,9 +148,9 @@ def write_episode_folder(out_dir: Path, task: EpisodeTask, result: EpisodeResult
         "error": result.error, "error_traceback": result.error_traceback, "overrun_acted": result.overrun_acted,
     }
     (out_dir / "metrics.json").write_text(json.dumps(doc, indent=2) + "\n")
-    verdict = "ok" if m.success else ("ERROR" if result.error else ("FALL" if m.fell else "FAIL"))
     title = (
-        f"{task.scenario.name}: {verdict}  t={m.time_s:.1f}/{m.straight_s:.1f} s  at-fault {m.at_fault_collisions} "
+        f"{task.scenario.name}: {verdict(m, result.error)}  t={m.time_s:.1f}/{m.straight_s:.1f} s  "
+        f"at-fault {m.at_fault_collisions} "
         f"other {m.other_collisions} splits {m.group_splits}  min {m.min_distance_m:.2f} m"
     )
     sc = task.scenario
@@ -170,8 +177,7 @@ def run_tasks(
         return out
     results: list[Outcome | None] = [None] * len(tasks)
     with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=_one_thread) as pool:
-        futures = {pool.submit(run_task, t): i for i, t in enumerate(tasks)}
-        pending = dict(futures)
+        pending = {pool.submit(run_task, t): i for i, t in enumerate(tasks)}
         while pending:
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
             for f in done:

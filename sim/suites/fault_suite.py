@@ -29,6 +29,7 @@ from edge.plan.config import GVOConfig
 from edge.provenance import provenance
 from sim.crowd.scenario import suite_scenarios
 from sim.episodes.tasks import run_tasks, suite_task
+from sim.episodes.tasks import verdict as episode_verdict
 from sim.faults.spec import fault_classes
 from sim.suites.suite import LOOP, SuiteConfig
 
@@ -158,9 +159,10 @@ def run_fault_suite(
     baseline: dict | None = None
     limit = stop_limit_periods()
     for name, spec in classes:
-        episodes = [(o.metrics, o.fault_report) for o, r in zip(outcomes, rows_of, strict=True) if r == name]
+        mine = [o for o, r in zip(outcomes, rows_of, strict=True) if r == name]
+        episodes = [(o.metrics, o.fault_report) for o in mine]
         row = row_summary(name, spec.text, episodes)
-        row["episodes_with_errors"] = sum(bool(o.error) for o, r in zip(outcomes, rows_of, strict=True) if r == name)
+        row["episodes_with_errors"] = sum(bool(o.error) for o in mine)
         row["coasted"] = sum(rep["coasted"] for _, rep in episodes)
         if name == "none":
             baseline = row
@@ -181,9 +183,9 @@ def run_fault_suite(
 
 def _episode_line(row: str, o) -> str:
     m, r = o.metrics, o.fault_report
-    state = "ok" if m.success else ("ERROR" if o.error else ("FALL" if m.fell else "FAIL"))
     return (
-        f"  {row:<16} {o.name:<14} {state:<4} t={m.time_s:5.1f} s at_fault={m.at_fault_collisions} "
+        f"  {row:<16} {o.name:<14} {episode_verdict(m, o.error):<4} t={m.time_s:5.1f} s "
+        f"at_fault={m.at_fault_collisions} "
         f"stops={r['failsafe_stops']} {r['stop_reasons'] or ''} to_stop={r['fault_to_stop_periods_max']} "
         f"sent={r['frames_sent']} logged={r['frames_logged']} refused={r['frames_refused']} "
         f"wall={m.wall_s:.1f} s" + (f" error: {o.error}" if o.error else "")

@@ -32,7 +32,7 @@ from edge.provenance import provenance
 from edge.runtime.build import PERCEPTIONS, PREDICTOR_NAMES
 from sim.crowd.scenario import suite_scenarios
 from sim.episodes.metrics import EpisodeMetrics
-from sim.episodes.tasks import Outcome, run_tasks, suite_task
+from sim.episodes.tasks import Outcome, run_tasks, suite_task, verdict
 
 LOOP = "edge-run"  # what every suite episode runs: edge-run's pipeline (sim.episodes.episode)
 
@@ -102,10 +102,9 @@ def row(name: str, s: dict) -> str:
 
 def episode_line(o: Outcome) -> str:
     m = o.metrics
-    verdict = "ok" if m.success else ("ERROR" if o.error else ("FALL" if m.fell else "FAIL"))
     e2e = o.timing["e2e_ms"].get("p99")
     return (
-        f"  {o.perception:<8} {o.name:<14} {verdict:<4} t={m.time_s:5.1f}/{m.straight_s:4.1f} s "
+        f"  {o.perception:<8} {o.name:<14} {verdict(m, o.error):<4} t={m.time_s:5.1f}/{m.straight_s:4.1f} s "
         f"at_fault={m.at_fault_collisions} other={m.other_collisions} splits={m.group_splits} "
         f"min={m.min_distance_m:.2f} m rt={m.realtime_factor:.2f}x e2e_p99={e2e} ms"
         + (" overrun-policy-acted" if o.overrun_acted else "")
