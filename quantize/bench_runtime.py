@@ -34,15 +34,23 @@ from pathlib import Path
 
 import numpy as np
 
-from quantize.predictor.runtimes import EDGE_RUNTIMES, RUNTIMES, matmul_paths
-from training.studies.bench_predictors import above_floor
+from edge.grouping.online import detect_window_labels
+from edge.int8_scheme import INT8_SITES
+from edge.model_file import decode_model_bytes, encode_model_bytes
+from edge.paths import MODELS_DIR, model_path
+from edge.predict.predictor import Int8Predictor, form_entities
+from quantize.detector.bench import format_detector_report, run_detector_bench
+from quantize.predictor.runtimes import EDGE_RUNTIMES, RUNTIMES, build_runtimes, matmul_paths
+from training.data.protocols import get_protocol
+from training.studies.bench_predictors import above_floor, densest_univ_windows
+from training.studies.scenes_synthetic import synthetic_scene
 
 SYNTHETIC_N = (10, 50, 100, 200)
 WARMUP = 3
 
 
 def sgemm_peak_gflops(threads: int, size: int = 1024, reps: int = 5) -> float:
-    from threadpoolctl import threadpool_limits
+    from threadpoolctl import threadpool_limits  # optional dep (the dev extra)
 
     a = np.random.default_rng(0).standard_normal((size, size)).astype(np.float32)
     b = np.random.default_rng(1).standard_normal((size, size)).astype(np.float32)
@@ -58,10 +66,6 @@ def sgemm_peak_gflops(threads: int, size: int = 1024, reps: int = 5) -> float:
 
 
 def _scenes(obs_len: int, sizes: list[int], dense_windows: int):
-    from edge.grouping.online import detect_window_labels
-    from training.studies.bench_predictors import densest_univ_windows
-    from training.studies.scenes_synthetic import synthetic_scene
-
     scenes = []  # (kind, obs, labels)
     for obs in densest_univ_windows(obs_len, dense_windows) if dense_windows else []:
         scenes.append(("univ-dense", obs, detect_window_labels(obs)))
@@ -88,10 +92,7 @@ def _time_group(fns: dict, obs, labels, dt_s: float, reps: int) -> dict:
 
 def _int8_activation_predictor(mr, split: str, protocol: str, calib_windows: int):
     """The same int8 weights as an edge file with int8 activations (scales calibrated on training data)."""
-    from edge.int8_scheme import INT8_SITES
-    from edge.model_file import decode_model_bytes, encode_model_bytes
-    from edge.predict.predictor import Int8Predictor
-    from quantize.predictor.calibrate import calibrate, training_windows
+    from quantize.predictor.calibrate import calibrate, training_windows  # deferred: pulls torch
 
     scales, record = calibrate(mr.net, mr.model, training_windows(split, protocol), calib_windows, 99.99)
     meta = dict(mr.int8_file.meta)
@@ -105,11 +106,8 @@ def run_bench(models: list[str], protocol: str, split: str, threads_list: list[i
               dense_windows: int, runtimes: tuple[str, ...], checkpoint_root: Path | None = None,
               models_root: Path | None = None, activation_study: bool = True, progress=print,
               calib_windows: int = 500) -> dict:
-    import torch
-    from threadpoolctl import threadpool_limits
-
-    from quantize.predictor.runtimes import build_runtimes
-    from training.data.protocols import get_protocol
+    import torch  # optional heavy dep (the train extra)
+    from threadpoolctl import threadpool_limits  # optional dep (the dev extra)
 
     proto = get_protocol(protocol)
     scenes = _scenes(proto.obs_len, sizes, dense_windows)
@@ -180,9 +178,6 @@ def run_bench(models: list[str], protocol: str, split: str, threads_list: list[i
 
 def _plain_lstm(split: str, protocol: str, models_root: Path | None):
     """The shipped plain LSTM (no pooling) edge file of this split, for its per-call floor; None if absent."""
-    from edge.paths import MODELS_DIR, model_path
-    from edge.predict.predictor import Int8Predictor
-
     path = model_path("lstm", split, protocol, Path(models_root or MODELS_DIR))
     return Int8Predictor.load(path) if path.is_file() else None
 
@@ -192,9 +187,7 @@ def _entity_study(built: dict, scenes: list, reps: int, plain=None) -> dict | No
     (detected labels must also move together, group_link_dv_mps) and under distance-only linking; plus each
     model's per-call floor (two people of a dense window, one label: every stage runs on almost no work)
     and the SG / S ratio of the time above it."""
-    from threadpoolctl import threadpool_limits
-
-    from edge.predict.predictor import form_entities
+    from threadpoolctl import threadpool_limits  # optional dep (the dev extra)
 
     dense = [(obs, labels) for kind, obs, labels in scenes if kind == "univ-dense"]
     if not dense:
@@ -344,8 +337,6 @@ def main(argv: list[str] | None = None) -> int:
                         progress=lambda msg: print(msg, file=sys.stderr, flush=True), calib_windows=args.calib_windows)
         print(format_report(doc))
     if args.detector:
-        from quantize.detector.bench import format_detector_report, run_detector_bench
-
         checkpoint = args.checkpoints / "detector" / "detector.pt" if args.checkpoints else None
         peaks = {int(t): v for t, v in doc["sgemm_peak_gflops_by_threads"].items()}
         det = run_detector_bench(threads_list, args.detector_reps, checkpoint, args.models_dir, args.dataset,

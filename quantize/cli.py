@@ -17,8 +17,12 @@ import json
 import sys
 from pathlib import Path
 
+from edge.model_file import read_model_file
 from edge.paths import CHECKPOINTS_DIR, MODELS_DIR, RUNS_DIR
-from quantize.predictor.convert import LEARNED, PROTOCOLS, SPLITS, QuantizeOptions, parse_list
+from edge.predict.config import NetConfig
+from quantize.detector.convert import DEFAULT_DATASET, DetectorQuantizeOptions, quantize_detector
+from quantize.predictor.convert import LEARNED, PROTOCOLS, SPLITS, QuantizeOptions, parse_list, quantize_checkpoint
+from quantize.predictor.parity import main as parity_main
 
 SG_MAX_FILE_BYTES = 150 * 1024  # the budget of one shipped SG-LSTM file
 ONNX_DIR = RUNS_DIR / "onnx"
@@ -49,8 +53,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main_detector(args) -> int:
     """`sgnav quantize --detector`: see quantize.detector.convert."""
-    from quantize.detector.convert import DEFAULT_DATASET, DetectorQuantizeOptions, quantize_detector
-
     ck_root = args.checkpoints or CHECKPOINTS_DIR
     checkpoint = ck_root / "detector" / "detector.pt"
     out = args.out / "detector.sgm"
@@ -59,7 +61,7 @@ def main_detector(args) -> int:
                                           dataset=args.dataset or DEFAULT_DATASET)
         row = quantize_detector(checkpoint, out, options)
         if args.onnx:
-            from quantize.detector.onnx_export import export_detector_onnx
+            from quantize.detector.onnx_export import export_detector_onnx  # deferred: pulls onnx
 
             row["onnx"] = export_detector_onnx(checkpoint, out, args.onnx_dir, options)
     except (FileNotFoundError, ValueError) as exc:
@@ -75,13 +77,11 @@ def main_detector(args) -> int:
 
 def export_onnx(model: str, split: str, protocol: str, checkpoint_root: Path, model_file: Path, onnx_dir: Path,
                 calib_windows: int) -> dict:
-    import onnx
+    import onnx  # optional heavy dep (the dev extra)
 
-    from edge.model_file import read_model_file
-    from edge.predict.config import NetConfig
-    from quantize.predictor.calibrate import calibrate, training_windows
-    from quantize.predictor.onnx_export import build_onnx, float_tensors
-    from training.predictors.train import load_checkpoint
+    from quantize.predictor.calibrate import calibrate, training_windows  # deferred: pulls torch
+    from quantize.predictor.onnx_export import build_onnx, float_tensors  # deferred: pulls onnx
+    from training.predictors.train import load_checkpoint  # deferred: pulls torch
 
     net, meta = load_checkpoint(model, split, protocol, checkpoint_root)
     cfg = NetConfig.from_dict(net.config.to_dict())
@@ -102,8 +102,6 @@ def export_onnx(model: str, split: str, protocol: str, checkpoint_root: Path, mo
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["parity"]:
-        from quantize.predictor.parity import main as parity_main
-
         return parity_main(argv[1:])
     args = build_parser().parse_args(argv)
     if args.detector:
@@ -116,8 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"sgnav quantize: {exc}", file=sys.stderr)
         return 2
-    from quantize.predictor.convert import quantize_checkpoint
-    from training.predictors.train import CHECKPOINTS, checkpoint_paths
+    from training.predictors.train import CHECKPOINTS, checkpoint_paths  # deferred: pulls torch
 
     ck_root = args.checkpoints or CHECKPOINTS
     todo, missing = [], []

@@ -24,6 +24,9 @@ import json
 import sys
 from pathlib import Path
 
+from edge.runtime.errors import StartupError
+from firmware_bridge.errors import ConfigError
+
 BENCHES = ("gait",)
 DEFAULT_OUT = Path("runs") / "sim"
 
@@ -76,7 +79,7 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
     if args.list:
-        from sim.crowd.scenario import scenario_names
+        from sim.crowd.scenario import scenario_names  # deferred: pulls NumPy (light start-up)
 
         print("\n".join(scenario_names()))
         return 0
@@ -95,8 +98,6 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"sgnav sim: {exc}", file=sys.stderr)
         return 2
-    from edge.runtime.errors import StartupError
-    from firmware_bridge.errors import ConfigError
 
     try:
         if args.soak is not None:
@@ -113,7 +114,12 @@ def _bench(args: argparse.Namespace) -> int:
     if args.minutes <= 0:
         print("sgnav sim: --minutes must be > 0", file=sys.stderr)
         return 2
-    from sim.suites.bench_gait import GaitBenchConfig, print_result, run_gait_bench, write_json
+    from sim.suites.bench_gait import (  # deferred: pulls mujoco
+        GaitBenchConfig,
+        print_result,
+        run_gait_bench,
+        write_json,
+    )
 
     result = run_gait_bench(GaitBenchConfig(minutes=args.minutes, seed=args.seed, estimator=args.estimator))
     print_result(result)
@@ -127,8 +133,8 @@ def _bench(args: argparse.Namespace) -> int:
 
 def _suite_config(args: argparse.Namespace):
     """The suites' settings from the flags; ValueError naming the flag that is wrong."""
-    from edge.replay.crowd import SCENES
-    from sim.suites.suite import SuiteConfig
+    from edge.replay.crowd import SCENES  # deferred: pulls NumPy (light start-up)
+    from sim.suites.suite import SuiteConfig  # deferred: pulls mujoco, cv2
 
     scenes = tuple(s for s in args.scenes.split(",") if s) or SCENES
     bad = [s for s in scenes if s not in SCENES]
@@ -161,14 +167,14 @@ def _suite(args: argparse.Namespace, config, scenes: tuple[str, ...]) -> int:
         f"{config.fps:g} fps, predictor {config.predictor}, perception {', '.join(config.perceptions)}, {where}"
     )
     if args.faults:
-        from sim.suites.fault_suite import run_fault_suite
+        from sim.suites.fault_suite import run_fault_suite  # deferred: pulls mujoco, cv2
 
         figures = run_fault_suite(
             args.faults, scenes, args.episodes_per_scene, args.seed, config, args.out / "faults"
         )
         ok = not any(r["broken"] for r in figures["rows"])
     else:
-        from sim.suites.suite import run_suite
+        from sim.suites.suite import run_suite  # deferred: pulls mujoco, cv2
 
         figures = run_suite(scenes, args.episodes_per_scene, args.seed, config, args.out / "suite")
         ok = True
@@ -178,7 +184,7 @@ def _suite(args: argparse.Namespace, config, scenes: tuple[str, ...]) -> int:
 
 
 def _soak(args: argparse.Namespace, config) -> int:
-    from sim.suites.soak import SoakConfig, run_soak
+    from sim.suites.soak import SoakConfig, run_soak  # deferred: pulls mujoco, cv2
 
     result = run_soak(SoakConfig(minutes=args.soak, seed=args.seed), config, args.out / "soak")
     if args.json:
@@ -187,8 +193,8 @@ def _soak(args: argparse.Namespace, config) -> int:
 
 
 def _scenario(args: argparse.Namespace, config) -> int:
-    from sim.crowd.scenario import load_scenario
-    from sim.episodes.tasks import run_task, suite_task, verdict
+    from sim.crowd.scenario import load_scenario  # deferred: pulls NumPy (light start-up)
+    from sim.episodes.tasks import run_task, suite_task, verdict  # deferred: pulls mujoco, cv2
 
     if not args.scenario:
         print("sgnav sim: give --scenario NAME, --suite or --soak MINUTES", file=sys.stderr)
@@ -225,9 +231,8 @@ def _scenario(args: argparse.Namespace, config) -> int:
 
 
 def _record(args: argparse.Namespace) -> int:
-    from firmware_bridge.errors import ConfigError
-    from sim.crowd.scenario import load_scenario
-    from sim.sensors.record import record_scenario
+    from sim.crowd.scenario import load_scenario  # deferred: pulls NumPy (light start-up)
+    from sim.sensors.record import record_scenario  # deferred: pulls mujoco, cv2
 
     if not args.scenario or args.camera_hz <= 0 or args.duration < 0:
         print("sgnav sim: --record needs --scenario NAME, --camera-hz > 0 and --duration >= 0", file=sys.stderr)

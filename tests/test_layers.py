@@ -4,6 +4,9 @@ A module may import its own layer and the layers to its left, never one to its r
 import sits at module level or inside a function; and no two files import each other, directly or
 round a longer circle. The checker reads the source (ast), so an import that only runs on some path
 is caught as surely as one that runs at load.
+
+An import inside a function stays there only for a reason (an optional or heavy dependency, start-up
+order), and says so in a comment on its line (the first line of a wrapped `from x import (...)`).
 """
 
 from __future__ import annotations
@@ -50,6 +53,20 @@ def imports(modules: dict[str, str]) -> dict[str, set[str]]:
                     targets.add(target)
         graph[name] = targets
     return graph
+
+
+def uncommented_function_imports(modules: dict[str, str]) -> list[str]:
+    """`module:line` of every import inside a function whose (first) line has no comment saying why."""
+    found: set[tuple[str, int]] = set()
+    for name, text in modules.items():
+        lines = text.splitlines()
+        for func in ast.walk(ast.parse(text)):
+            if not isinstance(func, ast.FunctionDef | ast.AsyncFunctionDef):
+                continue
+            for node in ast.walk(func):
+                if isinstance(node, ast.Import | ast.ImportFrom) and "#" not in lines[node.lineno - 1]:
+                    found.add((name, node.lineno))
+    return [f"{name}:{line}" for name, line in sorted(found)]
 
 
 def against_the_order(graph: dict[str, set[str]]) -> list[str]:
@@ -116,3 +133,29 @@ def test_a_wrong_import_and_a_circle_are_caught():
     graph = imports(sources(ROOT, extra))
     assert against_the_order(graph) == ["edge._layer_probe -> sim.crowd.scenario"]
     assert circles(graph) == [["training._probe_a", "training._probe_b"]]
+
+
+def test_every_import_inside_a_function_says_why():
+    assert uncommented_function_imports(sources(ROOT)) == []
+
+
+def test_an_uncommented_import_inside_a_function_is_caught():
+    """A temporary edge module: module-level imports need no comment; inside a function, the plain import and
+    the wrapped one whose comment is not on its first line are caught, the commented ones pass."""
+    extra = {
+        "edge/_comment_probe.py": (
+            "import os\n"
+            "\n\n"
+            "def f():\n"
+            "    import json\n"
+            "    import math  # deferred: a reason\n"
+            "    from os import (  # deferred: a reason\n"
+            "        path,\n"
+            "    )\n"
+            "    from os import (\n"
+            "        sep,  # not on the first line\n"
+            "    )\n"
+            "    return os, json, math, path, sep\n"
+        ),
+    }
+    assert uncommented_function_imports(sources(ROOT, extra)) == ["edge._comment_probe:5", "edge._comment_probe:10"]

@@ -8,8 +8,10 @@ import sys
 from pathlib import Path
 
 from edge.paths import DETECTOR_FILE
+from edge.perception.detector import Detector
 from edge.replay.ethucy import SPLITS, DataFormatError
 from training.data.protocols import PROTOCOLS
+from training.detector.evaluate import detector_report
 from training.predictors.evaluate import evaluate, format_table, known_models, parse_names
 
 
@@ -62,8 +64,7 @@ def _brief_position_error(r: dict) -> dict:
 def _add_position_errors(doc: dict, model_file: Path) -> None:
     """Position error of projected boxes (robot frame, within 8 m) on fresh renders of the test scenes:
     the int8 detector's boxes (what the robot runs), and ground-truth boxes for reference."""
-    from edge.perception.detector import Detector
-    from sim.sensors.perception_check import ground_truth_boxes, measure_position_error
+    from sim.sensors.perception_check import ground_truth_boxes, measure_position_error  # deferred: pulls mujoco
 
     detector = Detector.load(model_file)
     uses_depth = detector.config.in_channels == 4
@@ -80,7 +81,7 @@ def _add_tracks(doc: dict, checkpoint: Path, model_file: Path, clips: int) -> di
     """Group AP@0.5 of the boxes edge-run's camera path implies (person detections -> tracker -> trajectory
     grouping) on rendered test-scene clips, beside the single-frame figures on the same frames; added to
     doc, the full report returned. Raises TracksEvalError, FileNotFoundError or ValueError."""
-    from training.detector.tracks_eval import TracksEvalConfig, detector_tracks_report, summary
+    from training.detector.tracks_eval import TracksEvalConfig, detector_tracks_report, summary  # deferred: pulls torch
 
     tracks = detector_tracks_report(checkpoint, model_file, TracksEvalConfig(clips=clips))
     doc.update(summary(tracks))
@@ -168,10 +169,9 @@ def _write_json(path: Path, doc: dict) -> None:
 
 def eval_detector(args) -> int:
     """`sgnav eval --detector`: group and person AP@0.5, float PyTorch beside int8 NumPy."""
-    from training.detector.data import DatasetError
-    from training.detector.evaluate import detector_report
-    from training.detector.train import DATA_DIR
-    from training.models.detector import CHECKPOINT_DIR
+    from training.detector.data import DatasetError  # deferred: pulls torch
+    from training.detector.train import DATA_DIR  # deferred: pulls torch
+    from training.models.detector import CHECKPOINT_DIR  # deferred: pulls torch
 
     if not args.no_tracks and args.tracks_clips < 1:
         print(f"sgnav eval: --tracks-clips must be >= 1, got {args.tracks_clips}", file=sys.stderr)
@@ -185,7 +185,7 @@ def eval_detector(args) -> int:
         _add_position_errors(doc, args.model_file)
     tracks = None
     if not args.no_tracks:
-        from training.detector.tracks_eval import TracksEvalError
+        from training.detector.tracks_eval import TracksEvalError  # deferred: pulls torch
 
         try:
             tracks = _add_tracks(doc, args.checkpoint or CHECKPOINT_DIR, args.model_file, args.tracks_clips)

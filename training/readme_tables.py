@@ -313,7 +313,11 @@ def render_soak(doc: dict) -> str:
 
 
 def _frame_budget_text(doc: dict) -> str:
-    from sim.suites.bench_budget import TARGET_E2E_P99_MS, TARGET_GAP_PERIODS, TARGET_MISS_RATE
+    from sim.suites.bench_budget import (  # deferred: importing it sets the BLAS thread variables
+        TARGET_E2E_P99_MS,
+        TARGET_GAP_PERIODS,
+        TARGET_MISS_RATE,
+    )
 
     e = doc["e2e_ms"]
     budget = 1000.0 / doc["fps"]

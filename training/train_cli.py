@@ -5,11 +5,15 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import multiprocessing as mp
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
+from edge.perception.detector_config import DetectorConfig
 from edge.replay.ethucy import SPLITS
+from firmware_bridge.errors import ConfigError
 from training.data.protocols import PROTOCOLS
 from training.predictors.evaluate import parse_names
 
@@ -53,11 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def train_detector_cli(args) -> int:
     """`sgnav train --model detector`: train the group/person detector on the rendered frames."""
-    from edge.perception.detector_config import DetectorConfig
-    from firmware_bridge.errors import ConfigError
-    from training.detector.data import DatasetError
-    from training.detector.train import DATA_DIR, DetectorTrainConfig, train_detector
-    from training.models.detector import CHECKPOINT_DIR
+    from training.detector.data import DatasetError  # deferred: pulls torch
+    from training.detector.train import DATA_DIR, DetectorTrainConfig, train_detector  # deferred: pulls torch
+    from training.models.detector import CHECKPOINT_DIR  # deferred: pulls torch
 
     kw = {"data": str(args.data or DATA_DIR), "seed": args.seed, "max_steps": args.max_steps,
           "batch_size": args.batch_size, "threads": args.threads, "in_channels": args.channels}
@@ -110,7 +112,7 @@ def _selection(args) -> tuple[list[str], list[str], list[str]] | None:
         print(f"sgnav train: {exc}", file=sys.stderr)
         return None
     if args.link_dv is not None:
-        from training.predictors.train import check_link_dv
+        from training.predictors.train import check_link_dv  # deferred: pulls torch
 
         try:
             check_link_dv(args.link_dv)
@@ -125,7 +127,7 @@ def _selection(args) -> tuple[list[str], list[str], list[str]] | None:
 
 def _calibrate_all(protocols: list[str], models: list[str], splits: list[str], out: Path) -> int:
     """`--calibrate-existing`: calibrate every selected checkpoint (skipping calibrated ones); 1 on a refusal."""
-    from training.predictors.train import AlreadyCalibrated, calibrate_existing
+    from training.predictors.train import AlreadyCalibrated, calibrate_existing  # deferred: pulls torch
 
     for protocol, model, split in itertools.product(protocols, models, splits):
         try:
@@ -172,10 +174,7 @@ def _train_all(runs: list[dict], out, jobs: int, no_progress: bool) -> list[dict
         for kw in runs:
             report(kw, _run_one(kw, str(out), not no_progress))
     else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
-        from tqdm import tqdm
+        from tqdm import tqdm  # optional dep (the train extra)
 
         with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn")) as pool:
             futures = {pool.submit(_run_one, kw, str(out), False): kw for kw in runs}
@@ -201,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
     if selection is None:
         return 2
     models, splits, protocols = selection
-    from training.predictors.train import CHECKPOINTS
+    from training.predictors.train import CHECKPOINTS  # deferred: pulls torch
 
     out = args.out or CHECKPOINTS
     if args.calibrate_existing:
@@ -217,9 +216,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run_one(kw: dict, out: str, progress: bool) -> dict:
-    import torch
+    import torch  # optional heavy dep (the train extra)
 
-    from training.predictors.train import TrainConfig, train
+    from training.predictors.train import TrainConfig, train  # deferred: pulls torch
 
     torch.set_num_threads(1)  # one thread per process is fastest on a shared 2-core machine
     return train(TrainConfig(**kw), out_root=Path(out), progress=progress)

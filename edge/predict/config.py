@@ -30,7 +30,9 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-from edge.int8_scheme import ACTIVATION_MODES, INT8_SITES
+import numpy as np
+
+from edge.int8_scheme import ACTIVATION_MODES, INT8_SITES, QMAX
 from edge.model_file import ModelFileError, Schema, check_meta
 from edge.paths import MODEL_SUFFIX
 
@@ -203,10 +205,6 @@ def example_model(model: str = "sg-lstm", obs_len: int = 8, pred_len: int = 12, 
 
     Weights are random int8 with scales that keep activations in a trained model's range.
     """
-    import numpy as np
-
-    from edge.int8_scheme import QMAX
-
     defaults = {"pooling": MODEL_POOLING[model], "embed_dim": 32, "hidden_dim": 64, "pool_embed_dim": 32,
                 "grid_size": 4, "cell_m": 1.5, "disp_scale_m": 0.4, "residual_cv": True,
                 "min_heading_disp_m": 0.05, "pool_motion": True, "decoder": "direct", "pred_len": pred_len,

@@ -31,6 +31,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from edge.predict.classical import predict_cv
+from edge.predict.predictor import Int8Predictor as EdgePredictor
 
 MOVING_SPEED_MPS = 0.3  # at and above this observed speed a person counts as walking
 
@@ -92,8 +93,6 @@ class EdgeModelPredictor:
     """
 
     def __init__(self, model_path: str) -> None:
-        from edge.predict.predictor import Int8Predictor as EdgePredictor
-
         self._model = EdgePredictor.load(model_path)
         self.name = str(self._model.name)
         self.obs_len = int(self._model.obs_len)

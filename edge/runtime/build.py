@@ -87,8 +87,11 @@ def make_perception(config: PipelineConfig, obs_len: int, dt_s: float) -> tuple[
     if config.perception == "truth":
         return TruthPerception(obs_len, dt_s, config.fps), ""
     try:  # the camera path's stages are an optional part of a robot build
-        from edge.perception.detector import Detector
-        from edge.perception.projection import BoxProjector, PinholeCamera
+        from edge.perception.detector import Detector  # optional: a robot build may leave the camera stages out
+        from edge.perception.projection import (  # optional: a robot build may leave the camera stages out
+            BoxProjector,
+            PinholeCamera,
+        )
     except ImportError as exc:
         raise StartupError(f"the detector stages are not in this build ({exc}); use --perception truth") from exc
     path = Path(config.detector_file)
@@ -116,7 +119,10 @@ def camera_perception(
     `projector` (BoxProjector, or a wrapper of one), the tracker keeping the predictor's window at `fps`.
     The detector evaluation builds its perception here too, with its own detect functions."""
     try:  # the camera path's stage, an optional part of a robot build
-        from edge.perception.tracker import Tracker, TrackerConfig
+        from edge.perception.tracker import (  # optional: a robot build may leave the camera stages out
+            Tracker,
+            TrackerConfig,
+        )
     except ImportError as exc:
         raise StartupError(f"the detector stages are not in this build ({exc}); use --perception truth") from exc
     tracker = Tracker(TrackerConfig(dt_s=dt_s, obs_len=obs_len, max_frame_hz=max(60.0, fps)))

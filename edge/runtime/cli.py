@@ -34,6 +34,10 @@ from pathlib import Path
 
 from edge.paths import DETECTOR_FILE, model_path
 from edge.runtime.errors import StartupError
+from edge.runtime.sim_backend import BackendError, SimRun, load_backend
+from firmware_bridge.errors import BridgeError, ConfigError
+from firmware_bridge.host.streaming import orderly_stop
+from firmware_bridge.protocol.messages import EStopReason
 
 BLAS_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 DEFAULT_THREADS = 1  # BLAS/OpenMP threads per process on a 2-core board (see the module docstring)
@@ -128,7 +132,7 @@ def apply_thread_policy(threads: int) -> dict:
     how = "environment, before NumPy loaded"
     if "numpy" in sys.modules:
         try:
-            from threadpoolctl import threadpool_limits
+            from threadpoolctl import threadpool_limits  # optional dep (the dev extra)
         except ImportError:
             how = "NumPy was loaded already and threadpoolctl is not installed: the pools keep their size"
         else:
@@ -140,7 +144,7 @@ def apply_thread_policy(threads: int) -> dict:
 def thread_pools() -> list[dict] | None:
     """The BLAS/OpenMP pools this process runs, as threadpoolctl sees them (None without threadpoolctl)."""
     try:
-        from threadpoolctl import threadpool_info
+        from threadpoolctl import threadpool_info  # optional dep (the dev extra)
     except ImportError:
         return None
     return [
@@ -249,7 +253,7 @@ def _main(args: argparse.Namespace) -> int:
 # ---- start-up: models, perception, scheduler ---------------------------------------------------------
 def pipeline_config(args: argparse.Namespace, split: str):
     """edge-run's flags as the typed config edge.runtime.build assembles the pipeline from."""
-    from edge.runtime.build import PipelineConfig
+    from edge.runtime.build import PipelineConfig  # deferred: pulls NumPy, after the thread policy
 
     return PipelineConfig(
         predictor=args.predictor,
@@ -270,7 +274,7 @@ def _output_label(args: argparse.Namespace, sim_channel: str = "") -> str:
 
 
 def _summary(args, pipeline, cpus, model_path, detector_path, extra: dict, output: str) -> dict:
-    from edge.runtime.scheduler import FALLBACKS, SKIP_ORDER
+    from edge.runtime.scheduler import FALLBACKS, SKIP_ORDER  # deferred: pulls NumPy, after the thread policy
 
     timing = pipeline.scheduler.summary()
     return {
@@ -326,7 +330,7 @@ def _print_timing(summary: dict, out_dir: Path) -> None:
 
 def _note_rss_after_plots(out_dir: Path, summary: dict) -> dict:
     """peak_rss_mb is the runtime's (taken before plotting); matplotlib adds its own on top."""
-    from edge.runtime.run_folder import write_summary
+    from edge.runtime.run_folder import write_summary  # deferred: pulls NumPy, after the thread policy
 
     if summary.get("plots"):
         summary = {**summary, "peak_rss_mb_with_plots": round(peak_rss_mb(), 1)}
@@ -345,11 +349,9 @@ def _run_name(args: argparse.Namespace) -> str:
 # ---- --sim: lockstep in simulated time -----------------------------------------------------------------
 def _sim_episode(args: argparse.Namespace, backend, scenario, config, parts, out_dir: Path, stop: StopFlag):
     """The episode on the simulator backend, with the status line; a refused setting is a StartupError."""
-    from edge.runtime.build import build_pipeline
-    from edge.runtime.run_folder import CAN_LOG
-    from edge.runtime.sim_backend import SimRun
-    from edge.runtime.status_line import StatusLine, format_status
-    from firmware_bridge.errors import ConfigError
+    from edge.runtime.build import build_pipeline  # deferred: pulls NumPy, after the thread policy
+    from edge.runtime.run_folder import CAN_LOG  # deferred: pulls NumPy, after the thread policy
+    from edge.runtime.status_line import StatusLine, format_status  # deferred: pulls NumPy, after the thread policy
 
     status = StatusLine()
     holder: dict = {}
@@ -386,7 +388,7 @@ def _sim_episode(args: argparse.Namespace, backend, scenario, config, parts, out
 
 def _sim_extra(result, scenario, stopped_by: str, loaded_s: float) -> dict:
     """The sim run's part of summary.json."""
-    from edge.runtime.run_folder import CAN_LOG
+    from edge.runtime.run_folder import CAN_LOG  # deferred: pulls NumPy, after the thread policy
 
     m = result.metrics
     return {
@@ -404,11 +406,9 @@ def _sim_extra(result, scenario, stopped_by: str, loaded_s: float) -> dict:
 
 
 def _run_sim(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main: float) -> int:
-    from edge.replay.crowd import HELD_OUT_SPLIT
-    from edge.runtime.build import load_parts
-    from edge.runtime.run_folder import write_run_folder
-    from edge.runtime.sim_backend import BackendError, load_backend
-    from firmware_bridge.errors import ConfigError
+    from edge.replay.crowd import HELD_OUT_SPLIT  # deferred: pulls NumPy, after the thread policy
+    from edge.runtime.build import load_parts  # deferred: pulls NumPy, after the thread policy
+    from edge.runtime.run_folder import write_run_folder  # deferred: pulls NumPy, after the thread policy
 
     try:
         backend = load_backend()
@@ -487,7 +487,7 @@ class _CameraSource:
     odometry from the firmware's State frames."""
 
     def __init__(self, index: int, host) -> None:
-        import cv2
+        import cv2  # heavy dep: only for --camera
 
         self._cv2 = cv2
         self.cap = cv2.VideoCapture(index)
@@ -497,7 +497,7 @@ class _CameraSource:
         self.t0 = time.monotonic()
 
     def read(self):
-        from edge.runtime.pipeline import Frame
+        from edge.runtime.pipeline import Frame  # deferred: pulls NumPy, after the thread policy
 
         ok, bgr = self.cap.read()
         if not ok:
@@ -511,11 +511,10 @@ class _CameraSource:
 
 
 def _open_sink(args: argparse.Namespace, out_dir: Path):
-    from edge.runtime.pipeline import DryRunSink
-    from edge.runtime.run_folder import CAN_LOG
-    from firmware_bridge.errors import BridgeError
-    from firmware_bridge.host.process_host import ProcessHost
-    from firmware_bridge.host.transport import open_host_transport
+    from edge.runtime.pipeline import DryRunSink  # deferred: pulls NumPy, after the thread policy
+    from edge.runtime.run_folder import CAN_LOG  # deferred: pulls NumPy, after the thread policy
+    from firmware_bridge.host.process_host import ProcessHost  # deferred: pulls NumPy, after the thread policy
+    from firmware_bridge.host.transport import open_host_transport  # deferred: pulls NumPy, after the thread policy
 
     if args.dry_run:
         return DryRunSink(), ""
@@ -571,7 +570,7 @@ class SilenceWatch:
 
 def _open_replay(args: argparse.Namespace):
     """The recording for --replay (None for --camera), checked against the perception asked for."""
-    from edge.replay.recording import ReplayError, ReplayReader
+    from edge.replay.recording import ReplayError, ReplayReader  # deferred: pulls NumPy, after the thread policy
 
     if args.replay is None:
         return None
@@ -590,9 +589,9 @@ class _LiveRun:
     """edge-run on a recording or a camera in real time: frames at --fps, commands to CAN/MAVLink/dry-run."""
 
     def __init__(self, args: argparse.Namespace, reader) -> None:
-        from edge.runtime.build import build_pipeline, load_parts
-        from edge.runtime.scheduler import FrameTicker
-        from edge.runtime.status_line import StatusLine
+        from edge.runtime.build import build_pipeline, load_parts  # deferred: pulls NumPy, after the thread policy
+        from edge.runtime.scheduler import FrameTicker  # deferred: pulls NumPy, after the thread policy
+        from edge.runtime.status_line import StatusLine  # deferred: pulls NumPy, after the thread policy
 
         self.args, self.reader = args, reader
         config = pipeline_config(args, DEFAULT_SPLIT)
@@ -628,7 +627,7 @@ class _LiveRun:
 
     def _after_frame(self, result, t_rel_s: float) -> None:
         """Firmware silence, start-up time (process start to the first planned command on the wire), status."""
-        from edge.runtime.status_line import format_status
+        from edge.runtime.status_line import format_status  # deferred: pulls NumPy, after the thread policy
 
         self.path.append((result.frame.x_m, result.frame.y_m))
         now = self.stats() if self.stats is not None else None
@@ -678,9 +677,6 @@ class _LiveRun:
 
     def stop_robot(self):
         """Zero setpoint, then a latched EStop; the host's stats after close (every frame it sent counted)."""
-        from firmware_bridge.host.streaming import orderly_stop
-        from firmware_bridge.protocol.messages import EStopReason
-
         self.status.finish()
         self.pipeline.scheduler.dropped_frames = self.ticker.dropped + self.stale
         host_stats = None
@@ -729,7 +725,7 @@ class _LiveRun:
 
 
 def _run_live(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main: float) -> int:
-    from edge.runtime.run_folder import write_run_folder
+    from edge.runtime.run_folder import write_run_folder  # deferred: pulls NumPy, after the thread policy
 
     run = _LiveRun(args, _open_replay(args))
     print(

@@ -36,6 +36,8 @@ import numpy as np
 
 from edge.entities import PERSON_RADIUS_M, Entity, group_entity
 from edge.grouping.linking import link_groups
+from edge.grouping.online import OnlineGrouper
+from edge.perception.projection import box_owner
 from edge.plan.gvo import Command, Controller
 from edge.plan.kinematics import RobotState
 from edge.predict.registry import ConstantVelocityPredictor, Predictor
@@ -289,8 +291,6 @@ class TrackGrouper:
     """
 
     def __init__(self, obs_len: int, dt_s: float) -> None:
-        from edge.grouping.online import OnlineGrouper
-
         self.obs_len, self.dt_s = int(obs_len), float(dt_s)
         self.grouper = OnlineGrouper()
         self._t_s = -math.inf
@@ -611,8 +611,6 @@ class DetectorPerception:
         return self.detector.detect(frame.rgb, frame.depth_m if uses_depth else None)
 
     def project(self, frame: Frame, detections: Any) -> Observations:
-        from edge.perception.projection import box_owner
-
         if frame.depth_m is None:
             self.frames_without_depth += 1
             return Observations(np.zeros((0, 2)), labels=np.zeros(0, np.int64))

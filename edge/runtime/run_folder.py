@@ -60,10 +60,10 @@ def write_plots(
 ) -> tuple[list[str], str]:
     """(plot files written, reason they were skipped or ""). matplotlib is imported here, not at load."""
     try:
-        import matplotlib
+        import matplotlib  # optional heavy dep (the train extra)
 
         matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+        import matplotlib.pyplot as plt  # optional heavy dep (the train extra)
     except ImportError:
         return [], "matplotlib is not installed (pip install matplotlib): plots skipped"
     written = []

@@ -47,7 +47,10 @@ from collections.abc import Mapping
 from typing import Any
 
 from firmware_bridge.errors import BridgeError, ConfigError, TransportError
+from firmware_bridge.host.can_host import CanHostConfig
+from firmware_bridge.host.mavlink_host import MavlinkHostConfig
 from firmware_bridge.host.streaming import HostConfig, HostStats, HostTransport, check_setpoint, orderly_stop
+from firmware_bridge.host.transport import open_host_transport
 from firmware_bridge.protocol.messages import EStopReason, Fault, Mode, State
 
 STREAM_RT_PRIORITY = 10  # SCHED_RR priority the child asks for (low among real-time tasks)
@@ -75,13 +78,7 @@ _N_FIELDS = _SILENT + 1
 
 
 def _config_for(can: str | None, mavlink: str | None, config: Mapping[str, Any] | None) -> HostConfig:
-    """Validate in the parent, before any process starts (a bad key or bus spec fails here).
-
-    Importing the wire code here also means a forked child starts with it loaded."""
-    import firmware_bridge.host.transport  # noqa: F401
-    from firmware_bridge.host.can_host import CanHostConfig
-    from firmware_bridge.host.mavlink_host import MavlinkHostConfig
-
+    """Validate in the parent, before any process starts (a bad key or bus spec fails here)."""
     if (can is None) == (mavlink is None):
         raise ConfigError("give exactly one of --can INTERFACE:CHANNEL or --mavlink DEVICE")
     extra = {**dict(config or {}), "stream": True}
@@ -270,8 +267,6 @@ def raise_priority() -> str:
 
 
 def _child_main(wire: dict, probe: str | None, conn, parent_end, parent_pid: int, snap, error_buf) -> None:
-    from firmware_bridge.host.transport import open_host_transport
-
     parent_end.close()  # a forked child holds both ends: without this it would never read end-of-file
     # A forked child inherits the parent's whole heap (models, NumPy, ...): a full garbage collection
     # would walk all of it with the GIL held, copying every page it touches, and the stream would wait.

@@ -17,10 +17,16 @@ import math
 import threading
 import time
 
+import can
 import numpy as np
 
 from firmware_bridge.errors import ConfigError, FrameError
+from firmware_bridge.firmware.link import FirmwareCanLink
+from firmware_bridge.firmware.node import FirmwareNode
 from firmware_bridge.host.can_bus import parse_bus_spec
+from firmware_bridge.protocol.can_codec import decode_can_message
+from firmware_bridge.protocol.messages import Command, EStop, Odometry
+from firmware_bridge.protocol.spec import BY_TYPE
 
 
 class Column:
@@ -47,11 +53,6 @@ class Column:
 
 class CommandReceiver:
     def __init__(self, bus) -> None:
-        from firmware_bridge.firmware.link import FirmwareCanLink
-        from firmware_bridge.firmware.node import FirmwareNode
-        from firmware_bridge.protocol.messages import Command, EStop, Odometry
-        from firmware_bridge.protocol.spec import BY_TYPE
-
         self.bus = bus
         self.node = FirmwareNode()
         self.link = FirmwareCanLink(bus, self.node)
@@ -68,8 +69,6 @@ class CommandReceiver:
         self._thread.start()
 
     def _loop(self) -> None:
-        from firmware_bridge.protocol.can_codec import decode_can_message
-
         while not self._stop.is_set():
             msg = self.bus.recv(0.05)
             t = time.monotonic_ns()
@@ -129,8 +128,6 @@ class _ProbeBus:
     """The receiver's own virtual bus, closed with it."""
 
     def __init__(self, channel: str) -> None:
-        import can
-
         self.bus = can.Bus(interface="virtual", channel=channel)
         self.receiver = CommandReceiver(self.bus)
 

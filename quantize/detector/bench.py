@@ -25,7 +25,25 @@ from pathlib import Path
 
 import numpy as np
 
+from edge.model_file import ModelFile, decode_model_bytes
+from edge.perception.detector import Detector
 from edge.perception.detector_config import conv_layout
+from edge.perception.detector_decode import decode
+from edge.perception.detector_input import preprocess_into
+from quantize.detector.convert import (
+    DEFAULT_CHECKPOINT,
+    DEFAULT_DATASET,
+    DEFAULT_OUT,
+    calibrate,
+    calibration_frames,
+    config_path,
+    file_sha256,
+    float_tensors,
+    load_float_net,
+    net_bytes,
+    read_config,
+)
+from quantize.predictor.runtimes import matmul_paths, ort_session
 
 RUNTIMES = ("edge-int8", "edge-int8-act", "edge-fp32", "torch-fp32", "torch-fp32-cl", "ort-fp32", "ort-int8")
 EDGE_RUNTIMES = ("edge-int8", "edge-int8-act", "edge-fp32")
@@ -44,7 +62,7 @@ def conv_gflop(config) -> float:
 
 def bench_frames(dataset: Path, config, n: int) -> tuple[np.ndarray, np.ndarray | None, str]:
     try:
-        from training.detector.data import DatasetError, DetectorFrames
+        from training.detector.data import DatasetError, DetectorFrames  # deferred: pulls torch
 
         frames = DetectorFrames.load(Path(dataset), "test", max_frames=n)
         rgb = np.ascontiguousarray(frames.rgb[:n])
@@ -65,8 +83,7 @@ def bench_frames(dataset: Path, config, n: int) -> tuple[np.ndarray, np.ndarray 
 def _calibration_scales(net, config, dataset: Path, frames_rgb, frames_depth) -> tuple[dict, str]:
     """Activation scales for the int8-activation runtimes, calibrated on the dataset's frames (or, with no
     dataset, on the bench frames), and what they were calibrated on."""
-    from quantize.detector.convert import calibrate, calibration_frames
-    from training.detector.data import DatasetError
+    from training.detector.data import DatasetError  # deferred: pulls torch
 
     try:
         calib_rgb, calib_depth, calib_what = calibration_frames(dataset, 200)
@@ -79,10 +96,6 @@ def _calibration_scales(net, config, dataset: Path, frames_rgb, frames_depth) ->
 def _int8_detector_file(net, checkpoint: Path, shipped: Path, ck_sha: str):
     """The int8 detector file: the shipped one when it was made from this checkpoint (float activations),
     else the same bytes built in memory. -> (where it came from, ModelFile)."""
-    from edge.model_file import decode_model_bytes
-    from edge.perception.detector import Detector
-    from quantize.detector.convert import config_path, file_sha256, net_bytes
-
     in_memory = net_bytes(net, "float32", {}, ck_sha, file_sha256(config_path(checkpoint)))
     source, blob = "in memory (same bytes as `sgnav quantize --detector` writes)", in_memory
     if shipped.is_file():
@@ -94,10 +107,6 @@ def _int8_detector_file(net, checkpoint: Path, shipped: Path, ck_sha: str):
 
 def _edge_detectors(net, int8_file, scales: dict) -> dict:
     """The edge runtime's detectors: the int8 file, its weights with int8 activations, float weights."""
-    from edge.model_file import ModelFile, decode_model_bytes
-    from edge.perception.detector import Detector
-    from quantize.detector.convert import float_tensors, net_bytes
-
     return {
         "edge-int8": Detector(int8_file),
         "edge-int8-act": Detector(decode_model_bytes(net_bytes(net, "int8", scales), where="<int8 activations>")),
@@ -109,10 +118,9 @@ def _edge_detectors(net, int8_file, scales: dict) -> dict:
 
 def _torch_factories(net, config, dcfg) -> dict:
     """torch-fp32 (NCHW) and torch-fp32-cl (channels_last weights and input): threads -> run(rgb, depth)."""
-    import torch
+    import torch  # optional heavy dep (the train extra)
 
-    from edge.perception.detector_decode import decode
-    from training.models.detector import preprocess_torch
+    from training.models.detector import preprocess_torch  # deferred: pulls torch
 
     def torch_run(rgb, depth):
         with torch.no_grad():
@@ -134,9 +142,6 @@ def _torch_factories(net, config, dcfg) -> dict:
 
 def _ort_factory(graph_bytes: bytes, config, dcfg):
     """threads -> run(rgb, depth) on an ONNX Runtime session of the graph (one session per thread count)."""
-    from edge.perception.detector_decode import decode
-    from quantize.predictor.runtimes import ort_session
-
     sessions = {}
 
     def for_threads(threads: int):
@@ -146,8 +151,6 @@ def _ort_factory(graph_bytes: bytes, config, dcfg):
         x = np.empty((1, config.in_channels, config.height_px, config.width_px), np.float32)
 
         def run(rgb, depth):
-            from edge.perception.detector_input import preprocess_into
-
             preprocess_into(rgb, depth, config, x[0])
             return decode(sess.run(["head"], {"x": x})[0][0], config, dcfg)
 
@@ -160,8 +163,7 @@ def build_detector_runtimes(
     checkpoint: Path | None, models_root: Path | None, dataset: Path, frames_rgb, frames_depth, which=RUNTIMES
 ):
     """-> (factories {runtime: threads -> callable(rgb, depth) -> Detections}, info dict)."""
-    from quantize.detector.convert import DEFAULT_CHECKPOINT, DEFAULT_OUT, file_sha256, float_tensors, load_float_net
-    from quantize.detector.onnx_export import build_detector_onnx
+    from quantize.detector.onnx_export import build_detector_onnx  # deferred: pulls onnx
 
     checkpoint = Path(checkpoint or DEFAULT_CHECKPOINT)
     shipped = Path(models_root) / "detector.sgm" if models_root else DEFAULT_OUT
@@ -238,8 +240,6 @@ def _thread_rows(times: dict[str, list[float]], runtimes: tuple[str, ...], threa
 
 def _bench_doc(what: str, info: dict, config, decode_ms: dict) -> dict:
     """The "detector" block: frames, files, calibration, decode time and the matmul paths at the largest conv."""
-    from quantize.predictor.runtimes import matmul_paths
-
     biggest = max(conv_layout(config), key=lambda s: s.k_in)
     hg, wg = config.grid_hw
     return {
@@ -268,10 +268,8 @@ def run_detector_bench(
     progress=print,
 ) -> dict:
     """-> {"rows": [...], "detector": {...}} (rows in the predictor bench's row format, "model": "detector")."""
-    import torch
-    from threadpoolctl import threadpool_limits
-
-    from quantize.detector.convert import DEFAULT_CHECKPOINT, DEFAULT_DATASET, config_path, read_config
+    import torch  # optional heavy dep (the train extra)
+    from threadpoolctl import threadpool_limits  # optional dep (the dev extra)
 
     dataset = Path(dataset or DEFAULT_DATASET)
     config = read_config(config_path(Path(checkpoint or DEFAULT_CHECKPOINT)))
@@ -293,8 +291,6 @@ def run_detector_bench(
 
 
 def _decode_time(det, rgb, depth, reps: int) -> float:
-    from edge.perception.detector_decode import decode
-
     heads = [det.forward(rgb[i], None if depth is None else depth[i]).copy() for i in range(len(rgb))]
     ts = []
     for r in range(reps):

@@ -32,6 +32,7 @@ import numpy as np
 from edge.int8_scheme import ACTIVATION_MODES, activation_scale, quantize_weight
 from edge.model_file import decode_model_bytes, encode_model_bytes, write_model_file
 from edge.paths import CHECKPOINTS_DIR, DETECTOR_FILE, RUNS_DIR
+from edge.perception.detector import Detector
 from edge.perception.detector_config import DetectorConfig, conv_layout
 from edge.perception.detector_decode import DecodeConfig
 from edge.perception.detector_file import build_meta, int8_sites, tensor_layout
@@ -78,9 +79,9 @@ def read_config(path: Path) -> DetectorConfig:
 
 def load_float_net(checkpoint: Path, config: DetectorConfig | None = None):
     """(BN-folded DetectorNet in eval mode, its config) from a .pt state dict (or {"state_dict": ...})."""
-    import torch
+    import torch  # optional heavy dep (the train extra)
 
-    from training.models.detector import load_state_dict_folded
+    from training.models.detector import load_state_dict_folded  # deferred: pulls torch
 
     checkpoint = Path(checkpoint)
     if not checkpoint.is_file():
@@ -140,7 +141,7 @@ def _check_layout(tensors: dict[str, np.ndarray], config: DetectorConfig, int8: 
 
 def calibration_frames(dataset: Path, n_frames: int) -> tuple[np.ndarray, np.ndarray, str]:
     """(rgb (n, H, W, 3) uint8, depth_m (n, H, W) float32, description) of n evenly spaced training frames."""
-    from training.detector.data import DetectorFrames
+    from training.detector.data import DetectorFrames  # deferred: pulls torch
 
     frames = DetectorFrames.load(Path(dataset), "train")
     idx = np.unique(np.linspace(0, len(frames) - 1, min(n_frames, len(frames))).round().astype(np.int64))
@@ -154,9 +155,9 @@ def calibrate(net, rgb: np.ndarray, depth_m: np.ndarray | None, percentile: floa
 
     The float net runs on the frames (batches of 8, one thread); each site's amax is the percentile of
     |input| over all frames, s_x = amax / 127 (edge.int8_scheme.activation_scale)."""
-    import torch
+    import torch  # optional heavy dep (the train extra)
 
-    from training.models.detector import preprocess_torch
+    from training.models.detector import preprocess_torch  # deferred: pulls torch
 
     config = net.config
     sites = int8_sites(config)
@@ -214,7 +215,7 @@ def detector_bytes(
     checkpoint: Path = DEFAULT_CHECKPOINT, options: DetectorQuantizeOptions = DetectorQuantizeOptions()
 ) -> bytes:
     """The model file of a checkpoint, as bytes (what `quantize_detector` writes)."""
-    import torch
+    import torch  # optional heavy dep (the train extra)
 
     torch.set_num_threads(1)
     checkpoint = Path(checkpoint)
@@ -243,8 +244,6 @@ def quantize_detector(
     max_bytes: int = MAX_FILE_BYTES,
 ) -> dict:
     """Write the detector file (atomically); refuses a file over `max_bytes`. Returns a summary row."""
-    from edge.perception.detector import Detector
-
     out = Path(out)
     blob = detector_bytes(checkpoint, options)
     if len(blob) > max_bytes:

@@ -30,7 +30,9 @@ import onnx
 from onnx import TensorProto, helper
 
 from edge.int8_scheme import dequantize_weight
+from edge.model_file import read_model_file
 from edge.perception.detector_config import OUT_CHANNELS, ConvSpec, DetectorConfig, conv_layout
+from quantize.detector.convert import calibrate, calibration_frames, float_tensors, load_float_net
 from quantize.predictor.onnx_export import Graph
 
 OPSET = 21
@@ -117,9 +119,6 @@ def build_detector_onnx(
 def export_detector_onnx(checkpoint: Path, model_file: Path, onnx_dir: Path, options) -> dict:
     """Write <onnx_dir>/detector.fp32.onnx (the float checkpoint) and detector.int8.onnx (the model file's int8
     weights, activation scales calibrated on the dataset as `--activations int8` would); -> {kind: path, bytes}."""
-    from edge.model_file import read_model_file
-    from quantize.detector.convert import calibrate, calibration_frames, float_tensors, load_float_net
-
     net, config = load_float_net(checkpoint)
     rgb, depth, _ = calibration_frames(options.dataset, options.calib_frames)
     scales, _ = calibrate(net, rgb, depth, options.calib_percentile)

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from edge.int8_scheme import ACTIVATION_MODES, INT8_SITES, quantize_weight
-from edge.model_file import write_model_file
+from edge.model_file import decode_model_bytes, encode_model_bytes, write_model_file
 from edge.paths import MODELS_DIR, model_path
 from edge.predict.config import (
     LAYOUT,
@@ -145,11 +145,10 @@ def build_meta(ck_meta: dict, cfg: NetConfig, checkpoint_sha256: str, config_sha
 def quantized_bytes(model: str, split: str, protocol: str, checkpoint_root: Path,
                     options: QuantizeOptions = QuantizeOptions()) -> bytes:
     """The model file of one checkpoint, as bytes (what `quantize_checkpoint` writes)."""
-    import torch
+    import torch  # optional heavy dep (the train extra)
 
-    from edge.model_file import encode_model_bytes
-    from quantize.predictor.calibrate import calibrate, training_windows
-    from training.predictors.train import checkpoint_paths, load_checkpoint
+    from quantize.predictor.calibrate import calibrate, training_windows  # deferred: pulls torch
+    from training.predictors.train import checkpoint_paths, load_checkpoint  # deferred: pulls torch
 
     torch.set_num_threads(1)
     paths = checkpoint_paths(model, split, protocol, Path(checkpoint_root))
@@ -171,8 +170,6 @@ def quantized_bytes(model: str, split: str, protocol: str, checkpoint_root: Path
 def quantize_checkpoint(model: str, split: str, protocol: str, checkpoint_root: Path, out_root: Path = MODELS_DIR,
                         options: QuantizeOptions = QuantizeOptions()) -> dict:
     """Quantise one checkpoint into `out_root/<protocol>/<model>_<split>.sgm`; returns a summary row."""
-    from edge.model_file import decode_model_bytes
-
     blob = quantized_bytes(model, split, protocol, checkpoint_root, options)
     out = model_path(model, split, protocol, out_root)
     mf = decode_model_bytes(blob, where=str(out))

@@ -32,6 +32,7 @@ from onnx import TensorProto, helper, numpy_helper
 
 from edge.int8_scheme import dequantize_weight
 from edge.predict.config import MOTION_FEATURES, NetConfig
+from quantize.predictor.convert import state_to_tensors  # the same split and names as the int8 file
 
 OPSET = 21
 IR_VERSION = 10
@@ -92,8 +93,6 @@ class _Weights:
 
 def float_tensors(state: dict, cfg: NetConfig) -> dict[str, np.ndarray]:
     """The float checkpoint in the file's layout but unquantised: weight_q = W, weight_scale = 1."""
-    from quantize.predictor.convert import state_to_tensors  # the same split and names as the int8 file
-
     q = state_to_tensors(state, cfg)
     out = dict(q)
     A, H, C = cfg.pool_embed_dim, cfg.hidden_dim, cfg.n_cells

@@ -19,14 +19,22 @@ from pathlib import Path
 
 import numpy as np
 
+from edge.model_file import read_model_file
+from edge.paths import MODELS_DIR, model_path
+from edge.predict.metrics import displacement_errors
+from edge.predict.predictor import Int8Predictor
+from edge.replay.ethucy import load_split_tables
+from quantize.predictor.convert import LEARNED, PROTOCOLS, SPLITS, parse_list
+from training.data.agents import build_agents
+from training.data.protocols import get_protocol, sample_windows
+from training.predictors.edge_eval import predict_windows_edge
+
 PARITY_LIMIT_M = 1e-4
 RELATIVE_LIMIT = 0.01
 
 
 def reference_predictions(fq, model: str, ws, chunk_windows: int = 64) -> np.ndarray:
     """Fake-quant means for every sample, batched over windows."""
-    from training.data.agents import build_agents
-
     agents = build_agents(model, ws, fq.cfg)
     a_start = np.concatenate([[0], np.cumsum(np.bincount(agents.scene, minlength=ws.n_windows))])
     pred_agents = np.zeros((agents.obs_m.shape[0], fq.cfg.pred_len, 2))
@@ -38,17 +46,10 @@ def reference_predictions(fq, model: str, ws, chunk_windows: int = 64) -> np.nda
 
 
 def parity_one(model: str, split: str, protocol: str, models_root: Path, checkpoint_root: Path) -> dict:
-    import torch
+    import torch  # optional heavy dep (the train extra)
 
-    from edge.model_file import read_model_file
-    from edge.paths import model_path
-    from edge.predict.metrics import displacement_errors
-    from edge.predict.predictor import Int8Predictor
-    from edge.replay.ethucy import load_split_tables
-    from quantize.predictor.fake_quant import FakeQuantNet
-    from training.data.protocols import get_protocol, sample_windows
-    from training.predictors.edge_eval import predict_windows_edge
-    from training.predictors.train import load_checkpoint, predict_windows
+    from quantize.predictor.fake_quant import FakeQuantNet  # deferred: pulls torch
+    from training.predictors.train import load_checkpoint, predict_windows  # deferred: pulls torch
 
     torch.set_num_threads(1)
     path = model_path(model, split, protocol, models_root)
@@ -74,9 +75,7 @@ def parity_one(model: str, split: str, protocol: str, models_root: Path, checkpo
 
 
 def main(argv: list[str] | None = None) -> int:
-    from edge.paths import MODELS_DIR, model_path
-    from quantize.predictor.convert import LEARNED, PROTOCOLS, SPLITS, parse_list
-    from training.predictors.train import CHECKPOINTS
+    from training.predictors.train import CHECKPOINTS  # deferred: pulls torch
 
     p = argparse.ArgumentParser(prog="sgnav quantize parity", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -28,8 +28,11 @@ from pathlib import Path
 import numpy as np
 
 from edge.model_file import ModelFile, decode_model_bytes, encode_model_bytes
+from edge.paths import MODELS_DIR, model_path
 from edge.predict.config import MODEL_POOLING, NetConfig
 from edge.predict.predictor import Int8Predictor, form_entities
+from quantize.predictor.convert import build_meta, file_sha256, state_to_tensors
+from training.data.protocols import get_protocol
 
 RUNTIMES = ("edge-int8", "edge-fp32", "torch-fp32", "torch-dynamic-int8", "ort-fp32", "ort-int8")
 EDGE_RUNTIMES = ("edge-int8", "edge-fp32")
@@ -72,7 +75,7 @@ class ModelRuntimes:
 def ort_session(graph: bytes, threads: int):
     """An ONNX Runtime CPU session as every peer comparison runs it: `threads` intra-op threads, one
     inter-op, no spinning (a spinning pool would steal the other runtimes' cores), errors only."""
-    import onnxruntime as ort
+    import onnxruntime as ort  # optional heavy dep (the dev extra)
 
     so = ort.SessionOptions()
     so.intra_op_num_threads = threads
@@ -97,8 +100,6 @@ def _expand(pred: np.ndarray, ent, offset) -> np.ndarray:
 
 
 def edge_file_bytes(net, ck_meta: dict, checkpoint_sha256: str, config_sha256: str, dt_s: float) -> bytes:
-    from quantize.predictor.convert import build_meta, state_to_tensors
-
     cfg = NetConfig.from_dict(net.config.to_dict())
     meta = build_meta(ck_meta, cfg, checkpoint_sha256, config_sha256, "float32", {}, None, dt_s)
     return encode_model_bytes(state_to_tensors(net.state_dict(), cfg), meta)
@@ -107,12 +108,10 @@ def edge_file_bytes(net, ck_meta: dict, checkpoint_sha256: str, config_sha256: s
 def _load_net(model: str, split: str, protocol: str, checkpoint_root: Path):
     """The trained checkpoint, or (none there) a seeded untrained model of the protocol's horizon.
     -> (net, checkpoint meta, "trained" | "untrained", weights sha256, config sha256)."""
-    import torch
+    import torch  # optional heavy dep (the train extra)
 
-    from quantize.predictor.convert import file_sha256
-    from training.data.protocols import get_protocol
-    from training.models import BackboneConfig, build_model
-    from training.predictors.train import checkpoint_paths, load_checkpoint
+    from training.models import BackboneConfig, build_model  # deferred: pulls torch
+    from training.predictors.train import checkpoint_paths, load_checkpoint  # deferred: pulls torch
 
     proto = get_protocol(protocol)
     try:
@@ -153,7 +152,7 @@ def _edge_factory(pr: Int8Predictor) -> Callable[[int], Runtime]:
 
 def _torch_factory(module, model: str, cfg: NetConfig, pred_len: int) -> Callable[[int], Runtime]:
     """The PyTorch module (float or dynamically quantised) on the scene's agents or entities."""
-    import torch
+    import torch  # optional heavy dep (the train extra)
 
     def run(obs, labels, dt):
         agents, ent, offset = _members(model, cfg, obs, labels, dt)
@@ -166,11 +165,11 @@ def _torch_factory(module, model: str, cfg: NetConfig, pred_len: int) -> Callabl
 
 def _dynamic_int8(net):
     """torch.ao.quantization.quantize_dynamic of Linear and LSTMCell to qint8 (its deprecation warnings muted)."""
-    import torch
+    import torch  # optional heavy dep (the train extra)
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        from torch.ao.quantization import quantize_dynamic
+        from torch.ao.quantization import quantize_dynamic  # optional heavy dep (the train extra)
 
         return quantize_dynamic(net, {torch.nn.Linear, torch.nn.LSTMCell}, dtype=torch.qint8)
 
@@ -178,7 +177,7 @@ def _dynamic_int8(net):
 def _ort_factory(blob: bytes, model: str, cfg: NetConfig) -> Callable[[int], Runtime]:
     """ONNX Runtime on the serialised graph (one session per thread count), the pair indices computed in
     NumPy inside the call."""
-    from quantize.predictor.onnx_export import scene_pair_indices
+    from quantize.predictor.onnx_export import scene_pair_indices  # deferred: pulls onnx
 
     sessions: dict[int, object] = {}
 
@@ -200,7 +199,7 @@ def _ort_factory(blob: bytes, model: str, cfg: NetConfig) -> Callable[[int], Run
 
 def _ort_int8_scales(net, model: str, split: str, protocol: str, trained: bool, calib_windows: int) -> dict:
     """Activation scales of the int8 QDQ graph: calibrated on training windows (trained weights), else 1/127."""
-    from quantize.predictor.calibrate import calibrate, training_windows
+    from quantize.predictor.calibrate import calibrate, training_windows  # deferred: pulls torch
 
     if trained:
         scales, _ = calibrate(net, model, training_windows(split, protocol), calib_windows, 99.99)
@@ -211,10 +210,8 @@ def _ort_int8_scales(net, model: str, split: str, protocol: str, trained: bool, 
 def build_runtimes(model: str, split: str, protocol: str, checkpoint_root: Path | None = None,
                    models_root: Path | None = None, which: tuple[str, ...] = RUNTIMES,
                    calib_windows: int = 500) -> ModelRuntimes:
-    from edge.paths import MODELS_DIR, model_path
-    from quantize.predictor.onnx_export import build_onnx, float_tensors
-    from training.data.protocols import get_protocol
-    from training.predictors.train import CHECKPOINTS
+    from quantize.predictor.onnx_export import build_onnx, float_tensors  # deferred: pulls onnx
+    from training.predictors.train import CHECKPOINTS  # deferred: pulls torch
 
     checkpoint_root = Path(checkpoint_root or CHECKPOINTS)
     models_root = Path(models_root or MODELS_DIR)
@@ -245,7 +242,7 @@ def build_runtimes(model: str, split: str, protocol: str, checkpoint_root: Path 
 
 def matmul_paths(n: int = 100, k: int = 96, m: int = 256, reps: int = 200) -> list[dict]:
     """The LSTM gate product at n agents: which kernel NumPy would run for int8 x int8 data."""
-    from threadpoolctl import threadpool_limits
+    from threadpoolctl import threadpool_limits  # optional dep (the dev extra)
 
     rng = np.random.default_rng(0)
     xq = rng.integers(-127, 128, (n, k)).astype(np.int8)

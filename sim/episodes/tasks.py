@@ -21,6 +21,7 @@ from dataclasses import dataclass, field, replace
 from multiprocessing import get_context
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from edge.replay.crowd import HELD_OUT_SPLIT
@@ -225,8 +226,6 @@ class _VideoWriter:
         self.path, self.fps, self.writer = path, fps, None
 
     def on_frame(self, result) -> None:
-        import cv2  # the sim extra's OpenCV, loaded only for --video
-
         frame = result.frame
         if frame is None or frame.rgb is None:
             return

@@ -10,6 +10,7 @@ either the detector or ground-truth perception on it.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -69,8 +70,6 @@ def record_scenario(
 
 def _set_goal(out_dir: Path, goal_m: tuple[float, float]) -> None:
     """The goal is known in the odometry frame only once the run has set it up: add it to the index."""
-    import json
-
     index = out_dir / "index.json"
     meta = json.loads(index.read_text())
     meta["goal_m"] = [float(goal_m[0]), float(goal_m[1])]

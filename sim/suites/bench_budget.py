@@ -43,11 +43,31 @@ import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+import can  # noqa: E402
 import numpy as np  # noqa: E402
 
+from edge.paths import MODELS_DIR  # noqa: E402
+from edge.plan.config import GVOConfig  # noqa: E402
+from edge.plan.kinematics import RobotState, car_step  # noqa: E402
+from edge.replay.crowd import load_replay  # noqa: E402
+from edge.replay.recording import ReplayError, ReplayReader  # noqa: E402
+from edge.runtime.build import PipelineConfig, build_pipeline, load_parts  # noqa: E402
+from edge.runtime.cli import DEFAULT_DETECTOR, apply_cores  # noqa: E402
+from edge.runtime.errors import StartupError  # noqa: E402
 from edge.runtime.pipeline import Frame  # noqa: E402
-from edge.runtime.scheduler import STAGES  # noqa: E402
+from edge.runtime.scheduler import STAGES, FrameTicker, percentiles_ms  # noqa: E402
 from edge.runtime.wake_latency import WakeMonitor, explained  # noqa: E402
+from firmware_bridge.host.can_host import CanHost, CanHostConfig  # noqa: E402
+from firmware_bridge.host.process_host import ProcessHost  # noqa: E402
+from firmware_bridge.host.stream_check import (  # noqa: E402
+    CommandReceiver,
+    arrival_gaps_ns,
+    max_gap_periods,
+    max_send_gap_periods,
+)
+from firmware_bridge.protocol.messages import EStopReason  # noqa: E402
+from sim.crowd.replay import CrowdReplay  # noqa: E402
+from sim.crowd.scenario import load_scenario  # noqa: E402
 
 HOST_RATE_HZ = 50.0  # the command stream under test
 TARGET_E2E_P99_MS = 20.0
@@ -61,10 +81,6 @@ class CrowdFrames:
     """A real crowd at the frame rate, precomputed: (n_frames, n_people, 2) positions, NaN absent."""
 
     def __init__(self, scenario_name: str, fps: float) -> None:
-        from edge.replay.crowd import load_replay
-        from sim.crowd.replay import CrowdReplay
-        from sim.crowd.scenario import load_scenario
-
         self.scenario = load_scenario(scenario_name)
         replay = load_replay(self.scenario.scene)
         crowd = CrowdReplay.window(replay, 0, replay.n_steps - 1)
@@ -89,9 +105,6 @@ class CarRobot:
     """The car model the planner assumes, crossing start -> goal -> start under the pipeline's commands."""
 
     def __init__(self, start_m, goal_m, fps: float, time_limit_s: float = 40.0) -> None:
-        from edge.plan.config import GVOConfig
-        from edge.plan.kinematics import RobotState
-
         self.car = GVOConfig().car
         self.start, self.goal = np.array(start_m, float), np.array(goal_m, float)
         self.dt_s = 1.0 / fps
@@ -103,8 +116,6 @@ class CarRobot:
 
     def step(self, speed_mps: float, steer_rad: float) -> bool:
         """Advance one frame; True when a crossing ended and the goal flipped."""
-        from edge.plan.kinematics import car_step
-
         self.state = car_step(self.state, speed_mps, steer_rad, self.dt_s, self.car)
         self.leg_s += self.dt_s
         here = np.array([self.state.x_m, self.state.y_m])
@@ -139,7 +150,7 @@ def _parser() -> argparse.ArgumentParser:
 def _limit_threads(cores: int) -> str:
     """Cap BLAS pools at `cores` threads now that NumPy is loaded; says how."""
     try:
-        from threadpoolctl import threadpool_limits
+        from threadpoolctl import threadpool_limits  # optional dep (the dev extra)
     except ImportError:
         return f"env {os.environ.get('OPENBLAS_NUM_THREADS')}"
     threadpool_limits(min(cores, int(os.environ.get("OPENBLAS_NUM_THREADS", cores) or cores)))
@@ -151,9 +162,6 @@ def main(argv: list[str] | None = None) -> int:
     if args.fps <= 0 or args.minutes <= 0 or args.cores < 1:
         print("sgnav bench budget: --fps and --minutes must be > 0 and --cores >= 1", file=sys.stderr)
         return 2
-    from edge.paths import MODELS_DIR
-    from edge.runtime.cli import DEFAULT_DETECTOR, apply_cores
-    from edge.runtime.errors import StartupError
 
     try:
         cpus = apply_cores(args.cores)
@@ -175,9 +183,6 @@ def main(argv: list[str] | None = None) -> int:
 
 def _prepare_frames(args):
     """The input, once, outside the timed loop: a recording, or the simulated crowd and a car robot."""
-    from edge.replay.recording import ReplayError, ReplayReader
-    from edge.runtime.errors import StartupError
-
     reader = crowd = robot = None
     if args.replay is not None:
         try:
@@ -203,12 +208,6 @@ class _Stream:
     """The command stream under test: in its own process with a firmware stand-in, or a thread here."""
 
     def __init__(self, mode: str) -> None:
-        import can
-
-        from firmware_bridge.host.can_host import CanHost, CanHostConfig
-        from firmware_bridge.host.process_host import ProcessHost
-        from firmware_bridge.host.stream_check import CommandReceiver
-
         channel = f"sgnav-bench-budget-{os.getpid()}"
         self.receiver = self.buses = None
         if mode == "process":  # the stream and a firmware stand-in share a child process and its bus
@@ -225,8 +224,6 @@ class _Stream:
 
     def close(self):
         """Zero speed, an EStop, then the host's stats and the receiver's report (None: none came back)."""
-        from firmware_bridge.protocol.messages import EStopReason
-
         self.host.set_setpoint(0.0, 0.0)
         self.host.estop(EStopReason.OPERATOR)
         time.sleep(0.05)
@@ -250,8 +247,6 @@ def _reader_frame(reader, k: int, loop: int, fps: float, images: bool) -> Frame:
 
 def _timed_loop(args, pipeline, reader, crowd, robot, n_ticks: int) -> tuple[list[int], int | None, object]:
     """Frames at the ticker's rate through the pipeline: per-frame thread CPU ns, the first frame's time."""
-    from edge.runtime.scheduler import FrameTicker
-
     period_ns = round(1e9 / args.fps)
     ticker = FrameTicker(period_ns)
     t0_ns = t_first_ns = None
@@ -291,11 +286,6 @@ def _timed_loop(args, pipeline, reader, crowd, robot, n_ticks: int) -> tuple[lis
 
 
 def run_budget(args, cpus: list[int], threads: str, models_dir: Path, detector_path: Path) -> dict:
-    from edge.runtime.build import PipelineConfig, build_pipeline, load_parts
-    from edge.runtime.errors import StartupError
-    from edge.runtime.scheduler import percentiles_ms
-    from firmware_bridge.host.stream_check import max_gap_periods
-
     t_prep = time.perf_counter()
     reader, crowd, robot, source = _prepare_frames(args)
     prep_s = time.perf_counter() - t_prep
@@ -356,8 +346,6 @@ def run_budget(args, cpus: list[int], threads: str, models_dir: Path, detector_p
 
 def _print_gaps(report: dict, wake: dict, period_s: float, after_ns: int) -> None:
     """Every command gap over the target, read against the machine's own wake-up stalls."""
-    from firmware_bridge.host.stream_check import arrival_gaps_ns
-
     arrivals, d = arrival_gaps_ns(report, after_ns)
     period_ns = period_s * 1e9
     over = np.flatnonzero(d > TARGET_GAP_PERIODS * period_ns)
@@ -384,8 +372,6 @@ def _print_gaps(report: dict, wake: dict, period_s: float, after_ns: int) -> Non
 
 
 def _print(out, summary, args, host_stats, report: dict, load_start, robot, trips: int, priority: str) -> None:
-    from firmware_bridge.host.stream_check import max_send_gap_periods
-
     print(f"{'stage':<11} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'budget':>7}")
     for s in STAGES:
         v = summary["stages_ms"][s]

@@ -24,6 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from edge.grouping.linking import DEFAULT_LINK_M
+from edge.grouping.online import detect_window_labels  # NumPy-only online detector
+from edge.predict.predictor import form_entities  # the edge runtime's own entity formation, shared
 from training.data.protocols import WindowSet
 
 
@@ -49,8 +51,6 @@ def window_labels(ws: WindowSet) -> np.ndarray:
     labels = ws.group.copy()
     need = [w for w in range(ws.n_windows) if not ws.has_groups[ws.window_table[w]]]
     if need:
-        from edge.grouping.online import detect_window_labels  # NumPy-only online detector
-
         next_label = int(labels.max()) + 1 if labels.size else 0
         for w in need:
             sl = slice(int(ws.window_start[w]), int(ws.window_start[w + 1]))
@@ -71,8 +71,6 @@ def entity_agents(ws: WindowSet, labels: np.ndarray | None = None, link_m: float
 
     `annotated_dv_mps`, when given, replaces `link_dv_mps` for files whose labels are annotated (groups.txt).
     """
-    from edge.predict.predictor import form_entities  # the edge runtime's own entity formation, shared
-
     labels = window_labels(ws) if labels is None else labels
     obs_parts, scene_parts, members_parts = [], [], []
     sample_agent = np.zeros(ws.n_samples, np.int64)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -32,10 +33,8 @@ def inventory() -> dict:
 
 def render_detector_data(args) -> int:
     """`sgnav data --detector --out DIR --frames N`: render the detector's labelled RGB-D frames."""
-    import os
-
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from training.detector.data import DatasetConfig, DatasetError, render_dataset
+    from training.detector.data import DatasetConfig, DatasetError, render_dataset  # deferred: pulls torch
 
     try:
         cfg = DatasetConfig(frames=args.frames, seed=args.seed)

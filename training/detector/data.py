@@ -44,9 +44,10 @@ import numpy as np
 
 from edge.entities import GROUP_ENTITY_BASE
 from edge.grouping.linking import DEFAULT_LINK_M, link_groups
-from edge.replay.crowd import SCENES
+from edge.replay.crowd import SCENES, load_replay
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError
+from sim.crowd.replay import CrowdReplay, parked
 
 FORMAT_VERSION = 1
 PARTS = ("train", "val", "test")
@@ -259,8 +260,7 @@ def _shoot(world, camera, crowd, people: np.ndarray, xy: np.ndarray, z: float, y
            rng: np.random.Generator):
     """Robot at (xy, z, yaw) with orientation q, people at their positions: (frame, labels) rendered when
     the camera sees someone (a frame with nobody only with probability empty_keep), else None."""
-    from sim.crowd.replay import parked
-    from sim.robot.mujoco_gl import mujoco
+    from sim.robot.mujoco_gl import mujoco  # deferred: pulls mujoco
 
     world.data.qpos[0:3] = (xy[0], xy[1], z)
     world.data.qpos[3:7] = q
@@ -314,9 +314,8 @@ class _EpisodeFrames:
 
 def render_episode(replay, part: str, episode: int, cfg: DatasetConfig) -> dict | None:
     """Render one episode: dict of arrays for the .npz (None when no frame was kept)."""
-    from sim.crowd.replay import CrowdReplay
-    from sim.robot.world import Go2World
-    from sim.sensors.camera import RgbdCamera
+    from sim.robot.world import Go2World  # deferred: pulls mujoco
+    from sim.sensors.camera import RgbdCamera  # deferred: pulls mujoco
 
     rng = np.random.default_rng([cfg.seed, SCENES.index(replay.scene), PARTS.index(part), episode])
     k0, span_steps = _episode_window(replay, part, cfg, rng)
@@ -376,8 +375,6 @@ def _plan(cfg: DatasetConfig) -> list[tuple[str, str, int]]:
 
 def render_dataset(out: Path, cfg: DatasetConfig, progress: bool = True) -> dict:
     """Render every episode into `out` (one .npz each) and write out/manifest.json; returns the manifest."""
-    from edge.replay.crowd import load_replay
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     plan = _plan(cfg)
@@ -386,7 +383,7 @@ def render_dataset(out: Path, cfg: DatasetConfig, progress: bool = True) -> dict
     t0 = time.perf_counter()
     bar = None
     if progress:
-        from tqdm import tqdm
+        from tqdm import tqdm  # optional dep (the train extra)
 
         bar = tqdm(total=len(plan), desc="render detector data", unit="episode")
     for part, scene, e in plan:
@@ -451,7 +448,7 @@ def read_manifest(root: Path) -> dict:
 
 def _torch_dataset_base():
     try:
-        from torch.utils.data import Dataset
+        from torch.utils.data import Dataset  # optional heavy dep (the train extra)
     except ModuleNotFoundError:  # the reader works without torch, as a plain sequence
         return object
     return Dataset

@@ -20,10 +20,12 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from edge.perception.detector_config import CLASSES, Detections
+from edge.perception.detector_decode import DecodeConfig, decode
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError
 
@@ -174,10 +176,9 @@ def evaluate_detect(
 
 def torch_detections(net, frames, cfg: EvalConfig | None = None, batch: int = 16) -> list[Detections]:
     """Float PyTorch detections of every frame (batched forward, NumPy decoding of edge.perception.detector_decode)."""
-    import torch
+    import torch  # optional heavy dep (the train extra)
 
-    from edge.perception.detector_decode import DecodeConfig, decode
-    from training.models.detector import preprocess_torch
+    from training.models.detector import preprocess_torch  # deferred: pulls torch
 
     cfg = cfg or EvalConfig()
     dcfg = DecodeConfig(score_threshold=cfg.score_threshold, max_detections=cfg.max_detections)
@@ -198,10 +199,9 @@ def torch_detections(net, frames, cfg: EvalConfig | None = None, batch: int = 16
 
 def torch_detect(net, cfg: EvalConfig | None = None) -> Callable[[np.ndarray, np.ndarray], Detections]:
     """A detect(rgb, depth_m) callable of a float PyTorch DetectorNet (one frame at a time)."""
-    import torch
+    import torch  # optional heavy dep (the train extra)
 
-    from edge.perception.detector_decode import DecodeConfig, decode
-    from training.models.detector import preprocess_torch
+    from training.models.detector import preprocess_torch  # deferred: pulls torch
 
     cfg = cfg or EvalConfig()
     dcfg = DecodeConfig(score_threshold=cfg.score_threshold, max_detections=cfg.max_detections)
@@ -272,10 +272,8 @@ def detector_report(data, checkpoint, model_file=None, part: str = "test", cfg: 
     "details": {...}}; "int8" is None when the runtime or its model file is not there. The position error
     is measured elsewhere (projection of boxes with depth, sim/sensors/perception_check.py) and left None here.
     """
-    from pathlib import Path
-
-    from training.detector.data import DetectorFrames, read_manifest
-    from training.models.detector import load_detector
+    from training.detector.data import DetectorFrames, read_manifest  # deferred: pulls torch
+    from training.models.detector import load_detector  # deferred: pulls torch
 
     cfg = cfg or EvalConfig()
     frames = DetectorFrames.load(Path(data), part)
@@ -284,12 +282,10 @@ def detector_report(data, checkpoint, model_file=None, part: str = "test", cfg: 
     int8_note = "not evaluated: "
     if model_file is not None and Path(model_file).is_file():
         try:
-            from edge.perception.detector import Detector  # the int8 NumPy runtime (another module's job)
+            from edge.perception.detector import Detector  # deferred: the int8 runtime may be absent (except below)
         except ModuleNotFoundError:
             int8_note += "edge/perception/detector.py is not there yet"
         else:
-            from edge.perception.detector_decode import DecodeConfig, decode
-
             runtime = Detector.load(Path(model_file))
             dcfg = DecodeConfig(score_threshold=cfg.score_threshold, max_detections=cfg.max_detections)
             depth = (lambda i: frames.depth_m(i)) if runtime.config.in_channels == 4 else (lambda i: None)

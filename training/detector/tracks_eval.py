@@ -77,17 +77,32 @@ import math
 import time
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from edge.grouping.linking import DEFAULT_LINK_M
+from edge.perception.detector import Detector
 from edge.perception.detector_config import CLASSES, Detections
 from edge.perception.detector_decode import DecodeConfig, decode
-from edge.perception.projection import PERSON
+from edge.perception.projection import PERSON, BoxProjector
+from edge.replay.crowd import SCENES, load_replay, select_episodes
+from edge.runtime.build import CV_HORIZON, camera_perception
+from edge.runtime.pipeline import Frame, TrackGrouper, partition_tracks
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError
-from training.detector.data import CAMERA_CLEAR_M, DatasetConfig, FrameLabels, world_to_robot
-from training.detector.evaluate import EvalConfig, class_ap, evaluate_detections, frame_truths
+from sim.crowd.replay import CrowdReplay, parked
+from sim.sensors.camera_config import CameraConfig
+from training.detector.data import (
+    CAMERA_CLEAR_M,
+    DatasetConfig,
+    FrameLabels,
+    frame_labels,
+    random_appearance,
+    randomise_lighting,
+    world_to_robot,
+)
+from training.detector.evaluate import EvalConfig, class_ap, evaluate_detections, frame_truths, torch_detect
 
 DetectFn = Callable[[np.ndarray, np.ndarray | None], Detections]  # detect(rgb (H, W, 3) uint8, depth_m (H, W) | None)
 TRUTH_BOXES = "truth_boxes"  # name of the reference run fed with the ground-truth person boxes
@@ -113,8 +128,6 @@ class TracksEvalConfig(FrozenConfig):
     seed: int = 0
 
     def __post_init__(self) -> None:
-        from edge.replay.crowd import SCENES
-
         require_positive(
             "TracksEvalConfig", clips=self.clips, clip_s=self.clip_s, fps=self.fps, link_m=self.link_m,
             yield_m=self.yield_m,
@@ -190,11 +203,8 @@ def _clip_plan(cfg: TracksEvalConfig) -> list[tuple[str, int]]:
 
 def render_clips(cfg: TracksEvalConfig) -> Iterator[list[ClipFrame]]:
     """Every clip of `cfg`, one list of ClipFrame per clip, in order."""
-    from edge.replay.crowd import SCENES, load_replay, select_episodes
-    from sim.crowd.replay import CrowdReplay, parked
-    from sim.robot.world import Go2World
-    from sim.sensors.camera import RgbdCamera
-    from training.detector.data import frame_labels, random_appearance, randomise_lighting
+    from sim.robot.world import Go2World  # deferred: pulls mujoco
+    from sim.sensors.camera import RgbdCamera  # deferred: pulls mujoco
 
     plan = _clip_plan(cfg)
     appearance_cfg = DatasetConfig()
@@ -408,11 +418,7 @@ def run_clip(frames: list[ClipFrame], detect: DetectFn | None, config, runtime: 
     config: the detector's config (`in_channels` decides whether depth is passed); the edge-side camera is
     the sim camera's (`sim.sensors.perception_check.pinhole_camera`).
     """
-    from edge.perception.projection import BoxProjector
-    from edge.runtime.build import CV_HORIZON, camera_perception
-    from edge.runtime.pipeline import Frame, TrackGrouper, partition_tracks
-    from sim.sensors.camera_config import CameraConfig
-    from sim.sensors.perception_check import pinhole_camera
+    from sim.sensors.perception_check import pinhole_camera  # deferred: pulls mujoco
 
     camera = pinhole_camera(CameraConfig())
     obs_len, _, dt_s = CV_HORIZON  # the predictors' window (models/standard: observe 8, 0.4 s), as edge-run
@@ -546,7 +552,7 @@ def tracks_report(
     acc = _Collected(runs={name: {k: [] for k in keys} for name in detects}, counts={name: [0, 0] for name in detects})
     bar = None
     if progress:
-        from tqdm import tqdm
+        from tqdm import tqdm  # optional dep (the train extra)
 
         bar = tqdm(total=n_clips, desc="runtime-path group AP", unit="clip")
     for frames in render_clips(cfg):
@@ -585,18 +591,13 @@ def detector_tracks_report(
     """`tracks_report` of the float PyTorch detector (checkpoint folder) and the int8 NumPy runtime
     (`model_file`, when it exists), plus the ground-truth-box reference; the runtime decode is the model
     file's (DecodeConfig() defaults without one)."""
-    from pathlib import Path
-
-    from training.detector.evaluate import torch_detect
-    from training.models.detector import load_detector
+    from training.models.detector import load_detector  # deferred: requires torch (optional in this module)
 
     eval_cfg = eval_cfg or EvalConfig()
     net = load_detector(Path(checkpoint))
     detects: dict[str, tuple[DetectFn | None, object]] = {"float": (torch_detect(net, eval_cfg), net.config)}
     runtime = DecodeConfig()
     if model_file is not None and Path(model_file).is_file():
-        from edge.perception.detector import Detector
-
         int8 = Detector.load(Path(model_file))
         runtime = int8.decode_config  # what edge-run decodes with; AP is scored at the eval decode
         eval_decode = eval_decode_config(eval_cfg)

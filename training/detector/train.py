@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch.nn import functional as F
+from tqdm import tqdm
 
 from edge.paths import REPO_ROOT, RUNS_DIR
 from edge.perception.detector_config import CLASSES, HEATMAP, DetectorConfig
@@ -330,8 +331,6 @@ def train_detector(
     best_epoch, stale = -1, 0
     best_state = None
     if progress:
-        from tqdm import tqdm
-
         run.bar = tqdm(total=min(total, cfg.epochs * steps_per_epoch), desc=f"detector C={cfg.in_channels}",
                        unit="step")
     for epoch in range(cfg.epochs):
@@ -374,10 +373,10 @@ def _config_dict(cfg) -> dict:
 
 
 def plot_log(log: dict, path: Path) -> None:
-    import matplotlib
+    import matplotlib  # optional heavy dep (the train extra)
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # optional heavy dep (the train extra)
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.5))
     a.plot(log["epoch"], log["train_loss"], label="total")

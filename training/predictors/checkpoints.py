@@ -2,23 +2,21 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from training.data.protocols import Protocol, WindowSet
+from training.predictors.edge_eval import load_edge_predictor
 
 CHECKPOINT_ROOT_ENV = "SGNAV_CHECKPOINTS"
 
 
 def load_trained_predictor(name: str, split: str, protocol: Protocol, runtime: str = "torch", root: Path | None = None):
     if runtime == "edge":  # the int8 model file through the NumPy runtime: no torch
-        from training.predictors.edge_eval import load_edge_predictor
-
         return load_edge_predictor(name, split, protocol)
-    import os
+    import torch  # optional heavy dep (the train extra)
 
-    import torch
-
-    from training.predictors.train import CHECKPOINTS, load_checkpoint, predict_windows
+    from training.predictors.train import CHECKPOINTS, load_checkpoint, predict_windows  # deferred: pulls torch
 
     torch.set_num_threads(1)
     root = root or Path(os.environ.get(CHECKPOINT_ROOT_ENV, CHECKPOINTS))

@@ -19,12 +19,11 @@ import numpy as np
 
 from edge.paths import model_path, models_dir
 from edge.predict.predictor import Int8Predictor
+from training.data.agents import window_labels
 
 
 def predict_windows_edge(predictor: Int8Predictor, ws) -> np.ndarray:
     """(n_samples, pred_len, 2) world-frame means for every sample of a WindowSet."""
-    from training.data.agents import window_labels
-
     if (ws.protocol.obs_len, ws.protocol.pred_len) != (predictor.obs_len, predictor.pred_len):
         raise ValueError(f"{predictor.path} observes {predictor.obs_len} / predicts {predictor.pred_len}, not "
                          f"protocol {ws.protocol.name} ({ws.protocol.obs_len} / {ws.protocol.pred_len})")

@@ -20,6 +20,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.distributed as dist
+from torch.nn.parallel import DistributedDataParallel
+from tqdm import tqdm
 
 from edge.paths import CHECKPOINTS_DIR
 from edge.replay.ethucy import TrackTable, load_split_tables, split_files
@@ -253,7 +256,6 @@ def _distributed() -> tuple[int, int]:
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world <= 1:
         return 0, 1
-    import torch.distributed as dist
 
     if not dist.is_initialized():
         dist.init_process_group("gloo")
@@ -371,8 +373,6 @@ def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True,
     model = build_model(cfg.model, backbone)
     net = model
     if world > 1:
-        from torch.nn.parallel import DistributedDataParallel
-
         net = DistributedDataParallel(model)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=cfg.lr_decay)
@@ -382,7 +382,6 @@ def train(cfg: TrainConfig, out_root: Path = CHECKPOINTS, progress: bool = True,
     steps, bad_epochs = 0, 0
     bar = None
     if progress:
-        from tqdm import tqdm
         bar = tqdm(total=cfg.epochs, desc=f"{cfg.model} {cfg.split} {cfg.protocol}", unit="epoch")
     t0 = time.perf_counter()
     for epoch in range(cfg.epochs):
@@ -450,10 +449,10 @@ def calibrate_existing(model: str, split: str, protocol: str, root: Path = CHECK
 
 
 def plot_log(log: dict, path: Path) -> None:
-    import matplotlib
+    import matplotlib  # optional heavy dep (the train extra)
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # optional heavy dep (the train extra)
 
     ep = [e["epoch"] for e in log["epochs"]]
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.5))

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import faulthandler
 import importlib.util
 import json
@@ -43,7 +44,48 @@ from typing import Any
 import can
 import numpy as np
 
+from edge.model_file import ModelFileError, fuzz_model_file
 from edge.paths import model_path
+from edge.plan.config import ConfigError as GVOConfigError
+from edge.plan.config import GVOConfig
+from edge.predict.predictor import Int8Predictor
+from edge.replay.recording import ReplayError, ReplayReader, ReplayWriter
+from edge.runtime.pipeline import Frame
+from firmware_bridge.clock import SimClock
+from firmware_bridge.errors import ConfigError, FrameError
+from firmware_bridge.firmware.link import FirmwareMavlinkLink, LinkConfig
+from firmware_bridge.firmware.node import FirmwareConfig, FirmwareNode
+from firmware_bridge.host.can_bus import parse_bus_spec
+from firmware_bridge.host.mavlink_host import MavlinkHost, MavlinkHostConfig
+from firmware_bridge.host.streaming import HostConfig
+from firmware_bridge.protocol.can_codec import decode_can_message, encode
+from firmware_bridge.protocol.mavlink_codec import (
+    FIRMWARE_COMPONENT_ID,
+    FIRMWARE_SYSTEM_ID,
+    HOST_COMPONENT_ID,
+    HOST_SYSTEM_ID,
+    MavlinkCodec,
+)
+from firmware_bridge.protocol.messages import (
+    Command,
+    EStop,
+    EStopReason,
+    Fault,
+    FirmwareHeartbeat,
+    HostHeartbeat,
+    Mode,
+    Odometry,
+    StatePose,
+    StateTwist,
+)
+from firmware_bridge.protocol.spec import (
+    BY_ID,
+    FINGERPRINT,
+    FIRMWARE_BOUND_IDS,
+    PROTOCOL_VERSION,
+    SPEED_RANGE_MPS,
+    STEER_RANGE_RAD,
+)
 
 TARGETS = ("can", "mavlink", "model", "predictor", "replay", "config")
 PREDICTOR_FILE = model_path("sg-lstm", "eth", "standard")
@@ -106,20 +148,6 @@ def _timed(out: _Outcome, n: int, one: Callable[[int], None], hang_s: float, han
 
 
 def _valid_can_frames(rng: np.random.Generator, k: int) -> list[tuple[int, bytes]]:
-    from firmware_bridge.protocol.can_codec import encode
-    from firmware_bridge.protocol.messages import (
-        Command,
-        EStop,
-        EStopReason,
-        Fault,
-        FirmwareHeartbeat,
-        HostHeartbeat,
-        Mode,
-        StatePose,
-        StateTwist,
-    )
-    from firmware_bridge.protocol.spec import FINGERPRINT, PROTOCOL_VERSION, SPEED_RANGE_MPS, STEER_RANGE_RAD
-
     out = []
     for i in range(k):
         kind = i % 6
@@ -141,10 +169,6 @@ def _valid_can_frames(rng: np.random.Generator, k: int) -> list[tuple[int, bytes
 
 
 def fuzz_can(n: int, seed: int = 0, hang_s: float = 60.0) -> dict[str, Any]:
-    from firmware_bridge.errors import FrameError
-    from firmware_bridge.protocol.can_codec import decode_can_message
-    from firmware_bridge.protocol.spec import BY_ID, FIRMWARE_BOUND_IDS
-
     rng = np.random.default_rng([seed, 1])
     pool = _valid_can_frames(rng, 600)
     valid = set(pool)
@@ -216,15 +240,6 @@ class _NullPort:
 def _mavlink_pool(rng: np.random.Generator) -> tuple[list[bytes], set[tuple[float, float]]]:
     """400 valid MAVLink messages of both directions (setpoints, heartbeats, e-stops, state), and the
     setpoints a correct decoder may apply: exactly the pool's values."""
-    from firmware_bridge.protocol.mavlink_codec import (
-        FIRMWARE_COMPONENT_ID,
-        FIRMWARE_SYSTEM_ID,
-        HOST_COMPONENT_ID,
-        HOST_SYSTEM_ID,
-        MavlinkCodec,
-    )
-    from firmware_bridge.protocol.messages import Fault, Mode, Odometry
-
     host_codec = MavlinkCodec(HOST_SYSTEM_ID, HOST_COMPONENT_ID)
     fw_codec = MavlinkCodec(FIRMWARE_SYSTEM_ID, FIRMWARE_COMPONENT_ID)
     pool: list[bytes] = []
@@ -266,12 +281,6 @@ def _mutate_mavlink(blob: bytearray, kind: int, rng: np.random.Generator) -> byt
 
 
 def fuzz_mavlink(n: int, seed: int = 0, hang_s: float = 60.0) -> dict[str, Any]:
-    from firmware_bridge.clock import SimClock
-    from firmware_bridge.firmware.link import FirmwareMavlinkLink
-    from firmware_bridge.firmware.node import FirmwareNode
-    from firmware_bridge.host.mavlink_host import MavlinkHost, MavlinkHostConfig
-    from firmware_bridge.protocol.messages import Odometry
-
     rng = np.random.default_rng([seed, 2])
     pool, valid = _mavlink_pool(rng)
     clock = SimClock()
@@ -321,8 +330,6 @@ def fuzz_mavlink(n: int, seed: int = 0, hang_s: float = 60.0) -> dict[str, Any]:
 
 
 def fuzz_model(n: int, seed: int = 0, hang_s: float = 60.0) -> dict[str, Any]:
-    from edge.model_file import fuzz_model_file
-
     out = _Outcome("model")
     faulthandler.dump_traceback_later(max(hang_s, n * 1e-3 * 10), exit=True, file=sys.__stderr__)  # ~0.1 ms/input
     t0 = time.perf_counter()
@@ -343,9 +350,6 @@ def fuzz_model(n: int, seed: int = 0, hang_s: float = 60.0) -> dict[str, Any]:
 
 
 def fuzz_predictor(n: int, seed: int = 0, hang_s: float = 60.0, path: Path = PREDICTOR_FILE) -> dict[str, Any]:
-    from edge.model_file import ModelFileError
-    from edge.predict.predictor import Int8Predictor
-
     original = path.read_bytes()
     rng = np.random.default_rng([seed, 4])
     out = _Outcome("predictor")
@@ -406,9 +410,6 @@ def replay_available() -> bool:
 
 
 def _write_sequence(root: Path, depth: str) -> None:
-    from edge.replay.recording import ReplayWriter
-    from edge.runtime.pipeline import Frame
-
     rng = np.random.default_rng(7)
     with ReplayWriter(root, 8, 6, 15.0, depth=depth, goal_m=(5.0, 0.0), source="fuzz") as w:
         for k in range(3):
@@ -422,7 +423,6 @@ def _write_sequence(root: Path, depth: str) -> None:
 def fuzz_replay(n: int, seed: int = 0, hang_s: float = 60.0) -> dict[str, Any]:
     if not replay_available():
         return {"target": "replay", "skipped": "edge/replay/recording.py is not in this build"}
-    from edge.replay.recording import ReplayError, ReplayReader
 
     rng = np.random.default_rng([seed, 5])
     tmp = Path(tempfile.mkdtemp(prefix="sgnav-fuzz-replay-"))
@@ -490,16 +490,6 @@ def fuzz_replay(n: int, seed: int = 0, hang_s: float = 60.0) -> dict[str, Any]:
 
 
 def fuzz_config(n: int, seed: int = 0, hang_s: float = 60.0) -> dict[str, Any]:
-    import dataclasses
-
-    from edge.plan.config import ConfigError as GVOConfigError
-    from edge.plan.config import GVOConfig
-    from firmware_bridge.errors import ConfigError
-    from firmware_bridge.firmware.link import LinkConfig
-    from firmware_bridge.firmware.node import FirmwareConfig
-    from firmware_bridge.host.can_bus import parse_bus_spec
-    from firmware_bridge.host.streaming import HostConfig
-
     rng = np.random.default_rng([seed, 6])
     classes = [FirmwareConfig, HostConfig, LinkConfig, GVOConfig]
     values: list[Any] = [0, -1, 1, 2.5, -0.0, 1e308, math.inf, -math.inf, math.nan, True, None, "", "x", [], {}, 3]

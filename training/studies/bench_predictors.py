@@ -18,14 +18,18 @@ from pathlib import Path
 
 import numpy as np
 
+from edge.grouping.online import detect_window_labels
+from edge.replay.ethucy import load_split_tables
+from training.data.agents import build_agents
+from training.data.protocols import Protocol, WindowSet, get_protocol
+from training.studies.scenes_synthetic import synthetic_scene
+
 MODELS = ("lstm", "o-lstm", "s-lstm", "sg-lstm")
 SYNTHETIC_N = (10, 50, 100, 200)
 
 
 def densest_univ_windows(obs_len: int, count: int) -> list[np.ndarray]:
     """The `count` observation windows of the univ test files with the most fully observed pedestrians."""
-    from edge.replay.ethucy import load_split_tables
-
     found = []
     for table in load_split_tables("univ", "test", with_groups=False):
         present = table.present.astype(np.int32)
@@ -46,8 +50,6 @@ def densest_univ_windows(obs_len: int, count: int) -> list[np.ndarray]:
 
 
 def one_window_set(obs: np.ndarray, labels: np.ndarray, pred_len: int, dt_s: float = 0.4):
-    from training.data.protocols import Protocol, WindowSet
-
     n = obs.shape[0]
     return WindowSet(Protocol("bench", obs.shape[1], pred_len), obs, np.zeros((n, pred_len, 2)), np.arange(n),
                      labels, np.array([0, n]), np.array([0]), np.array([0.0]), np.array([dt_s]), ("bench",),
@@ -56,9 +58,8 @@ def one_window_set(obs: np.ndarray, labels: np.ndarray, pred_len: int, dt_s: flo
 
 def load_or_init(name: str, protocol: str, split: str):
     """A trained checkpoint when there is one (timing does not depend on the weights), else a fresh model."""
-    from training.data.protocols import get_protocol
-    from training.models import BackboneConfig, build_model
-    from training.predictors.train import load_checkpoint
+    from training.models import BackboneConfig, build_model  # deferred: pulls torch
+    from training.predictors.train import load_checkpoint  # deferred: pulls torch
 
     try:
         net, _ = load_checkpoint(name, split, protocol)
@@ -69,9 +70,7 @@ def load_or_init(name: str, protocol: str, split: str):
 
 
 def time_prediction(net, name: str, ws, reps: int, warmup: int = 3) -> np.ndarray:
-    import torch
-
-    from training.data.agents import build_agents
+    import torch  # optional heavy dep (the train extra)
 
     times = np.zeros(reps)
     with torch.no_grad():
@@ -103,7 +102,7 @@ def floor_study(nets: dict, dense: list, reps: int) -> dict:
     so its floor is one entity's cost and S-LSTM's two agents'; the plain LSTM's floor has no grid at all.
     Returns per-window p50 ms, SG / S of the time above the floor and the common per-call overhead at or
     below which SG / S would be 0.6 (negative: not even with none)."""
-    import torch
+    import torch  # optional heavy dep (the train extra)
 
     pair = one_window_set(dense[0].obs_m[:2], np.zeros(2, np.int64), dense[0].protocol.pred_len)
     jobs = {"s-lstm": ("s-lstm", dense), "sg-lstm": ("sg-lstm", dense),
@@ -134,11 +133,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--floor-reps", type=int, default=30, help="round-robin rounds of the floor study (0: skip)")
     p.add_argument("--json", type=Path)
     args = p.parse_args(argv)
-    import torch
-
-    from edge.grouping.online import detect_window_labels
-    from training.data.protocols import get_protocol
-    from training.studies.scenes_synthetic import synthetic_scene
+    import torch  # optional heavy dep (the train extra)
 
     proto = get_protocol(args.protocol)
     scenes = []  # (scene name, WindowSet)

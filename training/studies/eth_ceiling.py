@@ -36,6 +36,7 @@ from edge.predict.grid import heading_rotations
 from edge.predict.metrics import displacement_errors
 from edge.replay.ethucy import TrackTable, load_split_tables
 from training.data.protocols import WindowSet, get_protocol, sample_windows
+from training.predictors.evaluate import LEARNED, parse_names
 
 PAPER_CLAIM = {"paper": (0.35, 0.68)}  # SG-LSTM on eth, the paper's table
 VARIANTS = ("others", "others+eth", "eth")
@@ -86,7 +87,7 @@ def eth_folds(halves: list[TrackTable], protocol: str) -> list[Fold]:
 def in_domain(model: str, protocol: str, variant: str, folds: list[Fold], others: list[TrackTable],
               seed: int = 0, max_steps: int = 0) -> dict:
     """Both folds of one variant: pooled ADE/FDE of the model and of CV on the same test samples."""
-    from training.predictors.train import TrainConfig, load_checkpoint, predict_windows, train
+    from training.predictors.train import TrainConfig, load_checkpoint, predict_windows, train  # deferred: pulls torch
 
     ade, fde, rows = [], [], []
     for fold in folds:
@@ -195,7 +196,6 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-steps", type=int, default=0, help="> 0: stop each training after this many steps (tests)")
     p.add_argument("--json", type=Path)
     args = p.parse_args(argv)
-    from training.predictors.evaluate import LEARNED, parse_names
 
     models = parse_names(args.models, LEARNED, "model")
     variants = parse_names(args.variants, VARIANTS, "variant")
