@@ -21,6 +21,10 @@ stage 2, which computes tau* and the interval minimum exactly (float64).
 The soft zone (radius + soft_extra_m) is checked at the samples only: it
 feeds a cost term, not feasibility.
 
+A control may carry an extra radius of its own (`extra_m`, (K,)): the
+controller's stopping margin, which grows with the control's speed. It is added
+to every row that does not already contain the robot (`extra_rows`).
+
 Obstacles no control can reach (farther than the robot's reach plus the
 obstacle's motion and radius) are dropped first. Buffers grow to the largest
 obstacle count seen and are reused.
@@ -56,11 +60,15 @@ class CollisionCheck:
         radii_m: np.ndarray,
         soft_extra_m: float,
         times_s: np.ndarray,
+        extra_m: np.ndarray | None = None,
+        extra_rows: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, int]:
         """Times to collision.
 
         robot_rel_m: (S+1, K, 2) robot positions; centres_m: (M, S+1, 2) obstacle centres, both
-        relative to the robot now; radii_m: (M, S+1) combined radii; times_s: (S+1,).
+        relative to the robot now; radii_m: (M, S+1) combined radii; times_s: (S+1,);
+        extra_m: (K,) radius added per control (None: none); extra_rows: (M,) bool, the rows it is
+        added to (None: all).
         Returns (ttc_s (K,), soft_ttc_s (K,), n_checked): when a control first comes within
         the radius (inf when never within the horizon; exact when it dips in between two
         samples, else the start of the interval it entered in, so never late), the
@@ -75,7 +83,8 @@ class CollisionCheck:
             return ttc, soft, 0
         robot_x, robot_y = robot_rel_m[..., 0], robot_rel_m[..., 1]  # (S+1, K)
         robot_sq = robot_x * robot_x + robot_y * robot_y
-        keep, cdist, cmove, rseg = self._reach_filter(robot_sq, centres_m, radii_m, soft_extra_m)
+        reach_extra = 0.0 if extra_m is None else float(np.max(extra_m, initial=0.0))
+        keep, cdist, cmove, rseg = self._reach_filter(robot_sq, centres_m, radii_m, soft_extra_m + reach_extra)
         self.kept = keep
         m = keep.size
         if m == 0:
@@ -84,11 +93,15 @@ class CollisionCheck:
             self._alloc(max(m, 2 * self.capacity))
         cen = centres_m[keep]  # (m, S+1, 2)
         rad = radii_m[keep]  # (m, S+1)
+        ex = None  # (m, K) extra radius per row and control
+        if reach_extra > 0.0:
+            rows = np.ones(m, dtype=bool) if extra_rows is None else np.asarray(extra_rows, dtype=bool)[keep]
+            ex = np.where(rows[:, None], np.asarray(extra_m, dtype=np.float64)[None, :], 0.0)
         sq = self._sample_distances(robot_x, robot_y, robot_sq, cen, cdist[keep])
-        mask, hit_sample, soft_sample = self._sample_hits(sq, rad, soft_extra_m)
-        flat = self._candidate_intervals(robot_rel_m, sq, mask, rad, rseg[keep], cmove[keep])
+        mask, hit_sample, soft_sample = self._sample_hits(sq, rad, soft_extra_m, ex)
+        flat = self._candidate_intervals(robot_rel_m, sq, mask, rad, rseg[keep], cmove[keep], ex)
         if flat.size:
-            self._exact_interval_hits(flat, robot_rel_m, cen, rad, times_s, ttc)
+            self._exact_interval_hits(flat, robot_rel_m, cen, rad, times_s, ttc, ex)
 
         # A first hit at sample s entered during (t_{s-1}, t_s]: report the earliest possible time.
         any_hit = hit_sample.any(axis=0)
@@ -133,23 +146,21 @@ class CollisionCheck:
         return sq
 
     def _sample_hits(
-        self, sq: np.ndarray, rad: np.ndarray, soft_extra_m: float
+        self, sq: np.ndarray, rad: np.ndarray, soft_extra_m: float, ex: np.ndarray | None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Which controls are within the radius, and within radius + soft_extra_m, at each sample (S+1, K)
         each; also the (S+1, m, K) mask buffer, which holds the soft-zone test afterwards."""
         s1, k, m = self.n_samples, self.n_controls, rad.shape[0]
         mask = self._mask[: s1 * m * k].reshape(s1, m, k)
-        r2 = (rad * rad).T.astype(np.float32)[:, :, None]  # (S+1, m, 1)
-        np.less(sq, r2, out=mask)
+        np.less(sq, _squared(rad.T, ex), out=mask)
         hit_sample = np.logical_or.reduce(mask, axis=1)  # (S+1, K)
-        rs = rad + soft_extra_m
-        np.less(sq, (rs * rs).T.astype(np.float32)[:, :, None], out=mask)
+        np.less(sq, _squared(rad.T + soft_extra_m, ex), out=mask)
         soft_sample = np.logical_or.reduce(mask, axis=1)  # (S+1, K)
         return mask, hit_sample, soft_sample
 
     def _candidate_intervals(
         self, robot_rel_m: np.ndarray, sq: np.ndarray, mask: np.ndarray, rad: np.ndarray, rseg: np.ndarray,
-        cmove: np.ndarray,
+        cmove: np.ndarray, ex: np.ndarray | None,
     ) -> np.ndarray:
         """Intervals whose endpoints are both outside but whose middle may dip inside: flat indices into
         (S, m, K). rseg, cmove (m, S) of the kept obstacles; mask is reused as the candidate buffer."""
@@ -161,15 +172,15 @@ class CollisionCheck:
         amin = self._amin[: (s1 - 1) * m * k].reshape(s1 - 1, m, k)
         np.minimum(sq[:-1], sq[1:], out=amin)
         cand = mask[:-1]
-        np.less(amin, (bound * bound).T.astype(np.float32)[:, :, None], out=cand)
+        np.less(amin, _squared(bound.T, ex), out=cand)
         outside = self._mask2[: (s1 - 1) * m * k].reshape(s1 - 1, m, k)
-        np.greater_equal(amin, (rlow * rlow).T.astype(np.float32)[:, :, None], out=outside)
+        np.greater_equal(amin, _squared(rlow.T, ex), out=outside)
         cand &= outside
         return np.flatnonzero(cand)
 
     def _exact_interval_hits(
         self, flat: np.ndarray, robot_rel_m: np.ndarray, cen: np.ndarray, rad: np.ndarray, times_s: np.ndarray,
-        ttc: np.ndarray,
+        ttc: np.ndarray, ex: np.ndarray | None,
     ) -> None:
         """Stage 2: the exact minimum inside each candidate interval (float64); lowers ttc (K,) in place to
         the time a control dips inside."""
@@ -184,10 +195,21 @@ class CollisionCheck:
         tau = np.clip(-np.einsum("ij,ij->i", d0, e) / ee, 0.0, 1.0)
         dmin = d0 + tau[:, None] * e
         r_hit = np.maximum(rad[ji, si], rad[ji, si + 1])
+        if ex is not None:
+            r_hit = r_hit + ex[ji, ki]
         hit = np.einsum("ij,ij->i", dmin, dmin) < r_hit * r_hit
         if np.any(hit):
             dt_s = times_s[1] - times_s[0]
             np.minimum.at(ttc, ki[hit], times_s[si[hit]] + tau[hit] * dt_s)
+
+
+def _squared(radii_t: np.ndarray, ex: np.ndarray | None) -> np.ndarray:
+    """Squared radii against the (S', m, K) distances: radii_t (S', m) alone as (S', m, 1), or plus the
+    per-control extra ex (m, K) as (S', m, K); float32 like the distances."""
+    if ex is None:
+        return (radii_t * radii_t).astype(np.float32)[:, :, None]
+    r = radii_t[:, :, None] + ex[None, :, :]
+    return (r * r).astype(np.float32)
 
 
 def path_clearance_m(path_rel_m: np.ndarray, centres_m: np.ndarray, contact_m: np.ndarray) -> float:

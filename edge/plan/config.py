@@ -88,6 +88,8 @@ class GVOConfig:
     group_margin_m: float = 0.0  # added again around groups (their space is more than their bodies)
     sigma_gain: float = 0.5  # margin grows by sigma_gain * predicted sigma ...
     sigma_margin_max_m: float = 0.3  # ... up to this much
+    stop_margin_gain: float = 1.0  # a control at speed v adds gain * (v reaction_s + v^2 / (2 brake_max)) ...
+    reaction_s: float = 0.1  # ... to every radius: the distance it needs to stop (0 gain turns it off)
     comfort_m: float = 0.3  # extra radius of the soft zone behind the time_to_collision cost term
     new_entity_speed_mps: float = 1.5  # a new entity's disk grows at walking speed ...
     new_entity_growth_max_s: float = 1.0  # ... for at most this long
@@ -105,7 +107,8 @@ class GVOConfig:
             raise ConfigError(f"GVOConfig.cost must be a CostWeights, got {type(self.cost).__name__}")
         positive = ("horizon_s", "plan_dt_s", "new_entity_speed_mps")
         non_negative = (
-            "margin_m", "group_margin_m", "sigma_gain", "sigma_margin_max_m", "comfort_m", "new_entity_growth_max_s",
+            "margin_m", "group_margin_m", "stop_margin_gain", "reaction_s",
+            "sigma_gain", "sigma_margin_max_m", "comfort_m", "new_entity_growth_max_s",
             "tie_ttc_s", "fallback_speed_max_mps", "tight_margin_m", "tight_speed_max_mps", "goal_tolerance_m",
             "patience_s",
         )

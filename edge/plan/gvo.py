@@ -14,7 +14,13 @@ One `Controller.step(robot_state, entities, goal)`:
    group (its members' inflated hull);
 3. time to collision of every control, with the exact minimum distance
    inside every sample interval (`plan.check`); with someone already inside
-   the margin, a control that moves toward them at once collides now;
+   the margin, a control that moves toward them at once collides now. A
+   control at speed v carries a stopping margin of its own,
+   stop_margin_gain * (v reaction_s + v^2 / (2 brake_max)), added to every
+   radius (not to rows that already contain the robot): passing people fast
+   needs the room to stop should they, or what perception reports of them,
+   change (a pair standing still that becomes a group closes the gap between
+   them at once), so gaps are taken slowly;
 4. among the feasible controls (no collision within the horizon) minimise
 
        cost = w.preferred * ((u_s - u*_s) / v_max)^2 + ((u_phi - u*_phi) / (2 phi_max))^2
@@ -153,6 +159,10 @@ class Controller:
         # The robot's arc leaves its chord between samples by at most the sagitta c^2 k / 8.
         chord_m = car.speed_max_mps * cfg.plan_dt_s
         self.pad_m = chord_m * chord_m * math.tan(car.steer_max_rad) / car.wheelbase_m / 8.0
+        # Stopping margin of each control: what it travels before it can stand (reaction, then braking).
+        ks = controls[:, 0]
+        self.stop_margin_m = cfg.stop_margin_gain * (ks * cfg.reaction_s + ks * ks / (2.0 * car.brake_max_mps2))  # (K,)
+        self.stop_margin_m.setflags(write=False)
         self._rollout = Rollout(car, cfg.plan_dt_s, cfg.n_segments, cfg.rollout_substeps)
         self._check = CollisionCheck(self.times_s.size, controls.shape[0])
         self.debug: StepDebug | None = None
@@ -188,7 +198,10 @@ class Controller:
         robot_rel, heading = self._rollout.run(robot_state, speeds, steers)  # (S+1, K, 2), (S+1, K)
         robot_xy = np.array([robot_state.x_m, robot_state.y_m])
         obst = build_obstacles(entities, self.predictor, robot_xy, robot_state.stamp_s, times, cfg, self.pad_m)
-        ttc, soft_ttc, n_checked = self._check.run(robot_rel, obst.centres_m, obst.radii_m, cfg.comfort_m, times)
+        stop_rows = ~obst.inside  # a row that already contains the robot is the approach rule's (below)
+        ttc, soft_ttc, n_checked = self._check.run(
+            robot_rel, obst.centres_m, obst.radii_m, cfg.comfort_m, times, self.stop_margin_m, stop_rows
+        )
         near = self._check.kept  # rows within reach: the only ones the chosen path's clearance can hinge on
         approach = np.zeros(ttc.shape, dtype=bool)  # (K,)
         if obst.inside.any():
@@ -268,7 +281,9 @@ class Controller:
             tight_ok = np.zeros_like(feasible)
             if cfg.tight_speed_max_mps > 0:
                 tight = obst.reinflated(cfg.tight_margin_m, 0.0, 0.0)
-                tight_ttc, _, _ = self._check.run(robot_rel, tight.centres_m, tight.radii_m, 0.0, self.times_s)
+                tight_ttc, _, _ = self._check.run(
+                    robot_rel, tight.centres_m, tight.radii_m, 0.0, self.times_s, self.stop_margin_m, ~tight.inside
+                )
                 tight_ok = np.isinf(tight_ttc) & (speeds <= cfg.tight_speed_max_mps + 1e-9) & ~approach
             if tight_ok.any():
                 chosen = int(np.argmin(np.where(tight_ok, cost, np.inf)))

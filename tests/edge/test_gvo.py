@@ -119,6 +119,29 @@ def test_crossing_pedestrian_makes_exactly_the_colliding_controls_infeasible():
     assert 0 < d.feasible.sum() < d.feasible.size
 
 
+def test_stopping_margin_takes_a_tight_gap_slowly():
+    """A person standing 8 cm outside the straight path's combined radius. A control at speed v needs
+    v * reaction_s more room (this car brakes at once, so the braking term is ~0): straight on is
+    feasible up to 0.75 m/s (7.5 cm) and not from 0.9 m/s (9 cm); without the margin all of it is."""
+    config = GVOConfig(car=INSTANT, margin_m=0.1)
+    ctl = Controller(config, EXACT_CV)
+    combined = config.car.radius_m + PERSON_RADIUS_M + config.margin_m + ctl.pad_m
+    robot = RobotState(0.0, 0.0, 0.0, 0.6, 0.0)
+    standing = walker(1, (1.0, combined + 0.08), (0.0, 0.0))
+    ctl.step(robot, [standing], (10.0, 0.0))
+    straight = ctl.debug.controls[:, 1] == 0.0
+    speeds = ctl.debug.controls[straight, 0]
+    np.testing.assert_array_equal(ctl.debug.feasible[straight], speeds <= 0.75 + 1e-9)
+    off = Controller(replace(config, stop_margin_gain=0.0), EXACT_CV)
+    off.step(robot, [standing], (10.0, 0.0))
+    assert off.debug.feasible[straight].all()
+    # someone already inside the margin behind the robot: driving away at full speed stays feasible
+    behind = walker(2, (-0.6, 0.0), (0.0, 0.0))
+    ctl.step(robot, [behind], (10.0, 0.0))
+    full = straight & (ctl.debug.controls[:, 0] == config.car.speed_max_mps)
+    assert ctl.debug.feasible[full].all()
+
+
 def _drive(ctl, robot, goal, entities_at, seconds, dt_s=0.1):
     """Closed loop with the car model; entities_at(t_s) -> entity list. Returns the robot path (n, 2)."""
     path = [(robot.x_m, robot.y_m)]
@@ -211,7 +234,8 @@ def test_trap_fallback_does_not_speed_up_into_a_crowd():
     """In a corridor of people with a wall of walkers coming from ahead and one runner from behind,
     nothing is feasible and driving ahead at full speed has the longest time to collision. Taken,
     it brakes into the wall a moment later (the braking contacts of the MuJoCo fault suite). The
-    fallback keeps to controls up to fallback_speed_max_mps."""
+    fallback keeps to controls up to fallback_speed_max_mps. (The stopping margin, off here, makes fast
+    controls collide sooner and so defends against the same trap; it is on in the last check.)"""
     people = [walker(0, (-2.0, 0.0), (1.8, 0.0))]
     people += [walker(1 + i, (4.0, y), (-1.2, 0.0)) for i, y in enumerate(np.linspace(-4.0, 4.0, 17))]
     people += [
@@ -220,7 +244,7 @@ def test_trap_fallback_does_not_speed_up_into_a_crowd():
         for side in (-1, 1)
     ]
     robot, goal = RobotState(0.0, 0.0, 0.0, 0.6, 0.0), (10.0, 0.0)
-    config = GVOConfig()
+    config = replace(GVOConfig(), stop_margin_gain=0.0)
     uncapped = Controller(replace(config, fallback_speed_max_mps=config.car.speed_max_mps))
     fast = uncapped.step(robot, people, goal)
     assert uncapped.debug.mode == "fallback" and fast.speed_mps == config.car.speed_max_mps  # the trap is real
@@ -228,6 +252,8 @@ def test_trap_fallback_does_not_speed_up_into_a_crowd():
     cmd = ctl.step(robot, people, goal)
     assert ctl.debug.mode == "fallback"
     assert cmd.speed_mps <= config.fallback_speed_max_mps
+    default = Controller(GVOConfig())
+    assert default.step(robot, people, goal).speed_mps <= config.fallback_speed_max_mps
     slow = ctl.controls[:, 0] <= config.fallback_speed_max_mps
     assert ctl.debug.ttc_s[ctl.debug.chosen] >= ctl.debug.ttc_s[slow].max() - config.tie_ttc_s
 
