@@ -1,6 +1,7 @@
 """`sgnav sim`: MuJoCo hardware-in-the-loop benches, scenarios and suites.
 
     sgnav sim --bench gait [--minutes 10] [--seed 0] [--estimator truth|legs] [--json PATH]
+    sgnav sim --bench lidar [--json PATH]            what one LiDAR sweep costs, per beam pattern
     sgnav sim --scenario NAME [--out DIR] [--video] [--json PATH]
     sgnav sim --suite [--episodes-per-scene 10] [--scenes a,b] [--workers N | --ray auto] [--json PATH]
     sgnav sim --suite --perception truth,detector    perceptions side by side on the same crossings
@@ -27,7 +28,7 @@ from pathlib import Path
 from edge.runtime.errors import StartupError
 from firmware_bridge.errors import ConfigError
 
-BENCHES = ("gait",)
+BENCHES = ("gait", "lidar")
 DEFAULT_OUT = Path("runs") / "sim"
 
 
@@ -111,6 +112,14 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
+    if args.bench == "lidar":
+        from sim.suites.bench_lidar import print_rows, run_lidar_bench, write_json  # deferred: pulls mujoco
+
+        rows = run_lidar_bench()
+        print_rows(rows)
+        if args.json:
+            write_json(rows, args.json)
+        return 0
     if args.minutes <= 0:
         print("sgnav sim: --minutes must be > 0", file=sys.stderr)
         return 2

@@ -1,0 +1,99 @@
+"""`sgnav sim --bench lidar`: what one LiDAR sweep costs the sim, per beam pattern.
+
+The world is the busiest step of students03 (every person present then, as a
+capsule, around a robot at the crowd's centre) with clutter around it (poles,
+bins, a bench and two walls). Each pattern casts `sweeps` sweeps with noise and
+dropouts; the figures are the wall time of `Lidar.scan` per sweep (p50 and
+p99), per ray, and the share of one core at the sensor's rate. One thread,
+measured side by side in one process.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from edge.provenance import provenance
+from edge.replay.crowd import load_replay
+from sim.robot.world import Go2World
+from sim.robot.world_objects import PersonBody, StaticBox
+from sim.sensors.lidar import Lidar, LidarConfig
+
+PATTERNS: dict[str, LidarConfig] = {
+    "default (4 x 540)": LidarConfig(),
+    "2D slice (1 x 720)": LidarConfig(beams=720, elevations_deg=(2.0,)),
+    "dense (8 x 1440)": LidarConfig(beams=1440, elevations_deg=(-4.0, -1.0, 2.0, 5.0, 8.0, 11.0, 14.0, 17.0)),
+}
+
+
+@dataclass(frozen=True)
+class LidarBenchRow:
+    pattern: str
+    rays: int
+    people: int
+    p50_ms: float
+    p99_ms: float
+    us_per_ray: float
+    core_share_at_rate: float  # p50 x rate_hz / 1000
+
+
+def busiest_world(scene: str = "students03") -> tuple[Go2World, int]:
+    """The scene's step with the most people, centred on the robot, plus clutter; (world, people)."""
+    replay = load_replay(scene)
+    step = int(np.argmax(replay.present.sum(axis=1)))
+    xy = replay.positions_m[step]
+    here = ~np.isnan(xy[:, 0])
+    centre = np.nanmedian(xy[here], axis=0)
+    persons = [
+        PersonBody(int(pid), int(pid), x_m=float(p[0] - centre[0]), y_m=float(p[1] - centre[1]))
+        for pid, p in zip(replay.ped_ids[here], xy[here], strict=True)
+        if np.hypot(*(p - centre)) > 0.6  # keep the robot's own spot free
+    ]
+    clutter = [
+        StaticBox("pole_a", (2.5, 1.5, 1.0), (0.05, 0.05, 1.0)),
+        StaticBox("pole_b", (-3.0, -2.0, 1.0), (0.05, 0.05, 1.0)),
+        StaticBox("bin", (1.5, -2.5, 0.45), (0.25, 0.25, 0.45)),
+        StaticBox("bench", (-2.0, 3.0, 0.25), (0.9, 0.25, 0.25)),
+        StaticBox("wall_n", (0.0, 9.0, 1.5), (12.0, 0.15, 1.5)),
+        StaticBox("wall_e", (11.0, 0.0, 1.5), (0.15, 9.0, 1.5)),
+    ]
+    return Go2World(persons=persons, boxes=clutter), len(persons)
+
+
+def run_lidar_bench(sweeps: int = 200, patterns: dict[str, LidarConfig] | None = None) -> list[LidarBenchRow]:
+    world, people = busiest_world()
+    rows = []
+    for name, config in (patterns or PATTERNS).items():
+        lidar = Lidar(world, config, seed=0)
+        lidar.scan(0.0)  # warm-up
+        t = np.empty(sweeps)
+        for i in range(sweeps):
+            t0 = time.perf_counter()
+            lidar.scan(float(i))
+            t[i] = time.perf_counter() - t0
+        p50 = float(np.percentile(t, 50)) * 1e3
+        rows.append(
+            LidarBenchRow(
+                name, config.n_rays, people, round(p50, 3), round(float(np.percentile(t, 99)) * 1e3, 3),
+                round(p50 * 1e3 / config.n_rays, 3), round(p50 * config.rate_hz / 1e3, 4),
+            )
+        )
+    return rows
+
+
+def print_rows(rows: list[LidarBenchRow]) -> None:
+    print(f"LiDAR sweep cost, students03's busiest step ({rows[0].people} people) + clutter, one thread")
+    print(f"{'pattern':<22} {'rays':>6} {'p50 ms':>8} {'p99 ms':>8} {'us/ray':>7} {'core at 10 Hz':>14}")
+    for r in rows:
+        print(
+            f"{r.pattern:<22} {r.rays:>6d} {r.p50_ms:>8.3f} {r.p99_ms:>8.3f} {r.us_per_ray:>7.3f} "
+            f"{100 * r.core_share_at_rate:>13.1f}%"
+        )
+
+
+def write_json(rows: list[LidarBenchRow], path: Path) -> None:
+    Path(path).write_text(json.dumps({**provenance(), "rows": [asdict(r) for r in rows]}, indent=2) + "\n")
