@@ -71,7 +71,9 @@ class RangeDetectorConfig(FrozenConfig):
             person_width_m=self.person_width_m, person_top_m=self.person_top_m,
         )
         if not 0.0 <= self.ground_clearance_m < self.top_m:
-            raise ConfigError(f"RangeDetectorConfig: need 0 <= ground_clearance_m < top_m, got {self.ground_clearance_m}")
+            raise ConfigError(
+                f"RangeDetectorConfig: need 0 <= ground_clearance_m < top_m, got {self.ground_clearance_m}"
+            )
         if self.min_width_m >= self.max_width_m:
             raise ConfigError("RangeDetectorConfig: min_width_m must be below max_width_m")
         if not (self.body_offset_m >= 0.0 and math.isfinite(self.body_offset_m)):

@@ -211,26 +211,7 @@ class Controller:
             ttc = np.where(approach, 0.0, ttc)
 
         pref = preferred_control(robot_state, goal_m, car, cfg.goal_tolerance_m)
-        horizon = cfg.horizon_s
-        goal_rel = goal_m - robot_xy
-        # Cost-to-go of a car: distance to the goal plus the arc it needs to face it,
-        # h = d + r_min |bearing|. Progress is its best (smallest) value along the path, so a
-        # path that reaches the goal early is not penalised for running past it, and a loop
-        # that turns a car around toward a goal behind it beats standing still. It is never
-        # negative: moving aside scores like standing, which in a stream of people who do not
-        # yield is the better of the two (scored on the end value instead: 88-95% success, not 95-96%).
-        gdx, gdy = goal_rel[0] - robot_rel[..., 0], goal_rel[1] - robot_rel[..., 1]  # (S+1, K)
-        bearing = np.remainder(np.arctan2(gdy, gdx) - heading + np.pi, 2.0 * np.pi) - np.pi
-        to_go = np.hypot(gdx, gdy) + car.turn_radius_min_m * np.abs(bearing)  # (S+1, K)
-        progress = (to_go[0] - to_go.min(axis=0)) / (car.speed_max_mps * horizon)  # (K,) in [0, ~1]
-        pref_dist = ((speeds - pref.speed_mps) / car.speed_max_mps) ** 2 + (
-            (steers - pref.steer_rad) / (2.0 * car.steer_max_rad)
-        ) ** 2
-        cost = (
-            cfg.cost.preferred * pref_dist
-            + cfg.cost.time_to_collision * (1.0 - np.minimum(soft_ttc, horizon) / horizon)
-            - cfg.cost.progress * progress
-        )  # (K,)
+        cost = self._cost(pref, goal_m - robot_xy, robot_rel, heading, soft_ttc)
 
         feasible = np.isinf(ttc)
         must_move = self._patience(robot_state)
@@ -256,6 +237,33 @@ class Controller:
             n_checked=n_checked,
         )
         return command
+
+    def _cost(
+        self, pref: Command, goal_rel: np.ndarray, robot_rel: np.ndarray, heading: np.ndarray, soft_ttc: np.ndarray
+    ) -> np.ndarray:
+        """Step 4's cost of every control (K,): goal_rel (2,) the goal from the robot; robot_rel, heading
+        (S+1, K, 2), (S+1, K) the rollouts; soft_ttc (K,) the first time in the comfort zone."""
+        cfg, car = self.config, self.config.car
+        speeds, steers = self.controls[:, 0], self.controls[:, 1]
+        horizon = cfg.horizon_s
+        # Cost-to-go of a car: distance to the goal plus the arc it needs to face it,
+        # h = d + r_min |bearing|. Progress is its best (smallest) value along the path, so a
+        # path that reaches the goal early is not penalised for running past it, and a loop
+        # that turns a car around toward a goal behind it beats standing still. It is never
+        # negative: moving aside scores like standing, which in a stream of people who do not
+        # yield is the better of the two (scored on the end value instead: 88-95% success, not 95-96%).
+        gdx, gdy = goal_rel[0] - robot_rel[..., 0], goal_rel[1] - robot_rel[..., 1]  # (S+1, K)
+        bearing = np.remainder(np.arctan2(gdy, gdx) - heading + np.pi, 2.0 * np.pi) - np.pi
+        to_go = np.hypot(gdx, gdy) + car.turn_radius_min_m * np.abs(bearing)  # (S+1, K)
+        progress = (to_go[0] - to_go.min(axis=0)) / (car.speed_max_mps * horizon)  # (K,) in [0, ~1]
+        pref_dist = ((speeds - pref.speed_mps) / car.speed_max_mps) ** 2 + (
+            (steers - pref.steer_rad) / (2.0 * car.steer_max_rad)
+        ) ** 2
+        return (
+            cfg.cost.preferred * pref_dist
+            + cfg.cost.time_to_collision * (1.0 - np.minimum(soft_ttc, horizon) / horizon)
+            - cfg.cost.progress * progress
+        )  # (K,)
 
     def _patience(self, state: RobotState) -> bool:
         """Whether the robot has stood still long enough that it must take a moving control."""
