@@ -24,8 +24,11 @@ One call per sweep (`RangeDetector.detect(scan, pose)`), all vectorised:
    top reaches `person_top_m` wherever a ring crosses that high at its range
    (a bin or a bench stops below it), else the highest ring's crossing (close
    by, every ring passes below a bin's top; only motion tells them apart, and
-   the tracker sees it). Blobs that fail are returned too, as clutter, for
-   the controller to avoid as obstacles.
+   the tracker sees it). A blob cut by a nearer one (a segment of it ends
+   where the next beam returns nearer) shows less of itself: it is a person
+   when it is no larger than one and, within `occluded_top_slack_m`, tall
+   enough. Blobs that fail are returned too, as clutter, for the controller
+   to avoid as obstacles.
 
 A person's centre is the blob's visible centroid moved back along the line of
 sight by `body_offset_m` (a laser sees the front arc of a body). Positions go
@@ -61,6 +64,7 @@ class RangeDetectorConfig(FrozenConfig):
     person_width_m: float = 0.5
     person_top_m: float = 1.2
     body_offset_m: float = 0.12
+    occluded_top_slack_m: float = 0.3  # a blob cut by a nearer one may show this much less of its top
 
     def __post_init__(self) -> None:
         require_positive(
@@ -111,7 +115,8 @@ class RangeDetector:
         seg = _segments(pts, ring, beam, scan, self.config)
         blob = _blobs(pts, seg, self.config.merge_m)
         blob = _split_wide(pts, blob, self.config)
-        return self._describe(scan, pts, blob, pose)
+        occluded = _occluded(scan, pts, ring, beam, seg, blob, self.config.jump_m)
+        return self._describe(scan, pts, blob, occluded, pose)
 
     def _points(self, scan: LaserScan) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(n, 3) [x, y, height above ground] in the sensor frame, ring and beam index of each, sorted."""
@@ -123,7 +128,7 @@ class RangeDetector:
         pts = np.column_stack([sensor[keep, 0], sensor[keep, 1], height[keep]])
         return pts, where[keep, 0], where[keep, 1]
 
-    def _describe(self, scan, pts, blob, pose) -> RangeDetections:
+    def _describe(self, scan, pts, blob, occluded, pose) -> RangeDetections:
         c = self.config
         n = int(blob.max()) + 1 if blob.size else 0
         if n == 0:
@@ -135,8 +140,10 @@ class RangeDetector:
         np.maximum.at(top, blob, pts[:, 2])
         highest_ring = c.mount_height_m + rng * math.tan(float(scan.elevations_rad[-1]))
         need_top = np.minimum(c.person_top_m, highest_ring) - 0.1
-        person = (width >= c.min_width_m) & (width <= c.max_width_m) & (depth <= c.max_depth_m) & (top >= need_top)
-        person &= curve >= c.min_curve_m
+        fits = (width <= c.max_width_m) & (depth <= c.max_depth_m)
+        person = fits & (width >= c.min_width_m) & (curve >= c.min_curve_m) & (top >= need_top)
+        # half hidden behind someone nearer: narrower, flatter and lower than it is; only its size is known
+        person |= fits & occluded & (count >= 3) & (top >= need_top - c.occluded_top_slack_m)
         off = np.where(person, c.body_offset_m, 0.0)
         sx, sy = cx + off * ux, cy + off * uy  # sensor frame
         bx, by = sx + scan.mount_m[0], sy + scan.mount_m[1]  # base frame
@@ -197,6 +204,25 @@ def _segments(pts, ring, beam, scan: LaserScan, c: RangeDetectorConfig) -> np.nd
         if wraps and d < c.jump_m + 1.5 * r[first] * scan.angle_increment_rad * 2:
             label[label == label[last]] = label[first]
     return label
+
+
+def _occluded(scan: LaserScan, pts, ring, beam, seg, blob, jump_m: float) -> np.ndarray:
+    """(n_blobs,) bool: some segment of the blob ends where the next beam of its ring returns nearer (by
+    more than jump_m): something in front cuts it."""
+    n = int(blob.max()) + 1 if blob.size else 0
+    out = np.zeros(n, dtype=bool)
+    if n == 0:
+        return out
+    flat_all = scan.ranges_m.astype(np.float64) * np.cos(scan.elevations_rad)[:, None]  # (rings, beams)
+    flat_all = np.where(np.isfinite(flat_all), flat_all, np.inf)
+    flat = np.hypot(pts[:, 0], pts[:, 1])
+    ends = np.flatnonzero(np.diff(seg) != 0)
+    first = np.concatenate([[0], ends + 1])
+    last = np.concatenate([ends, [seg.size - 1]])
+    for idx, step in ((first, -1), (last, 1)):
+        other = flat_all[ring[idx], (beam[idx] + step) % scan.n_beams]
+        np.logical_or.at(out, blob[idx], other < flat[idx] - jump_m)
+    return out
 
 
 def _blobs(pts: np.ndarray, seg: np.ndarray, merge_m: float) -> np.ndarray:

@@ -79,3 +79,15 @@ def test_bad_configs_are_refused_by_name():
                       (dict(ground_clearance_m=5.0), "ground_clearance_m"), (dict(body_offset_m=-1.0), "body_offset")):
         with pytest.raises(ConfigError, match=word):
             RangeDetectorConfig(**bad)
+
+
+def test_a_person_half_hidden_behind_a_nearer_one_is_still_found():
+    scan = cast(cylinders=[(2.0, 0.0, 0.22, 1.7), (4.0, 0.4, 0.22, 1.7)])
+    det = RangeDetector().detect(scan)
+    people = det.people_xy_m[np.argsort(det.people_xy_m[:, 0])]
+    assert people.shape == (2, 2)
+    np.testing.assert_allclose(people[0], [2.0, 0.0], atol=0.1)
+    np.testing.assert_allclose(people[1], [4.0, 0.4], atol=0.2)  # only its uncovered edge is seen
+    # the same sliver with nothing in front of it (a pole) stays clutter
+    alone = RangeDetector().detect(cast(cylinders=[(4.0, 0.4, 0.04, 1.7)]))
+    assert alone.is_person.sum() == 0 and len(alone.xy_m) == 1
