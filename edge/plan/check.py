@@ -21,9 +21,11 @@ stage 2, which computes tau* and the interval minimum exactly (float64).
 The soft zone (radius + soft_extra_m) is checked at the samples only: it
 feeds a cost term, not feasibility.
 
-A control may carry an extra radius of its own (`extra_m`, (K,)): the
-controller's stopping margin, which grows with the control's speed. It is added
-to every row that does not already contain the robot (`extra_rows`).
+A control may carry an extra radius of its own at each sample (`extra_m`,
+(S+1, K)): the controller's stopping margin, which grows with the control's
+speed and lasts while the control could still stop. It is added to every row
+that does not already contain the robot (`extra_rows`); inside an interval,
+the smaller of its endpoints' extras applies.
 
 Obstacles no control can reach (farther than the robot's reach plus the
 obstacle's motion and radius) are dropped first. Buffers grow to the largest
@@ -67,8 +69,8 @@ class CollisionCheck:
 
         robot_rel_m: (S+1, K, 2) robot positions; centres_m: (M, S+1, 2) obstacle centres, both
         relative to the robot now; radii_m: (M, S+1) combined radii; times_s: (S+1,);
-        extra_m: (K,) radius added per control (None: none); extra_rows: (M,) bool, the rows it is
-        added to (None: all).
+        extra_m: (S+1, K) radius added per sample and control (None: none); extra_rows: (M,) bool, the
+        rows it is added to (None: all).
         Returns (ttc_s (K,), soft_ttc_s (K,), n_checked): when a control first comes within
         the radius (inf when never within the horizon; exact when it dips in between two
         samples, else the start of the interval it entered in, so never late), the
@@ -93,15 +95,16 @@ class CollisionCheck:
             self._alloc(max(m, 2 * self.capacity))
         cen = centres_m[keep]  # (m, S+1, 2)
         rad = radii_m[keep]  # (m, S+1)
-        ex = None  # (m, K) extra radius per row and control
+        ex = None  # (S+1, m, K) extra radius per sample, row and control
         if reach_extra > 0.0:
             rows = np.ones(m, dtype=bool) if extra_rows is None else np.asarray(extra_rows, dtype=bool)[keep]
-            ex = np.where(rows[:, None], np.asarray(extra_m, dtype=np.float64)[None, :], 0.0)
+            ex = np.asarray(extra_m, dtype=np.float64)[:, None, :] * rows[None, :, None]
         sq = self._sample_distances(robot_x, robot_y, robot_sq, cen, cdist[keep])
         mask, hit_sample, soft_sample = self._sample_hits(sq, rad, soft_extra_m, ex)
-        flat = self._candidate_intervals(robot_rel_m, sq, mask, rad, rseg[keep], cmove[keep], ex)
+        ex_seg = None if ex is None else np.minimum(ex[:-1], ex[1:])  # (S, m, K)
+        flat = self._candidate_intervals(robot_rel_m, sq, mask, rad, rseg[keep], cmove[keep], ex_seg)
         if flat.size:
-            self._exact_interval_hits(flat, robot_rel_m, cen, rad, times_s, ttc, ex)
+            self._exact_interval_hits(flat, robot_rel_m, cen, rad, times_s, ttc, ex_seg)
 
         # A first hit at sample s entered during (t_{s-1}, t_s]: report the earliest possible time.
         any_hit = hit_sample.any(axis=0)
@@ -196,7 +199,7 @@ class CollisionCheck:
         dmin = d0 + tau[:, None] * e
         r_hit = np.maximum(rad[ji, si], rad[ji, si + 1])
         if ex is not None:
-            r_hit = r_hit + ex[ji, ki]
+            r_hit = r_hit + ex[si, ji, ki]
         hit = np.einsum("ij,ij->i", dmin, dmin) < r_hit * r_hit
         if np.any(hit):
             dt_s = times_s[1] - times_s[0]
@@ -205,10 +208,10 @@ class CollisionCheck:
 
 def _squared(radii_t: np.ndarray, ex: np.ndarray | None) -> np.ndarray:
     """Squared radii against the (S', m, K) distances: radii_t (S', m) alone as (S', m, 1), or plus the
-    per-control extra ex (m, K) as (S', m, K); float32 like the distances."""
+    extra ex (S', m, K) as (S', m, K); float32 like the distances."""
     if ex is None:
         return (radii_t * radii_t).astype(np.float32)[:, :, None]
-    r = radii_t[:, :, None] + ex[None, :, :]
+    r = radii_t[:, :, None] + ex
     return (r * r).astype(np.float32)
 
 

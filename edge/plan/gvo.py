@@ -17,10 +17,11 @@ One `Controller.step(robot_state, entities, goal)`:
    the margin, a control that moves toward them at once collides now. A
    control at speed v carries a stopping margin of its own,
    stop_margin_gain * (v reaction_s + v^2 / (2 brake_max)), added to every
-   radius (not to rows that already contain the robot): passing people fast
-   needs the room to stop should they, or what perception reports of them,
-   change (a pair standing still that becomes a group closes the gap between
-   them at once), so gaps are taken slowly;
+   radius (not to rows that already contain the robot) at the samples after
+   now within its stopping time reaction_s + v / brake_max: passing people
+   fast needs the room to stop should they, or what perception reports of
+   them, change (a pair standing still that becomes a group closes the gap
+   between them at once), so narrow gaps are taken slowly;
 4. among the feasible controls (no collision within the horizon) minimise
 
        cost = w.preferred * ((u_s - u*_s) / v_max)^2 + ((u_phi - u*_phi) / (2 phi_max))^2
@@ -36,8 +37,8 @@ One `Controller.step(robot_state, entities, goal)`:
    inside the full margin: the cheapest of those -> mode "tight" (dense
    crowds leave gaps narrower than the margins; creeping through them slowly
    beats waiting for a non-reactive crowd to part);
-6. if even that is empty, take the longest time to collision among the
-   controls up to fallback_speed_max_mps; controls within tie_ttc_s of it
+6. if even that is empty, take the longest time to collision (without the
+   stopping margin) among the controls up to fallback_speed_max_mps; controls within tie_ttc_s of it
    are ties, broken toward the lowest speed (then the cost), so "nothing is
    safe" never means "full speed into the crowd" -> mode "fallback". (The
    cap: escaping ahead at full speed often has the longest time to
@@ -159,9 +160,14 @@ class Controller:
         # The robot's arc leaves its chord between samples by at most the sagitta c^2 k / 8.
         chord_m = car.speed_max_mps * cfg.plan_dt_s
         self.pad_m = chord_m * chord_m * math.tan(car.steer_max_rad) / car.wheelbase_m / 8.0
-        # Stopping margin of each control: what it travels before it can stand (reaction, then braking).
+        # Stopping margin of each control: what it travels before it can stand (reaction, then braking),
+        # at the samples after now until it could have stopped (S+1, K).
         ks = controls[:, 0]
-        self.stop_margin_m = cfg.stop_margin_gain * (ks * cfg.reaction_s + ks * ks / (2.0 * car.brake_max_mps2))  # (K,)
+        stop_m = cfg.stop_margin_gain * (ks * cfg.reaction_s + ks * ks / (2.0 * car.brake_max_mps2))  # (K,)
+        stop_s = cfg.reaction_s + ks / car.brake_max_mps2  # (K,)
+        last = np.ceil(stop_s / cfg.plan_dt_s - 1e-9)  # (K,) the last sample inside the stopping time
+        s_idx = np.arange(self.times_s.size)[:, None]
+        self.stop_margin_m = np.where((s_idx >= 1) & (s_idx <= last[None, :]), stop_m[None, :], 0.0)
         self.stop_margin_m.setflags(write=False)
         self._rollout = Rollout(car, cfg.plan_dt_s, cfg.n_segments, cfg.rollout_substeps)
         self._check = CollisionCheck(self.times_s.size, controls.shape[0])
@@ -297,6 +303,11 @@ class Controller:
                 chosen = int(np.argmin(np.where(tight_ok, cost, np.inf)))
                 mode, reason = "tight", "no control clears the margins: slow, clear of contact"
             else:
+                # ranked by when each control would touch, without the stopping margin (which is about
+                # keeping the room to stop, not about who touches first: with it every control near
+                # anyone ties at 0 and the robot stands where it will be walked into)
+                ttc, _, _ = self._check.run(robot_rel, obst.centres_m, obst.radii_m, 0.0, self.times_s)
+                ttc = np.where(approach, 0.0, ttc)
                 slow = speeds <= max(cfg.fallback_speed_max_mps, 0.0) + 1e-9
                 best = float(ttc[slow].max())
                 tied = slow & (ttc >= best - cfg.tie_ttc_s)

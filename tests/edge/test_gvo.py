@@ -120,21 +120,26 @@ def test_crossing_pedestrian_makes_exactly_the_colliding_controls_infeasible():
 
 
 def test_stopping_margin_takes_a_tight_gap_slowly():
-    """A person standing 8 cm outside the straight path's combined radius. A control at speed v needs
-    v * reaction_s more room (this car brakes at once, so the braking term is ~0): straight on is
-    feasible up to 0.75 m/s (7.5 cm) and not from 0.9 m/s (9 cm); without the margin all of it is."""
-    config = GVOConfig(car=INSTANT, margin_m=0.1)
+    """A person standing 18 cm outside the straight path's combined radius, 0.4 m ahead. A control at
+    speed v needs v * 0.1 s + v^2 / 4 m/s^2 more room while it could still stop (0.1 s + v / 2 m/s^2):
+    straight on is feasible up to 0.6 m/s (15 cm) and not from 0.75 m/s (22 cm); without the margin,
+    all of it is."""
+    car = CarConfig(speed_max_mps=1.2, accel_max_mps2=1e4, brake_max_mps2=2.0, steer_rate_max_radps=1e4)
+    config = GVOConfig(car=car, margin_m=0.1)
     ctl = Controller(config, EXACT_CV)
     combined = config.car.radius_m + PERSON_RADIUS_M + config.margin_m + ctl.pad_m
-    robot = RobotState(0.0, 0.0, 0.0, 0.6, 0.0)
-    standing = walker(1, (1.0, combined + 0.08), (0.0, 0.0))
+    robot = RobotState(0.0, 0.0, 0.0, 0.0, 0.0)
+    standing = walker(1, (0.4, combined + 0.18), (0.0, 0.0))
     ctl.step(robot, [standing], (10.0, 0.0))
     straight = ctl.debug.controls[:, 1] == 0.0
     speeds = ctl.debug.controls[straight, 0]
-    np.testing.assert_array_equal(ctl.debug.feasible[straight], speeds <= 0.75 + 1e-9)
+    np.testing.assert_array_equal(ctl.debug.feasible[straight], speeds <= 0.6 + 1e-9)
     off = Controller(replace(config, stop_margin_gain=0.0), EXACT_CV)
     off.step(robot, [standing], (10.0, 0.0))
     assert off.debug.feasible[straight].all()
+    # the margin lasts only while the control could stop: the same person 3 m ahead leaves it all open
+    ctl.step(robot, [walker(1, (3.0, combined + 0.18), (0.0, 0.0))], (10.0, 0.0))
+    assert ctl.debug.feasible[straight].all()
     # someone already inside the margin behind the robot: driving away at full speed stays feasible
     behind = walker(2, (-0.6, 0.0), (0.0, 0.0))
     ctl.step(robot, [behind], (10.0, 0.0))
