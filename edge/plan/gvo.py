@@ -295,9 +295,8 @@ class Controller:
             tight_ok = np.zeros_like(feasible)
             if cfg.tight_speed_max_mps > 0:
                 tight = obst.reinflated(cfg.tight_margin_m, 0.0, 0.0)
-                tight_ttc, _, _ = self._check.run(
-                    robot_rel, tight.centres_m, tight.radii_m, 0.0, self.times_s, self.stop_margin_m, ~tight.inside
-                )
+                # no stopping margin here: creeping through a gap is this stage's point, at tight_speed_max_mps
+                tight_ttc, _, _ = self._check.run(robot_rel, tight.centres_m, tight.radii_m, 0.0, self.times_s)
                 tight_ok = np.isinf(tight_ttc) & (speeds <= cfg.tight_speed_max_mps + 1e-9) & ~approach
             if tight_ok.any():
                 chosen = int(np.argmin(np.where(tight_ok, cost, np.inf)))
