@@ -56,6 +56,7 @@ and validating the edge.entities.Entity objects (every entity's rows move with t
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -67,6 +68,18 @@ from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError
 
 GROUP_ID_BASE = GROUP_ENTITY_BASE  # groups: base + the tracker's own group counter
+
+
+def _in_base_frame(covered: Callable[[np.ndarray], np.ndarray], pose: tuple[float, float, float]):
+    """The coverage test on odometry-frame positions: moved into the base frame at `pose` first."""
+    x0, y0, yaw = (float(v) for v in pose)
+    c, s = math.cos(yaw), math.sin(yaw)
+
+    def test(xy_odom: np.ndarray) -> np.ndarray:
+        dx, dy = xy_odom[:, 0] - x0, xy_odom[:, 1] - y0
+        return np.asarray(covered(np.stack([c * dx + s * dy, -s * dx + c * dy], axis=1)), dtype=bool)
+
+    return test
 
 
 class TrackerError(ValueError):
@@ -187,6 +200,7 @@ class Tracker:
         self._frames = 0
         self._col = -1
         self._t_s: float | None = None
+        self._covered = None  # this update's coverage test (odometry frame), when the caller gave one
         self._last_person_ids = np.zeros(0, dtype=np.int64)
         self._last_person_ids.flags.writeable = False
         self.stats = TrackerStats()
@@ -199,8 +213,12 @@ class Tracker:
         person_xy_m: np.ndarray,
         group_xy_m: np.ndarray | None = None,
         person_group: np.ndarray | None = None,
+        covered: Callable[[np.ndarray], np.ndarray] | None = None,
     ) -> list[Entity]:
+        """covered: given (k, 2) positions in the robot's base frame, whether this update's sensors could see
+        them (bool (k,)); a person track they could not see is not missed (None: every track could be seen)."""
         person_w, group_w, owner_det, person_kept = self._check(t_s, pose, person_xy_m, group_xy_m, person_group)
+        self._covered = None if covered is None else _in_base_frame(covered, pose)
         cfg = self.config
         dt = 0.0 if self._t_s is None else t_s - self._t_s
         self._t_s = float(t_s)
@@ -293,7 +311,10 @@ class Tracker:
             table.last_seen_s[slots] = t_s
             table.confirmed[slots] |= table.hits[slots] >= cfg.birth_hits
         missed = live[~matched[live]]
-        gone = missed[~table.confirmed[missed] | (t_s - table.last_seen_s[missed] > cfg.max_coast_s + 1e-9)]
+        unseen = ~table.confirmed[missed]  # a tentative track dies at its first miss ...
+        if members is None and self._covered is not None and missed.size:
+            unseen &= self._covered(table.x[missed, 0:2])  # ... one the sensors could see
+        gone = missed[unseen | (t_s - table.last_seen_s[missed] > cfg.max_coast_s + 1e-9)]
         self._delete(table, gone)
         self._birth(table, z, np.flatnonzero(det_slot < 0), det_slot, t_s, members)
         return det_slot

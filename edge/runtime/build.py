@@ -15,22 +15,28 @@ frame) or `detector` (the head camera's RGB-D through the int8 detector, project
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from edge.model_file import ModelFileError
 from edge.paths import DETECTOR_FILE, model_path
+from edge.perception.range_detector import RangeDetector
 from edge.plan.config import GVOConfig
 from edge.plan.gvo import Controller
 from edge.predict.registry import ConstantVelocityPredictor, EdgeModelPredictor, Predictor
 from edge.runtime.errors import StartupError
 from edge.runtime.pipeline import DetectorPerception, FrameGate, Perception, Pipeline, TruthPerception
 from edge.runtime.scheduler import Scheduler, SchedulerConfig
+from edge.runtime.sensor_perception import RangePerception
 from firmware_bridge.robot import HEAD_CAMERA_FOVY_DEG, HEAD_CAMERA_MOUNT_M
 
 LEARNED_PREDICTORS = ("lstm", "o-lstm", "s-lstm", "sg-lstm")
 PREDICTOR_NAMES = ("cv", *LEARNED_PREDICTORS)
-PERCEPTIONS = ("truth", "detector")
+CAMERA_RANGE_M = 12.0  # the depth camera reads no return beyond this (sim.sensors.camera_config)
+CAMERA_PERCEPTIONS = ("detector", "sensors")  # the ones that read the head camera
+LIDAR_PERCEPTIONS = ("lidar", "sensors")  # the ones that read the head LiDAR
+PERCEPTIONS = ("truth", "detector", "lidar", "sensors")  # truth: an oracle, for comparison only
 GROUP_SOURCES = DetectorPerception.GROUP_SOURCES
 CV_HORIZON = (8, 12, 0.4)  # obs_len, pred_len, dt_s: the learned models' windows
 
@@ -83,9 +89,31 @@ def predictor_from_config(config: PipelineConfig) -> tuple[Predictor, str]:
 
 
 def make_perception(config: PipelineConfig, obs_len: int, dt_s: float) -> tuple[Perception, str]:
-    """Fresh perception state and the detector file it loaded ("" for truth)."""
+    """Fresh perception state and the detector file it loaded ("" for truth and lidar)."""
     if config.perception == "truth":
         return TruthPerception(obs_len, dt_s, config.fps), ""
+    if config.perception == "lidar":
+        return RangePerception(RangeDetector(), _tracker(obs_len, dt_s, config.fps)), ""
+    camera, path = _camera_path(config, obs_len, dt_s)
+    if config.perception == "sensors":
+        spec = config.camera or {}
+        fovy = math.radians(float(spec.get("fovy_deg", HEAD_CAMERA_FOVY_DEG)))
+        det = camera.detector.config
+        hfov = 2.0 * math.atan(math.tan(0.5 * fovy) * det.width_px / det.height_px)
+        view = (hfov, CAMERA_RANGE_M, tuple(spec.get("mount_m", HEAD_CAMERA_MOUNT_M)))
+        tracker = _tracker(obs_len, dt_s, config.fps)
+        return RangePerception(RangeDetector(), tracker, camera=camera, camera_view=view), path
+    return camera, path
+
+
+def _tracker(obs_len: int, dt_s: float, fps: float):
+    from edge.perception.tracker import Tracker, TrackerConfig  # optional: a robot build may leave it out
+
+    return Tracker(TrackerConfig(dt_s=dt_s, obs_len=obs_len, max_frame_hz=max(60.0, fps)))
+
+
+def _camera_path(config: PipelineConfig, obs_len: int, dt_s: float) -> tuple[DetectorPerception, str]:
+    """The camera path (detector, projector, tracker) and the detector file it loaded."""
     try:  # the camera path's stages are an optional part of a robot build
         from edge.perception.detector import Detector  # optional: a robot build may leave the camera stages out
         from edge.perception.projection import (  # optional: a robot build may leave the camera stages out

@@ -60,9 +60,10 @@ def _parser() -> argparse.ArgumentParser:
     out.add_argument("--dry-run", action="store_true", help="compute commands, send nothing")
     p.add_argument(
         "--perception",
-        choices=("truth", "detector"),
+        choices=("truth", "detector", "lidar", "sensors"),
         default=None,
-        help="truth: ground-truth people (sim, annotated replay); detector: camera detector stages",
+        help="detector: the camera's detector stages; lidar: the head LiDAR's range detector; sensors: both "
+        "into one tracker (--sim only); truth: ground-truth people (sim, annotated replay), an oracle",
     )
     p.add_argument(
         "--group-source",
@@ -234,6 +235,8 @@ def _main(args: argparse.Namespace) -> int:
     perception = args.perception or ("detector" if args.camera is not None else "truth")
     if args.camera is not None and perception == "truth":
         return _fail("--camera has no ground truth: use --perception detector")
+    if perception in ("lidar", "sensors") and args.sim is None:
+        return _fail(f"--perception {perception} reads the head LiDAR, which only --sim has for now")
     try:
         goal = tuple(float(v) for v in args.goal.split(","))
         if len(goal) != 2:
@@ -349,7 +352,11 @@ def _run_name(args: argparse.Namespace) -> str:
 # ---- --sim: lockstep in simulated time -----------------------------------------------------------------
 def _sim_episode(args: argparse.Namespace, backend, scenario, config, parts, out_dir: Path, stop: StopFlag):
     """The episode on the simulator backend, with the status line; a refused setting is a StartupError."""
-    from edge.runtime.build import build_pipeline  # deferred: pulls NumPy, after the thread policy
+    from edge.runtime.build import (  # deferred: pulls NumPy, after the thread policy
+        CAMERA_PERCEPTIONS,
+        LIDAR_PERCEPTIONS,
+        build_pipeline,
+    )
     from edge.runtime.run_folder import CAN_LOG  # deferred: pulls NumPy, after the thread policy
     from edge.runtime.status_line import StatusLine, format_status  # deferred: pulls NumPy, after the thread policy
 
@@ -373,10 +380,11 @@ def _sim_episode(args: argparse.Namespace, backend, scenario, config, parts, out
     run = SimRun(
         fps=args.fps,
         duration_s=args.duration,
-        render=args.perception == "detector",
+        render=args.perception in CAMERA_PERCEPTIONS,
         bus_channel=args.can.partition(":")[2] if args.can else "",
         require_feedback=not args.no_feedback,
         can_log_path=out_dir / CAN_LOG,
+        lidar=args.perception in LIDAR_PERCEPTIONS,
     )
     try:
         return backend.run(scenario, make, run, stop.event, on_frame)

@@ -34,7 +34,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from edge.entities import PERSON_RADIUS_M, Entity, group_entity
+from edge.entities import GROUP_ENTITY_BASE, PERSON_RADIUS_M, Entity, group_entity
 from edge.grouping.linking import link_groups
 from edge.grouping.online import OnlineGrouper
 from edge.perception.projection import box_owner
@@ -43,7 +43,6 @@ from edge.plan.kinematics import RobotState
 from edge.predict.registry import ConstantVelocityPredictor, Predictor
 from edge.runtime.scheduler import FrameReport, Scheduler
 
-GROUP_ENTITY_BASE = 1_000_000  # a group entity's id: base + its smallest member id (as the sim's tracker)
 TRACK_COAST_S = 0.8  # an unseen person is extrapolated this long, then dropped (edge.perception.tracker's max_coast_s)
 PERCEPTION_HOLD_S = 0.5  # no trusted frame this long: command a stop until one arrives
 MIN_VALID_DEPTH_FRACTION = 0.05  # a forward camera in a room sees something
@@ -69,6 +68,7 @@ class Frame:
     truth_ids: np.ndarray | None = None  # (n,) int64
     truth_labels: np.ndarray | None = None  # (n,) int64 group label, -1 = alone
     image_t_s: float | None = None  # the camera's own stamp of rgb/depth (a repeated stamp: a frozen sensor)
+    scan: Any = None  # the LiDAR's latest sweep (edge.perception.scan.LaserScan); its stamp tells a new one
 
 
 @dataclass(frozen=True, eq=False)
@@ -418,6 +418,7 @@ class FrameResult:
     command: Command | None
     entities: list[Entity] = field(default_factory=list)
     mode: str = ""  # the controller's decision mode
+    tracks: Tracks | None = None  # the person tracks this frame's entities were formed from
 
 
 class FrameGate:
@@ -558,7 +559,7 @@ class Pipeline:
         self.entities_max = max(self.entities_max, len(entities))
         self.groups_max = max(self.groups_max, sum(e.kind == "group" for e in entities))
         self.people_max = max(self.people_max, sum(e.member_count for e in entities))
-        return FrameResult(s.end_frame(), frame, command, entities, mode)
+        return FrameResult(s.end_frame(), frame, command, entities, mode, tracks)
 
     def _predict(self, tracks: Tracks, part: np.ndarray, model: Predictor) -> list[Entity]:
         entities = tracks.entities if tracks.entities is not None else entities_from_tracks(tracks, part)

@@ -31,6 +31,7 @@ class SimRun:
     bus_channel: str  # python-can virtual channel; "": a private one
     require_feedback: bool
     can_log_path: Path | None
+    lidar: bool = False  # the head LiDAR's sweeps in the frames (the lidar and sensors perceptions)
 
 
 def load_backend(name: str = DEFAULT_BACKEND):

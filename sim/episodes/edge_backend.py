@@ -42,6 +42,7 @@ class MujocoBackend:
             fps=run.fps,
             duration_s=run.duration_s,
             render=run.render,
+            lidar=run.lidar,
             bus_channel=run.bus_channel,
             require_feedback=run.require_feedback,
         )

@@ -44,6 +44,7 @@ import os
 import threading
 import time
 import traceback
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -67,12 +68,14 @@ from sim.crowd.scenario import Scenario
 from sim.episodes.hosts import CanSide, CommandProxy, MavSide
 from sim.episodes.metrics import EpisodeMetrics, MetricsRecorder
 from sim.episodes.topdown import Trace
+from sim.episodes.tracking import TrackingLog
 from sim.faults.clock import JumpClock, StopMonitor
 from sim.faults.plan import FaultPlan
 from sim.faults.wire import FaultyBus
 from sim.robot.sim_robot import ESTIMATORS, SimRobot
 from sim.robot.world import Go2World
 from sim.sensors.camera import RgbdCamera
+from sim.sensors.lidar import Lidar
 
 _CHANNELS = itertools.count()
 STOP_TICKS = 50  # 0.1 s of sim after an EStop so the firmware takes it before the bus closes
@@ -91,6 +94,7 @@ class EpisodeConfig(FrozenConfig):
     sense_range_m: float = 10.0
     obs_len: int = 8  # replay context before the start
     render: bool = False  # head camera RGB-D into every frame (the detector needs it)
+    lidar: bool = False  # the head LiDAR's sweeps (sim.sensors.lidar, 10 Hz) into the frames
     estimator: str = "truth"
     bus_channel: str = ""  # python-can virtual channel; "": a private one
     appearance_seed: int = -1  # >= 0: random colour and size per person from this seed (not by group)
@@ -129,14 +133,20 @@ class EpisodeResult:
     error_traceback: str = ""
     fault_report: dict | None = None  # with a FaultPlan: what the faults did and how the robot answered
     overrun_acted: bool = False  # the scheduler skipped a stage or dropped a frame (timing-dependent)
+    tracking: TrackingLog | None = None  # truth against the person tracks, for MOTA / IDF1 (sim.episodes.tracking)
 
 
 class SimSource:
     """Builds each frame from the sim: odometry from the host's State, people in the odometry frame,
     the head camera's image with its own stamp; sensor faults applied to what the edge receives."""
 
-    def __init__(self, scenario: Scenario, crowd: CrowdReplay, state_of, camera, range_m: float, faults=None):
+    def __init__(
+        self, scenario: Scenario, crowd: CrowdReplay, state_of, camera, range_m: float, faults=None, lidar=None
+    ):
         self.crowd = crowd
+        self.lidar = lidar  # sim.sensors.lidar.Lidar or None
+        self._scan = None  # the latest sweep, handed to every frame until the next
+        self._next_scan_s = 0.0
         self.state_of = state_of  # () -> the host's latest firmware State (None before any)
         self.camera = camera
         self.range_m = range_m
@@ -163,6 +173,9 @@ class SimSource:
         robot the camera renders nothing on the board; the capture stage times taking the frame)."""
         if self.camera is not None:
             self._cam = self.camera.render()
+        if self.lidar is not None and self.t_s >= self._next_scan_s - 1e-9:
+            self._scan = self.lidar.scan(self.t_s)
+            self._next_scan_s = self.t_s + 1.0 / self.lidar.config.rate_hz
 
     def _image(self):
         cam = self._cam if self._cam is not None else self.camera.render()
@@ -185,7 +198,7 @@ class SimSource:
         rgb = depth = stamp = None
         if self.camera is not None:
             rgb, depth, stamp = self._image()
-        return Frame(self.t_s, x, y, yaw, v, rgb, depth, xy, ids, labels, stamp)
+        return Frame(self.t_s, x, y, yaw, v, rgb, depth, xy, ids, labels, stamp, self._scan)
 
 
 def run_episode(
@@ -232,7 +245,8 @@ class _Episode:
         self.camera = RgbdCamera(self.world) if render else None
         self.sink = CommandProxy(self.side)
         self.source = SimSource(
-            scenario, self.crowd, self.sink.latest_state, self.camera, cfg.sense_range_m, faults
+            scenario, self.crowd, self.sink.latest_state, self.camera, cfg.sense_range_m, faults,
+            Lidar(self.world, seed=zlib.crc32(scenario.name.encode())) if cfg.lidar else None,
         )
         self.goal_odom = self.source.to_odom(self.goal[None, :])[0]
         self.pipelines: list[Pipeline] = []
@@ -241,6 +255,7 @@ class _Episode:
         self.metrics = EpisodeMetrics(scenario.name, scenario.scene, straight_s=self.straight_s)
         self.recorder = MetricsRecorder(self.metrics, self.crowd.ped_ids, self.crowd.labels, self.crowd.seen_from_s)
         self.trace = Trace()
+        self.tracking = TrackingLog()
         self.path_odom: list[tuple[float, float]] = []
         self.next_host = self.next_frame = self.next_plot = 0
         self.prev_robot = np.array(scenario.start_m, dtype=np.float64)
@@ -335,6 +350,7 @@ class _Episode:
         self.source.t_s, self.source.replay_t_s = ep_t_s, replay_t_s
         self.source.grab()
         result = self.pipeline.run_frame(self.source.read)
+        self.tracking.add(result.frame, result.tracks)
         self.drop_pending = int(result.report.e2e_ns // self.frame_ns)
         if on_frame is not None:
             on_frame(result)
@@ -444,7 +460,7 @@ class _Episode:
         return EpisodeResult(
             m, self.trace, rgb, host_stats, trips, self.robot.node.counters.accepted, self.pipeline, timing,
             self.path_odom, stopped, (float(self.goal_odom[0]), float(self.goal_odom[1])), self.channel,
-            self.error, self.error_tb, report, bool(acted),
+            self.error, self.error_tb, report, bool(acted), self.tracking,
         )
 
 

@@ -25,12 +25,13 @@ import cv2
 import numpy as np
 
 from edge.replay.crowd import HELD_OUT_SPLIT
-from edge.runtime.build import PipelineConfig, build_pipeline, load_parts
+from edge.runtime.build import CAMERA_PERCEPTIONS, LIDAR_PERCEPTIONS, PipelineConfig, build_pipeline, load_parts
 from edge.runtime.run_folder import CAN_LOG
 from sim.crowd.scenario import Scenario
 from sim.episodes.episode import EpisodeConfig, EpisodeResult, run_episode
 from sim.episodes.metrics import EpisodeMetrics
 from sim.episodes.topdown import draw_topdown
+from sim.episodes.tracking import TrackingLog
 from sim.faults.plan import FaultPlan
 from sim.faults.spec import parse_fault_spec
 
@@ -59,6 +60,7 @@ class Outcome:
     error: str = ""
     fault_report: dict | None = None
     overrun_acted: bool = False
+    tracking: TrackingLog | None = None  # truth against the person tracks (scored over a suite)
 
     def per_episode(self) -> dict:
         """The figures a parallel run must reproduce (the serial run's, episode by episode)."""
@@ -96,7 +98,9 @@ def suite_task(
         predictor=predictor, split=HELD_OUT_SPLIT[scenario.scene], perception=perception, fps=fps,
         group_source=group_source,
     )
-    episode = EpisodeConfig(fps=fps, render=perception == "detector", **episode_options)
+    episode = EpisodeConfig(
+        fps=fps, render=perception in CAMERA_PERCEPTIONS, lidar=perception in LIDAR_PERCEPTIONS, **episode_options
+    )
     return EpisodeTask(scenario, config, episode, fault_spec, fault_seed, out_dir, video)
 
 
@@ -130,7 +134,7 @@ def run_task(task: EpisodeTask) -> Outcome:
             writer.close()
     outcome = Outcome(
         task.scenario.name, config.perception, result.metrics, result.timing, result.error, result.fault_report,
-        result.overrun_acted,
+        result.overrun_acted, None if faults is not None else result.tracking,
     )
     if out_dir is not None:
         write_episode_folder(out_dir, task, result)

@@ -3,7 +3,7 @@
     lidar = Lidar(world)                    # LidarConfig() by default
     scan = lidar.scan(stamp_s)              # edge.perception.scan.LaserScan
 
-The L1 (`docs/DESIGN.md`, range sensing) returns about 2,160 ranges per 0.1 s
+The L1 (docs/DESIGN.md section 1.6) returns about 2,160 ranges per 0.1 s
 over a 360 x 90 degree hemisphere. The default pattern spends them where
 people are: 4 rings of 540 beams (0.67 deg apart) at 2, 6, 11 and 17 degrees
 of elevation from a mount 0.37 m above the ground. At 4 m the rings cross

@@ -33,6 +33,7 @@ from edge.runtime.build import PERCEPTIONS, PREDICTOR_NAMES
 from sim.crowd.scenario import suite_scenarios
 from sim.episodes.metrics import EpisodeMetrics
 from sim.episodes.tasks import Outcome, run_tasks, suite_task, verdict
+from sim.episodes.tracking import TRACK_RADIUS_M, score
 
 LOOP = "edge-run"  # what every suite episode runs: edge-run's pipeline (sim.episodes.episode)
 
@@ -127,6 +128,8 @@ def perception_summary(outcomes: list[Outcome], scenes: tuple[str, ...]) -> dict
     summary["frames"] = sum(o.timing["frames"] for o in outcomes)
     summary["episodes_with_errors"] = sum(bool(o.error) for o in outcomes)
     summary["episodes_overrun_acted"] = sum(o.overrun_acted for o in outcomes)
+    logs = [o.tracking for o in outcomes if o.tracking is not None]
+    summary["tracking"] = score(logs) if logs else None  # within TRACK_RADIUS_M of the robot
     return summary
 
 
@@ -161,7 +164,8 @@ def run_suite(
     out["fps"] = config.fps
     out["per_episode"] = [o.per_episode() for o in outcomes]
     for perception, summary in per.items():
-        log(f"\n{perception} perception, {config.predictor} held out from each scene, edge-run's pipeline at "
+        oracle = " (an oracle: the sim's true positions)" if perception == "truth" else ""
+        log(f"\n{perception} perception{oracle}, {config.predictor} held out from each scene, edge-run's pipeline at "
             f"{config.fps:g} fps")
         log(HEADER)
         for s in scenes:
@@ -172,6 +176,13 @@ def run_suite(
             f"per-stage p99 ms (worst episode): {stages}; deadline misses {summary['deadline_misses']} of "
             f"{summary['frames']}; episodes where the overrun policy acted: {summary['episodes_overrun_acted']}"
         )
+        tr = summary["tracking"]
+        if tr and tr["mota"] is not None:
+            log(
+                f"person tracks within {TRACK_RADIUS_M:g} m (py-motmetrics): MOTA {tr['mota']:.3f}, IDF1 "
+                f"{tr['idf1']:.3f}; {tr['num_objects']} truth rows, {tr['num_misses']} missed, "
+                f"{tr['num_false_positives']} false, {tr['num_switches']} id switches"
+            )
     if out_root is not None:
         out_root.mkdir(parents=True, exist_ok=True)
         (out_root / "suite.json").write_text(json.dumps(out, indent=2) + "\n")
