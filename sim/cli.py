@@ -113,12 +113,20 @@ def main(argv: list[str] | None = None) -> int:
 
 def _bench(args: argparse.Namespace) -> int:
     if args.bench == "lidar":
-        from sim.suites.bench_lidar import print_rows, run_lidar_bench, write_json  # deferred: pulls mujoco
+        from sim.sensors.range_check import run_range_check  # deferred: pulls mujoco
+        from sim.suites.bench_lidar import (  # deferred: pulls mujoco
+            print_quality,
+            print_rows,
+            run_lidar_bench,
+            write_json,
+        )
 
         rows = run_lidar_bench()
         print_rows(rows)
+        quality = run_range_check(seed=args.seed)
+        print_quality(quality)
         if args.json:
-            write_json(rows, args.json)
+            write_json(rows, args.json, quality)
         return 0
     if args.minutes <= 0:
         print("sgnav sim: --minutes must be > 0", file=sys.stderr)

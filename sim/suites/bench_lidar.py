@@ -95,5 +95,24 @@ def print_rows(rows: list[LidarBenchRow]) -> None:
         )
 
 
-def write_json(rows: list[LidarBenchRow], path: Path) -> None:
-    Path(path).write_text(json.dumps({**provenance(), "rows": [asdict(r) for r in rows]}, indent=2) + "\n")
+def print_quality(quality: dict) -> None:
+    """The range detector's precision and recall per range band (sim.sensors.range_check)."""
+    print(f"\nrange detector on {quality['sweeps']} sweeps of the five scenes' crowds, clutter around the robot")
+    print(
+        f"{'band m':<8} {'precision':>9} {'recall':>7} {'recall_all':>10} {'detections':>10} {'visible':>8} "
+        f"{'people':>7}"
+    )
+    for (lo, hi), f in zip(quality["bands_m"], quality["per_band"], strict=True):
+        def pct(v):
+            return "-" if v is None else f"{100 * v:.1f}%"
+
+        print(
+            f"{f'{lo:g}-{hi:g}':<8} {pct(f['precision']):>9} {pct(f['recall']):>7} {pct(f['recall_all']):>10} "
+            f"{f['detections']:>10d} {f['visible_people']:>8d} {f['people']:>7d}"
+        )
+    print("recall: of the people at least 3 beams touched; recall_all: of everyone in the band, hidden ones too")
+
+
+def write_json(rows: list[LidarBenchRow], path: Path, quality: dict | None = None) -> None:
+    doc = {**provenance(), "rows": [asdict(r) for r in rows], "detector": quality}
+    Path(path).write_text(json.dumps(doc, indent=2) + "\n")

@@ -10,6 +10,7 @@ from firmware_bridge.errors import ConfigError
 from sim.robot.world import Go2World
 from sim.robot.world_objects import PersonBody, StaticBox
 from sim.sensors.lidar import Lidar, LidarConfig
+from sim.sensors.range_check import BandCounts, add_sweep, match, run_range_check
 from sim.suites.bench_lidar import run_lidar_bench
 
 EXACT = LidarConfig(noise_m=0.0, dropout=0.0)
@@ -116,3 +117,24 @@ def test_the_cost_bench_reports_every_pattern_it_casts():
     assert row.rays == 90 and row.people > 30  # students03's busiest step
     assert 0 < row.p50_ms <= row.p99_ms
     assert row.us_per_ray == pytest.approx(row.p50_ms * 1e3 / 90, rel=0.01)
+
+
+def test_the_detector_check_counts_by_band_and_matches_each_side_once():
+    det = np.array([[1.0, 0.0], [1.1, 0.0], [4.0, 0.0], [8.0, 0.0]])
+    truth = np.array([[1.05, 0.0], [4.2, 0.1], [7.0, 0.0], [3.0, 3.0]])
+    md, mt = match(det, truth)
+    np.testing.assert_array_equal(md, [True, False, True, False])  # 1.1 loses to 1.0; 8.0 is 1 m off
+    np.testing.assert_array_equal(mt, [True, True, False, False])
+    counts = [BandCounts() for _ in range(3)]
+    add_sweep(counts, np.zeros(2), det, truth, visible=np.array([True, True, True, False]))
+    near, mid, far = (c.figures() for c in counts)
+    assert near["precision"] == 0.5 and near["recall"] == 1.0  # two detections at 1 m, one person
+    assert mid["precision"] == 1.0 and mid["recall"] == 1.0 and mid["recall_all"] == 0.5  # (3, 3) hidden
+    assert far["precision"] == 0.0 and far["recall"] == 0.0
+
+
+def test_the_detector_check_runs_on_a_real_scene():
+    out = run_range_check(scenes=("zara01",), steps=3)
+    assert out["sweeps"] == 3 and len(out["per_band"]) == 3
+    near = out["per_band"][1]  # 2-5 m: the band every zara01 crowd fills
+    assert near["visible_people"] > 0 and near["recall"] > 0.5 and near["precision"] > 0.5
