@@ -114,9 +114,9 @@ class RangeDetector:
         pts, ring, beam = self._points(scan)
         seg = _segments(pts, ring, beam, scan, self.config)
         blob = _blobs(pts, seg, self.config.merge_m)
-        blob = _split_wide(pts, blob, self.config)
+        blob, shape = _split_wide(pts, blob, self.config)
         occluded = _occluded(scan, pts, ring, beam, seg, blob, self.config.jump_m)
-        return self._describe(scan, pts, blob, occluded, pose)
+        return self._describe(scan, pts, blob, occluded, pose, shape)
 
     def _points(self, scan: LaserScan) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(n, 3) [x, y, height above ground] in the sensor frame, ring and beam index of each, sorted."""
@@ -128,16 +128,16 @@ class RangeDetector:
         pts = np.column_stack([sensor[keep, 0], sensor[keep, 1], height[keep]])
         return pts, where[keep, 0], where[keep, 1]
 
-    def _describe(self, scan, pts, blob, occluded, pose) -> RangeDetections:
+    def _describe(self, scan, pts, blob, occluded, pose, shape=None) -> RangeDetections:
         c = self.config
         n = int(blob.max()) + 1 if blob.size else 0
         if n == 0:
             z = np.zeros(0)
             return RangeDetections(scan.stamp_s, np.zeros((0, 2)), z, z, z, np.zeros(0, np.int64), np.zeros(0, bool))
-        count, cx, cy, ux, uy, width, depth, curve = _shape(pts, blob, n)
+        count, cx, cy, ux, uy, width, depth, curve = shape if shape is not None else _shape(pts, blob, n)
         rng = np.hypot(cx, cy)
-        top = np.full(n, -np.inf)
-        np.maximum.at(top, blob, pts[:, 2])
+        order, starts = _runs(blob, n)
+        top = np.maximum.reduceat(pts[order, 2], starts)
         highest_ring = c.mount_height_m + rng * math.tan(float(scan.elevations_rad[-1]))
         need_top = np.minimum(c.person_top_m, highest_ring) - 0.1
         fits = (width <= c.max_width_m) & (depth <= c.max_depth_m)
@@ -173,11 +173,16 @@ def _shape(pts: np.ndarray, blob: np.ndarray, n: int) -> tuple[np.ndarray, ...]:
 
 
 def _extent(values: np.ndarray, label: np.ndarray, n: int) -> np.ndarray:
-    hi = np.full(n, -np.inf)
-    lo = np.full(n, np.inf)
-    np.maximum.at(hi, label, values)
-    np.minimum.at(lo, label, values)
-    return hi - lo
+    """Per label 0..n-1 (every one present) max - min of `values`: sorted once, reduced per run."""
+    order, starts = _runs(label, n)
+    v = values[order]
+    return np.maximum.reduceat(v, starts) - np.minimum.reduceat(v, starts)
+
+
+def _runs(label: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The order that sorts `label` (labels 0..n-1, each present) and where each label's run starts."""
+    order = np.argsort(label, kind="stable")
+    return order, np.searchsorted(label[order], np.arange(n))
 
 
 def _segments(pts, ring, beam, scan: LaserScan, c: RangeDetectorConfig) -> np.ndarray:
@@ -193,10 +198,10 @@ def _segments(pts, ring, beam, scan: LaserScan, c: RangeDetectorConfig) -> np.nd
     near = np.hypot(pts[1:, 0] - pts[:-1, 0], pts[1:, 1] - pts[:-1, 1]) < c.jump_m + 1.5 * spread
     joined = same_ring & (gap <= 2) & near
     label = np.concatenate([[0], np.cumsum(~joined)])
-    # a ring's last and first beams are neighbours round the turn
-    for k in np.unique(ring):
-        idx = np.flatnonzero(ring == k)
-        first, last = idx[0], idx[-1]
+    # a ring's last and first beams are neighbours round the turn (points are sorted by ring)
+    ends = np.flatnonzero(~same_ring)
+    for first, last in zip(np.concatenate([[0], ends + 1]).tolist(), np.concatenate([ends, [n - 1]]).tolist(),
+                           strict=True):
         if label[first] == label[last]:
             continue
         wraps = beam[first] + scan.n_beams - beam[last] <= 2
@@ -229,36 +234,47 @@ def _blobs(pts: np.ndarray, seg: np.ndarray, merge_m: float) -> np.ndarray:
     """(n,) blob label of each point, 0..n_blobs-1: segments whose plane centroids are within merge_m join."""
     if seg.size == 0:
         return seg
-    _, seg = np.unique(seg, return_inverse=True)
+    seg = _dense(seg)
     m = int(seg.max()) + 1
     count = np.bincount(seg, minlength=m)
     cx = np.bincount(seg, pts[:, 0], m) / count
     cy = np.bincount(seg, pts[:, 1], m) / count
-    near = np.hypot(cx[:, None] - cx[None, :], cy[:, None] - cy[None, :]) < merge_m  # (m, m), diagonal True
-    # connected components by label propagation: each segment takes the smallest label among its
-    # neighbours until nothing changes (as many rounds as the longest chain of joined segments)
+    dx, dy = cx[:, None] - cx[None, :], cy[:, None] - cy[None, :]
+    a, b = np.nonzero(np.triu(dx * dx + dy * dy < merge_m * merge_m, 1))  # the joined pairs, a < b
+    # connected components by label propagation over the pairs: each segment takes the smallest label
+    # of its partners, then of its label's label (pointer jumping), until nothing changes
     lab = np.arange(m)
-    while True:
-        nxt = np.where(near, lab[None, :], m).min(axis=1)
+    while a.size:
+        nxt = lab.copy()
+        np.minimum.at(nxt, a, lab[b])
+        np.minimum.at(nxt, b, lab[a])
+        nxt = nxt[nxt]
         if np.array_equal(nxt, lab):
             break
         lab = nxt
-    _, blob_of_seg = np.unique(lab, return_inverse=True)
-    return blob_of_seg[seg]
+    return _dense(lab)[seg]
 
 
-def _split_wide(pts: np.ndarray, blob: np.ndarray, c: RangeDetectorConfig) -> np.ndarray:
+def _dense(label: np.ndarray) -> np.ndarray:
+    """Labels renumbered 0..k-1 in their order (non-negative ints; gaps closed)."""
+    used = np.zeros(int(label.max()) + 1, dtype=np.int64)
+    used[label] = 1
+    return (np.cumsum(used) - 1)[label]
+
+
+def _split_wide(pts: np.ndarray, blob: np.ndarray, c: RangeDetectorConfig) -> tuple[np.ndarray, tuple | None]:
     """Blobs wider than split_width_m (and no deeper than a person) cut across the line of sight into
-    round(width / person_width_m) equal parts."""
+    round(width / person_width_m) equal parts; (labels, the blobs' `_shape` when nothing was cut, else None)."""
     if blob.size == 0:
-        return blob
+        return blob, None
     n = int(blob.max()) + 1
-    _, cx, cy, ux, uy, width, depth, curve = _shape(pts, blob, n)
+    shape = _shape(pts, blob, n)
+    _, cx, cy, ux, uy, width, depth, curve = shape
     across = -pts[:, 0] * uy[blob] + pts[:, 1] * ux[blob]
     wide = (width > c.split_width_m) & (width <= c.max_split_width_m) & (depth <= c.max_depth_m)
     wide = np.flatnonzero(wide & (curve >= c.min_curve_m))
     if wide.size == 0:
-        return blob
+        return blob, shape
     out = blob.copy()
     next_label = n
     for b in wide.tolist():
@@ -269,5 +285,4 @@ def _split_wide(pts: np.ndarray, blob: np.ndarray, c: RangeDetectorConfig) -> np
         for p in range(1, parts):
             out[idx[part == p]] = next_label
             next_label += 1
-    _, out = np.unique(out, return_inverse=True)
-    return out
+    return _dense(out), None
