@@ -144,3 +144,23 @@ def hungarian(cost: np.ndarray, *, warm_start: bool = False) -> tuple[np.ndarray
     rows = owner[1:][cols] - 1
     order = np.argsort(rows)
     return rows[order].astype(np.int64), cols[order].astype(np.int64)
+
+
+def nearest_pairs(dist: np.ndarray, within: float) -> tuple[np.ndarray, np.ndarray]:
+    """Greedy matching: the nearest pair first, each row and column once, none farther than `within`.
+    dist (n, m); returns (rows, cols) int64 in the order taken. Cheaper than `assign` and not optimal:
+    for pairing detections of one person seen twice, where the nearest pair is the right one."""
+    dist = np.asarray(dist, dtype=np.float64)
+    rows, cols = [], []
+    if dist.size:
+        used_r = np.zeros(dist.shape[0], dtype=bool)
+        used_c = np.zeros(dist.shape[1], dtype=bool)
+        for flat in np.argsort(dist, axis=None, kind="stable").tolist():
+            i, j = divmod(flat, dist.shape[1])
+            if dist[i, j] > within:
+                break
+            if not (used_r[i] or used_c[j]):
+                used_r[i] = used_c[j] = True
+                rows.append(i)
+                cols.append(j)
+    return np.array(rows, dtype=np.int64), np.array(cols, dtype=np.int64)

@@ -95,13 +95,11 @@ class CollisionCheck:
             self._alloc(max(m, 2 * self.capacity))
         cen = centres_m[keep]  # (m, S+1, 2)
         rad = radii_m[keep]  # (m, S+1)
-        ex = None  # (S+1, m, K) extra radius per sample, row and control
+        ex = ex_seg = None  # (S+1, m, K) and (S, m, K): the extra per sample (interval), row and control
         if reach_extra > 0.0:
-            rows = np.ones(m, dtype=bool) if extra_rows is None else np.asarray(extra_rows, dtype=bool)[keep]
-            ex = np.asarray(extra_m, dtype=np.float64)[:, None, :] * rows[None, :, None]
+            ex, ex_seg = _per_row(np.asarray(extra_m, dtype=np.float64), extra_rows, keep)
         sq = self._sample_distances(robot_x, robot_y, robot_sq, cen, cdist[keep])
         mask, hit_sample, soft_sample = self._sample_hits(sq, rad, soft_extra_m, ex)
-        ex_seg = None if ex is None else np.minimum(ex[:-1], ex[1:])  # (S, m, K)
         flat = self._candidate_intervals(robot_rel_m, sq, mask, rad, rseg[keep], cmove[keep], ex_seg)
         if flat.size:
             self._exact_interval_hits(flat, robot_rel_m, cen, rad, times_s, ttc, ex_seg)
@@ -204,6 +202,21 @@ class CollisionCheck:
         if np.any(hit):
             dt_s = times_s[1] - times_s[0]
             np.minimum.at(ttc, ki[hit], times_s[si[hit]] + tau[hit] * dt_s)
+
+
+def _per_row(
+    extra_m: np.ndarray, extra_rows: np.ndarray | None, keep: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The per-control extra (S+1, K) spread over the kept rows: at the samples (S+1, m, K) and, the smaller
+    of an interval's two ends, over the intervals (S, m, K). With every row taking it these are read-only
+    broadcast views (the usual case: nobody inside the margin), else rows that do not take it read 0."""
+    m = keep.size
+    seg = np.minimum(extra_m[:-1], extra_m[1:])  # (S, K)
+    if extra_rows is None or bool(np.all(np.asarray(extra_rows, dtype=bool)[keep])):
+        s1, k = extra_m.shape
+        return np.broadcast_to(extra_m[:, None, :], (s1, m, k)), np.broadcast_to(seg[:, None, :], (s1 - 1, m, k))
+    rows = np.asarray(extra_rows, dtype=bool)[keep][None, :, None]  # (1, m, 1)
+    return extra_m[:, None, :] * rows, seg[:, None, :] * rows
 
 
 def _squared(radii_t: np.ndarray, ex: np.ndarray | None) -> np.ndarray:

@@ -93,7 +93,7 @@ def make_perception(config: PipelineConfig, obs_len: int, dt_s: float) -> tuple[
     if config.perception == "truth":
         return TruthPerception(obs_len, dt_s, config.fps), ""
     if config.perception == "lidar":
-        return RangePerception(RangeDetector(), _tracker(obs_len, dt_s, config.fps)), ""
+        return RangePerception(RangeDetector(), tracker(obs_len, dt_s, config.fps)), ""
     camera, path = _camera_path(config, obs_len, dt_s)
     if config.perception == "sensors":
         spec = config.camera or {}
@@ -101,14 +101,20 @@ def make_perception(config: PipelineConfig, obs_len: int, dt_s: float) -> tuple[
         det = camera.detector.config
         hfov = 2.0 * math.atan(math.tan(0.5 * fovy) * det.width_px / det.height_px)
         view = (hfov, CAMERA_RANGE_M, tuple(spec.get("mount_m", HEAD_CAMERA_MOUNT_M)))
-        tracker = _tracker(obs_len, dt_s, config.fps)
-        return RangePerception(RangeDetector(), tracker, camera=camera, camera_view=view), path
+        # one tracker for both sensors: the camera path's own, fed by the fused detections
+        return RangePerception(RangeDetector(), camera.tracker, camera=camera, camera_view=view), path
     return camera, path
 
 
-def _tracker(obs_len: int, dt_s: float, fps: float):
-    from edge.perception.tracker import Tracker, TrackerConfig  # optional: a robot build may leave it out
-
+def tracker(obs_len: int, dt_s: float, fps: float):
+    """The person tracker, keeping the predictor's window at `fps`."""
+    try:  # a stage of the sensor paths, an optional part of a robot build
+        from edge.perception.tracker import (  # optional: a robot build may leave the camera stages out
+            Tracker,
+            TrackerConfig,
+        )
+    except ImportError as exc:
+        raise StartupError(f"the detector stages are not in this build ({exc}); use --perception truth") from exc
     return Tracker(TrackerConfig(dt_s=dt_s, obs_len=obs_len, max_frame_hz=max(60.0, fps)))
 
 
@@ -146,15 +152,7 @@ def camera_perception(
     """The camera path as edge-run configures it: `detector` (anything with detect(rgb, depth) and a config),
     `projector` (BoxProjector, or a wrapper of one), the tracker keeping the predictor's window at `fps`.
     The detector evaluation builds its perception here too, with its own detect functions."""
-    try:  # the camera path's stage, an optional part of a robot build
-        from edge.perception.tracker import (  # optional: a robot build may leave the camera stages out
-            Tracker,
-            TrackerConfig,
-        )
-    except ImportError as exc:
-        raise StartupError(f"the detector stages are not in this build ({exc}); use --perception truth") from exc
-    tracker = Tracker(TrackerConfig(dt_s=dt_s, obs_len=obs_len, max_frame_hz=max(60.0, fps)))
-    return DetectorPerception(detector, projector, tracker, group_source)
+    return DetectorPerception(detector, projector, tracker(obs_len, dt_s, fps), group_source)
 
 
 @dataclass

@@ -28,6 +28,7 @@ import math
 
 import numpy as np
 
+from edge.perception.assignment import nearest_pairs
 from edge.perception.range_detector import RangeDetections, RangeDetector
 from edge.perception.scan import LaserScan
 from edge.runtime.pipeline import DetectorPerception, Frame, Observations, PipelineError, Tracks
@@ -45,21 +46,13 @@ def fuse(camera_xy: np.ndarray, lidar_xy: np.ndarray, fuse_m: float) -> tuple[np
     if camera_xy.shape[0] == 0 or lidar_xy.shape[0] == 0:
         return np.concatenate([lidar_xy, camera_xy]).reshape(-1, 2), 0
     d = np.hypot(camera_xy[:, None, 0] - lidar_xy[None, :, 0], camera_xy[:, None, 1] - lidar_xy[None, :, 1])
-    used_c = np.zeros(camera_xy.shape[0], dtype=bool)
-    used_l = np.zeros(lidar_xy.shape[0], dtype=bool)
-    rows = []
-    for flat in np.argsort(d, axis=None).tolist():
-        i, j = divmod(flat, lidar_xy.shape[0])
-        if d[i, j] > fuse_m:
-            break
-        if used_c[i] or used_l[j]:
-            continue
-        used_c[i] = used_l[j] = True
-        wc = 1.0 / camera_sigma_m(np.hypot(*camera_xy[i])) ** 2
-        wl = 1.0 / LIDAR_SIGMA_M**2
-        rows.append((wc * camera_xy[i] + wl * lidar_xy[j]) / (wc + wl))
-    fused = np.array(rows).reshape(-1, 2)
-    return np.concatenate([fused, lidar_xy[~used_l], camera_xy[~used_c]]), len(rows)
+    ci, li = nearest_pairs(d, fuse_m)
+    wc = 1.0 / camera_sigma_m(np.hypot(camera_xy[ci, 0], camera_xy[ci, 1]))[:, None] ** 2  # (k, 1)
+    wl = 1.0 / LIDAR_SIGMA_M**2
+    fused = ((wc * camera_xy[ci] + wl * lidar_xy[li]) / (wc + wl)).reshape(-1, 2)
+    rest_l = np.setdiff1d(np.arange(lidar_xy.shape[0]), li)
+    rest_c = np.setdiff1d(np.arange(camera_xy.shape[0]), ci)
+    return np.concatenate([fused, lidar_xy[rest_l], camera_xy[rest_c]]), int(ci.size)
 
 
 def scan_coverage(scan: LaserScan, slack_m: float = 0.5):
@@ -88,6 +81,10 @@ def camera_coverage(hfov_rad: float, range_m: float, mount_m: tuple[float, float
         return (np.abs(np.arctan2(dy, dx)) <= 0.5 * hfov_rad) & (np.hypot(dx, dy) <= range_m)
 
     return covered
+
+
+def _nothing_covered(xy: np.ndarray) -> np.ndarray:
+    return np.zeros(len(xy), dtype=bool)
 
 
 class RangePerception:
@@ -155,11 +152,9 @@ class RangePerception:
     def track(self, frame: Frame, observations: Observations | None) -> Tracks:
         pose = (frame.x_m, frame.y_m, frame.yaw_rad)
         if observations is None:  # the detector stages were skipped: nothing was looked at
-            people, covered = np.zeros((0, 2)), (lambda xy: np.zeros(len(xy), dtype=bool))
-        else:
-            people, covered = observations.xy_m, self._covered
-            if covered is None:  # neither a sweep nor a camera view this frame: nothing was looked at
-                covered = lambda xy: np.zeros(len(xy), dtype=bool)  # noqa: E731
+            people, covered = np.zeros((0, 2)), _nothing_covered
+        else:  # no sweep and no camera view this frame: nothing was looked at either
+            people, covered = observations.xy_m, self._covered or _nothing_covered
         entities = self.tracker.update(frame.t_s, pose, people, None, None, covered)
         ids = np.array([e.entity_id for e in entities], dtype=np.int64)
         xy = np.array([e.position_m for e in entities], dtype=np.float64).reshape(-1, 2)

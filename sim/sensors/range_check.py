@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from edge.perception.assignment import nearest_pairs
 from edge.perception.range_detector import RangeDetector
 from edge.replay.crowd import SCENES, load_replay
 from sim.crowd.replay import CrowdReplay, parked
@@ -77,12 +78,9 @@ def match(det_xy: np.ndarray, truth_xy: np.ndarray, within_m: float = MATCH_M) -
     if len(det_xy) == 0 or len(truth_xy) == 0:
         return md, mt
     d = np.hypot(det_xy[:, None, 0] - truth_xy[None, :, 0], det_xy[:, None, 1] - truth_xy[None, :, 1])
-    for flat in np.argsort(d, axis=None).tolist():
-        i, j = divmod(flat, len(truth_xy))
-        if d[i, j] > within_m:
-            break
-        if not (md[i] or mt[j]):
-            md[i] = mt[j] = True
+    rows, cols = nearest_pairs(d, within_m)
+    md[rows] = True
+    mt[cols] = True
     return md, mt
 
 

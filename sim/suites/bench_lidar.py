@@ -1,11 +1,11 @@
 """`sgnav sim --bench lidar`: what one LiDAR sweep costs the sim, per beam pattern.
 
 The world is the busiest step of students03 (every person present then, as a
-capsule, around a robot at the crowd's centre) with clutter around it (poles,
-bins, a bench and two walls). Each pattern casts `sweeps` sweeps with noise and
-dropouts; the figures are the wall time of `Lidar.scan` per sweep (p50 and
-p99), per ray, and the share of one core at the sensor's rate. One thread,
-measured side by side in one process.
+capsule, around a robot at the crowd's centre) with the detector check's clutter
+around it (`sim.sensors.range_check.CLUTTER`: two poles, a bin, a bench, a wall).
+Each pattern casts `sweeps` sweeps with noise and dropouts; the figures are the
+wall time of `Lidar.scan` per sweep (p50 and p99), per ray, and the share of one
+core at the sensor's rate. One thread, measured side by side in one process.
 """
 
 from __future__ import annotations
@@ -20,8 +20,9 @@ import numpy as np
 from edge.provenance import provenance
 from edge.replay.crowd import load_replay
 from sim.robot.world import Go2World
-from sim.robot.world_objects import PersonBody, StaticBox
+from sim.robot.world_objects import PersonBody
 from sim.sensors.lidar import Lidar, LidarConfig
+from sim.sensors.range_check import CLUTTER
 
 PATTERNS: dict[str, LidarConfig] = {
     "default (4 x 540)": LidarConfig(),
@@ -42,7 +43,7 @@ class LidarBenchRow:
 
 
 def busiest_world(scene: str = "students03") -> tuple[Go2World, int]:
-    """The scene's step with the most people, centred on the robot, plus clutter; (world, people)."""
+    """The scene's step with the most people, centred on the robot (at the origin), plus clutter; (world, people)."""
     replay = load_replay(scene)
     step = int(np.argmax(replay.present.sum(axis=1)))
     xy = replay.positions_m[step]
@@ -53,15 +54,7 @@ def busiest_world(scene: str = "students03") -> tuple[Go2World, int]:
         for pid, p in zip(replay.ped_ids[here], xy[here], strict=True)
         if np.hypot(*(p - centre)) > 0.6  # keep the robot's own spot free
     ]
-    clutter = [
-        StaticBox("pole_a", (2.5, 1.5, 1.0), (0.05, 0.05, 1.0)),
-        StaticBox("pole_b", (-3.0, -2.0, 1.0), (0.05, 0.05, 1.0)),
-        StaticBox("bin", (1.5, -2.5, 0.45), (0.25, 0.25, 0.45)),
-        StaticBox("bench", (-2.0, 3.0, 0.25), (0.9, 0.25, 0.25)),
-        StaticBox("wall_n", (0.0, 9.0, 1.5), (12.0, 0.15, 1.5)),
-        StaticBox("wall_e", (11.0, 0.0, 1.5), (0.15, 9.0, 1.5)),
-    ]
-    return Go2World(persons=persons, boxes=clutter), len(persons)
+    return Go2World(persons=persons, boxes=CLUTTER), len(persons)
 
 
 def run_lidar_bench(sweeps: int = 200, patterns: dict[str, LidarConfig] | None = None) -> list[LidarBenchRow]:
