@@ -75,6 +75,8 @@ train-detector: setup $(DETECTOR_DATA)/manifest.json
 eval-detector: setup $(DETECTOR_DATA)/manifest.json
 	$(BIN)/sgnav eval --detector --json runs/eval_detector.json
 
+# bench runtime times the range detector too (sim LiDAR sweeps of students03's busiest step); the recording
+# carries the head LiDAR's sweeps (--lidar) for the camera + LiDAR budget run
 bench: setup
 	$(BIN)/sgnav bench bridge --json runs/bench_bridge.json
 	$(BIN)/sgnav bench gvo --json runs/bench_gvo.json
@@ -82,19 +84,22 @@ bench: setup
 	$(BIN)/sgnav bench runtime --json runs/bench_runtime.json
 	$(BIN)/sgnav bench runtime --detector --json runs/bench_runtime_detector.json
 	$(BIN)/sgnav bench budget --cores 2 --fps 30 --minutes 10 --json runs/bench_budget.json
-	$(BIN)/sgnav sim --scenario students03_00 --record runs/rec_students03 --camera-hz 30 --duration 20
+	$(BIN)/sgnav sim --scenario students03_00 --record runs/rec_students03 --camera-hz 30 --duration 20 --lidar
 	$(BIN)/sgnav bench budget --cores 2 --fps 30 --minutes 10 --replay runs/rec_students03 --perception detector \
 		--json runs/bench_budget_detector.json
+	$(BIN)/sgnav bench budget --cores 2 --fps 30 --minutes 5 --replay runs/rec_students03 --perception sensors \
+		--json runs/bench_budget_sensors.json
 
-# MuJoCo: gait tracking bench, the 5-scene x 10-episode suite (edge-run's pipeline, SG-LSTM, ground-truth
-# perception), then ground-truth and camera-detector perception side by side. Episodes run in SIM_WORKERS
-# local processes (results per episode as a serial run's while the overrun policy never acted).
+# MuJoCo: gait tracking bench, the 5-scene x 10-episode suite (edge-run's pipeline, SG-LSTM) on the robot's
+# own senses (camera + LiDAR) with ground truth (an oracle) beside it, then each sensor alone. Episodes run
+# in SIM_WORKERS local processes (results per episode as a serial run's while the overrun policy never acted).
 SIM_WORKERS ?= 2
 EDGE_SUITE_EPISODES ?= 2
 sim: setup
 	$(BIN)/sgnav sim --bench gait --json runs/sim_gait.json
-	$(BIN)/sgnav sim --suite --workers $(SIM_WORKERS) --json runs/sim_suite.json
-	$(BIN)/sgnav sim --suite --perception truth,detector --episodes-per-scene $(EDGE_SUITE_EPISODES) \
+	$(BIN)/sgnav sim --suite --perception truth,sensors --episodes-per-scene 10 --workers $(SIM_WORKERS) \
+		--json runs/sim_suite.json
+	$(BIN)/sgnav sim --suite --perception detector,lidar --episodes-per-scene $(EDGE_SUITE_EPISODES) \
 		--workers $(SIM_WORKERS) --json runs/sim_edge_suite.json
 
 # Fault injection (not in `make test`): the suite once per fault class, fuzzing, a simulated-hour soak.

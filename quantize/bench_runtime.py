@@ -21,6 +21,10 @@ Benchmarks print; tests never assert times.
 int8-activation / fp32 NumPy, PyTorch eager fp32, ONNX Runtime fp32 and int8 QDQ on the same weights) as
 rows with "model": "detector" in the same row list; alone it times only the detector (pass --models too
 for both).
+
+The range detector (`quantize.bench_range`: one LiDAR sweep of students03's busiest step -> people, one
+thread, p50 against its 1 ms target) runs with the models (a few seconds; `--no-range` leaves it out) and
+goes to the JSON's "range_detector"; `--range` alone times only it.
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ from edge.int8_scheme import INT8_SITES
 from edge.model_file import decode_model_bytes, encode_model_bytes
 from edge.paths import MODELS_DIR, model_path
 from edge.predict.predictor import Int8Predictor, form_entities
+from quantize.bench_range import format_range_report, run_range_bench
 from quantize.detector.bench import format_detector_report, run_detector_bench
 from quantize.predictor.runtimes import EDGE_RUNTIMES, RUNTIMES, build_runtimes, matmul_paths
 from training.data.protocols import get_protocol
@@ -318,13 +323,18 @@ def main(argv: list[str] | None = None) -> int:
                    help="time the detector (quantize.detector.bench) on <checkpoints>/detector/detector.pt")
     p.add_argument("--detector-reps", type=int, default=100, help="timed frames per detector runtime")
     p.add_argument("--dataset", type=Path, help="detector dataset for frames/calibration (default runs/detector_data)")
+    p.add_argument("--range", action="store_true",
+                   help="time the range detector on sim LiDAR sweeps (alone: only it; it also runs with the models)")
+    p.add_argument("--no-range", action="store_true", help="leave the range detector out")
+    p.add_argument("--range-reps", type=int, default=1000, help="timed sweeps of the range detector")
     args = p.parse_args(argv)
     runtimes = tuple(r.strip() for r in args.runtimes.split(",") if r.strip())
     unknown = [r for r in runtimes if r not in RUNTIMES]
     if unknown or not runtimes:
         print(f"sgnav bench runtime: unknown runtime(s) {unknown}; choose from {', '.join(RUNTIMES)}", file=sys.stderr)
         return 2
-    models_arg = args.models if args.models is not None else ("" if args.detector else "sg-lstm,s-lstm")
+    alone = args.detector or args.range
+    models_arg = args.models if args.models is not None else ("" if alone else "sg-lstm,s-lstm")
     models = [m.strip() for m in models_arg.split(",") if m.strip()]
     threads_list = [int(t) for t in args.threads.split(",")]
     if not models:
@@ -344,6 +354,10 @@ def main(argv: list[str] | None = None) -> int:
         doc["rows"] += det["rows"]
         doc["detector"] = det["detector"]
         print(format_detector_report(doc["rows"], doc["detector"]))
+    if not args.no_range and (args.range or models):
+        print("  range detector ...", file=sys.stderr, flush=True)
+        doc["range_detector"] = run_range_bench(reps=max(args.range_reps, 1))
+        print(("\n" if models or args.detector else "") + format_range_report(doc["range_detector"]))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(doc, indent=2) + "\n")

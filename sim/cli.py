@@ -5,14 +5,15 @@
     sgnav sim --scenario NAME [--out DIR] [--video] [--json PATH]
     sgnav sim --suite [--episodes-per-scene 10] [--scenes a,b] [--workers N | --ray auto] [--json PATH]
     sgnav sim --suite --perception truth,detector    perceptions side by side on the same crossings
-    sgnav sim --suite --faults SPEC|all [...]      the suite per fault class (sim.suites.fault_suite)
+    sgnav sim --suite --faults SPEC|all|GROUP       the suite per fault class (sim.suites.fault_suite)
     sgnav sim --scenario NAME [--faults SPEC]        one episode (with faults: sim.faults.spec SPEC grammar)
     sgnav sim --soak MINUTES [--seed 0]              crowd crossings back to back with random faults
 
 Every episode runs edge-run's pipeline against the Go2 (sim.episodes.episode): `--predictor` (default
 sg-lstm, held out from the scene; cv and the other learned models by name), `--perception`
 (default truth), `--fps` (default 30).
-    sgnav sim --scenario NAME --record DIR [--camera-hz 30] [--duration S]   an RGB-D sequence (edge.replay.recording)
+    sgnav sim --scenario NAME --record DIR [--camera-hz 30] [--duration S] [--lidar]
+                                                     an RGB-D sequence (edge.replay.recording), with the LiDAR's sweeps
 
 Scenario and suite runs write run folders under --out (default runs/sim):
 metrics.json, can.log, topdown.png (and camera.mp4 with --video).
@@ -41,7 +42,8 @@ def _parser() -> argparse.ArgumentParser:
     what.add_argument("--list", action="store_true", help="list the scenario files")
     what.add_argument("--soak", type=float, metavar="MINUTES", help="simulated minutes of crossings with faults")
     p.add_argument(
-        "--faults", metavar="SPEC", default="", help="inject faults: all, or e.g. loss=0.1,delay_ms=50,busoff@5s"
+        "--faults", metavar="SPEC", default="",
+        help="inject faults: all, a group's rows with --suite (e.g. lidar), or e.g. loss=0.1,delay_ms=50,busoff@5s",
     )
     p.add_argument("--minutes", type=float, default=10.0, help="gait bench: simulated minutes of random steps")
     p.add_argument("--seed", type=int, default=0, help="gait commands / suite episode draw")
@@ -63,10 +65,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
     p.add_argument("--record", metavar="DIR", type=Path, help="with --scenario: write the run as an RGB-D sequence")
     p.add_argument("--duration", type=float, default=0.0, help="--record: simulated seconds (0: the time limit)")
+    p.add_argument("--lidar", action="store_true", help="--record: the head LiDAR's sweeps too (10 Hz)")
     p.add_argument(
         "--perception",
-        default="truth",
-        help="edge-run's perception: truth (default), detector, or for --suite a comma list side by side",
+        default="sensors",
+        help="edge-run's perception: sensors (camera + LiDAR, the default), detector (camera), lidar, truth (an "
+        "oracle, for comparison), or for --suite a comma list side by side",
     )
     p.add_argument(
         "--group-source",
@@ -226,7 +230,8 @@ def _scenario(args: argparse.Namespace, config) -> int:
     m = o.metrics
     print(
         f"{scenario.name}: {verdict(m, o.error)}, {m.time_s:.1f} s (straight line {m.straight_s:.1f} s), "
-        f"at-fault {m.at_fault_collisions}, other {m.other_collisions}, splits {m.group_splits}, "
+        f"at-fault {m.at_fault_collisions}, other {m.other_collisions}, clutter {m.clutter_contacts}, "
+        f"splits {m.group_splits}, "
         f"group space {m.group_space_s:.1f} s, min distance {m.min_distance_m:.2f} m, "
         f"GVO p50 {m.controller_ms_p50:.2f} ms, realtime {m.realtime_factor:.2f}x "
         f"({config.predictor}, {config.perceptions[0]} perception, {config.fps:g} fps)"
@@ -255,11 +260,13 @@ def _record(args: argparse.Namespace) -> int:
         print("sgnav sim: --record needs --scenario NAME, --camera-hz > 0 and --duration >= 0", file=sys.stderr)
         return 2
     try:
-        result = record_scenario(load_scenario(args.scenario), args.record, args.camera_hz, args.duration)
+        result = record_scenario(load_scenario(args.scenario), args.record, args.camera_hz, args.duration,
+                                 lidar=args.lidar)
     except ConfigError as exc:
         print(f"sgnav sim: {exc}", file=sys.stderr)
         return 2
-    print(f"recorded {result.frames} frames ({result.sim_s:.1f} s simulated) to {result.out_dir}")
+    sweeps = f" and {result.sweeps} LiDAR sweeps" if args.lidar else ""
+    print(f"recorded {result.frames} frames{sweeps} ({result.sim_s:.1f} s simulated) to {result.out_dir}")
     return 0
 
 

@@ -238,6 +238,18 @@ def _stage_line(s: dict) -> str:
             f"{s.get('frames', '-')} frames; episodes with a stage error {s.get('episodes_with_errors', '-')}.")
 
 
+def _tracking_line(s: dict) -> str:
+    """Person-track and group scores of one perception's suite run ("" when it has none)."""
+    tr, out = s.get("tracking") or {}, []
+    if tr.get("mota") is not None:
+        out.append(f"Person tracks within 8 m (py-motmetrics): MOTA {tr['mota']:.3f}, IDF1 {tr['idf1']:.3f} "
+                   f"({tr['num_misses']} missed, {tr['num_false_positives']} false, {tr['num_switches']} id switches "
+                   f"of {tr['num_objects']} truth rows).")
+    if s.get("group_f1") is not None:
+        out.append(f"Groups on the tracked people: pairwise F1 {s['group_f1']:.3f}, the mean over the scenes.")
+    return " ".join(out)
+
+
 def render_suite(doc: dict) -> str:
     """A suite's JSON: one table per perception when it ran several, else one table."""
     facts = [f"{k.replace('_', ' ')} {doc[k]}" for k in ("loop", "predictor", "fps", "group_source") if k in doc]
@@ -245,7 +257,9 @@ def render_suite(doc: dict) -> str:
     perceptions = doc.get("perceptions") or {}
     if len(perceptions) > 1 or (perceptions and "per_scene" not in doc):
         for name, s in perceptions.items():
-            parts += [f"**{name} perception**", table(SUITE_HEAD, _suite_rows(s)), _stage_line(s)]
+            oracle = " (an oracle: the sim's true positions, for comparison)" if name == "truth" else ""
+            parts += [f"**{name} perception{oracle}**", table(SUITE_HEAD, _suite_rows(s)), _stage_line(s),
+                      _tracking_line(s)]
     else:
         parts += [table(SUITE_HEAD, _suite_rows(doc)), _stage_line(doc)]
     rt = doc.get("realtime_factor")
@@ -323,6 +337,9 @@ def _frame_budget_text(doc: dict) -> str:
     budget = 1000.0 / doc["fps"]
     gap = doc.get("max_command_gap_periods")
     rows = [[s, fmt(v.get("p50"), ".3f"), fmt(v.get("p99"), ".3f")] for s, v in doc["stages_ms"].items()]
+    for name, v in doc.get("substages_ms", {}).items():  # lidar, sensors: each detector's calls
+        rows.append([f"({name.replace('_', ' ')}, per call, inside detector)", fmt(v.get("p50"), ".3f"),
+                     fmt(v.get("p99"), ".3f")])
     rows.append(["**end-to-end**", fmt(e["p50"], ".3f"), fmt(e["p99"], ".3f")])
     checks = [
         f"frames {doc['frames']} at {doc['fps']:g} fps on {doc.get('cores', '-')} cores; load average at the end "
@@ -407,6 +424,11 @@ def render_runtime(doc: dict) -> str:
                  f"{es['floor_ms']['s-lstm']:.2f} ms, SG-LSTM {es['floor_ms']['sg-lstm']:.2f} ms"
                  + (f", plain LSTM {es['floor_ms']['lstm']:.2f} ms" if "lstm" in es["floor_ms"] else "")
                  + f"; SG / S of the time above the floor {es['sg_over_s_above_floor']:.2f}.")
+    rd = doc.get("range_detector")
+    if rd and "p50_ms" in rd:
+        text += (f"\n\nRange detector (NumPy, {rd['threads']} thread) on {rd['sweeps']} sim LiDAR sweeps of "
+                 f"{rd['scene']} ({rd['people']} people, {rd['pattern']} beams): p50 {rd['p50_ms']:.3f} ms, p99 "
+                 f"{rd['p99_ms']:.3f} ms, x{rd['ratio_to_target']:.2f} of its {rd['target_ms']:g} ms target.")
     return ("p50 ms of one full prediction of one scene (entities, observe, predict); peers are PyTorch and ONNX "
             f"Runtime on the same weights (protocol {doc.get('protocol', '-')}, weights of split "
             f"{doc.get('split', '-')}).\n\n" + text)
@@ -517,10 +539,12 @@ STORED: tuple[Stored, ...] = (
            render_detector_eval),
     Stored("gait", "Trot gait tracking", "runs/sim_gait.json", "sgnav sim --bench gait --json runs/sim_gait.json",
            "sim", render_gait),
-    Stored("sim-suite", "Closed-loop suite, ground-truth perception", "runs/sim_suite.json",
-           "sgnav sim --suite --json runs/sim_suite.json", "sim", render_suite),
-    Stored("edge-suite", "Closed-loop suite, ground truth and camera detector side by side", "runs/sim_edge_suite.json",
-           "sgnav sim --suite --perception truth,detector --episodes-per-scene 2 --json runs/sim_edge_suite.json",
+    Stored("sim-suite", "Closed-loop suite, camera + LiDAR (sensors), ground truth (an oracle) beside it",
+           "runs/sim_suite.json",
+           "sgnav sim --suite --perception truth,sensors --episodes-per-scene 10 --json runs/sim_suite.json", "sim",
+           render_suite),
+    Stored("edge-suite", "Closed-loop suite, the camera and the LiDAR alone side by side", "runs/sim_edge_suite.json",
+           "sgnav sim --suite --perception detector,lidar --episodes-per-scene 2 --json runs/sim_edge_suite.json",
            "sim", render_suite),
     Stored("budget", "Latency budget, ground-truth perception", "runs/bench_budget.json",
            "sgnav bench budget --cores 2 --fps 30 --minutes 10 --json runs/bench_budget.json", "bench",
@@ -529,6 +553,10 @@ STORED: tuple[Stored, ...] = (
            "runs/bench_budget_detector.json",
            "sgnav bench budget --cores 2 --fps 30 --minutes 10 --replay runs/rec_students03 --perception "
            "detector --json runs/bench_budget_detector.json", "bench", render_budget),
+    Stored("budget-sensors", "Latency budget, camera and LiDAR into one tracker on a recorded sequence",
+           "runs/bench_budget_sensors.json",
+           "sgnav bench budget --cores 2 --fps 30 --minutes 5 --replay runs/rec_students03 --perception "
+           "sensors --json runs/bench_budget_sensors.json", "bench", render_budget),
     Stored("runtime", "Edge predictor runtime against its peers", "runs/bench_runtime.json",
            "sgnav bench runtime --json runs/bench_runtime.json", "bench", render_runtime),
     Stored("runtime-detector", "Edge detector runtime against its peers", "runs/bench_runtime_detector.json",
@@ -680,7 +708,7 @@ PAGE: tuple[tuple[str, tuple[str, ...]], ...] = (  # heading, its parts: live ke
                     "ceiling", "training")),
     ("Groups and perception", ("groups", "detector-ap")),
     ("Navigation", ("bench_gvo", "gait", "sim-suite", "edge-suite")),
-    ("Speed", ("budget", "budget-detector", "runtime", "runtime-detector", "predictors", "bridge")),
+    ("Speed", ("budget", "budget-detector", "budget-sensors", "runtime", "runtime-detector", "predictors", "bridge")),
     ("Faults, fuzzing, soak", ("faults", "fuzz", "soak")),
 )
 

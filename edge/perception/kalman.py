@@ -6,7 +6,8 @@ any frame rate; per axis over dt
 
     F = [[1, dt], [0, 1]],  Q = q [[dt^3 / 3, dt^2 / 2], [dt^2 / 2, dt]]
 
-Measurement: position only, noise std meas_std_m on each axis. NumPy only.
+Measurement: position only, noise std meas_std_m on each axis: one number for every measurement, or
+one per measurement (a tracker fed by several sensors). NumPy only.
 """
 
 from __future__ import annotations
@@ -32,23 +33,29 @@ def predict(x: np.ndarray, p: np.ndarray, dt_s: float, accel_std_mps2: float) ->
     p[:, 2:4, 2:4] = vv + (q * dt_s) * eye
 
 
-def mahalanobis2(x: np.ndarray, p: np.ndarray, z: np.ndarray, meas_std_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """Squared Mahalanobis distance (k, n) and Euclidean distance (k, n) of detections z (n, 2) to tracks."""
-    s_xx = p[:, 0, 0] + meas_std_m**2  # (k,)
-    s_yy = p[:, 1, 1] + meas_std_m**2
-    s_xy = p[:, 0, 1]
-    det = s_xx * s_yy - s_xy * s_xy  # (k,) > 0: P is positive definite and R adds to it
+def mahalanobis2(
+    x: np.ndarray, p: np.ndarray, z: np.ndarray, meas_std_m: float | np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Squared Mahalanobis distance (k, n) and Euclidean distance (k, n) of detections z (n, 2) to tracks;
+    meas_std_m: a number, or (n,) one per detection."""
+    var = np.square(np.broadcast_to(np.asarray(meas_std_m, dtype=np.float64), (z.shape[0],)))[None, :]  # (1, n)
+    s_xx = p[:, 0, 0, None] + var  # (k, n)
+    s_yy = p[:, 1, 1, None] + var
+    s_xy = p[:, 0, 1, None]
+    det = s_xx * s_yy - s_xy * s_xy  # (k, n) > 0: P is positive definite and R adds to it
     dx = z[None, :, 0] - x[:, 0, None]  # (k, n)
     dy = z[None, :, 1] - x[:, 1, None]
-    d2 = (dx * dx * s_yy[:, None] - 2.0 * dx * dy * s_xy[:, None] + dy * dy * s_xx[:, None]) / det[:, None]
+    d2 = (dx * dx * s_yy - 2.0 * dx * dy * s_xy + dy * dy * s_xx) / det
     return d2, np.hypot(dx, dy)
 
 
-def update(x: np.ndarray, p: np.ndarray, z: np.ndarray, meas_std_m: float) -> None:
-    """x (k, 4), p (k, 4, 4) corrected in place by one position measurement each, z (k, 2)."""
+def update(x: np.ndarray, p: np.ndarray, z: np.ndarray, meas_std_m: float | np.ndarray) -> None:
+    """x (k, 4), p (k, 4, 4) corrected in place by one position measurement each, z (k, 2); meas_std_m: a
+    number, or (k,) one per measurement."""
     if x.shape[0] == 0:
         return
-    s = p[:, 0:2, 0:2] + (meas_std_m**2) * np.eye(2)  # (k, 2, 2)
+    var = np.square(np.broadcast_to(np.asarray(meas_std_m, dtype=np.float64), (x.shape[0],)))
+    s = p[:, 0:2, 0:2] + var[:, None, None] * np.eye(2)  # (k, 2, 2)
     det = s[:, 0, 0] * s[:, 1, 1] - s[:, 0, 1] * s[:, 1, 0]
     s_inv = np.empty_like(s)
     s_inv[:, 0, 0] = s[:, 1, 1] / det
@@ -62,9 +69,10 @@ def update(x: np.ndarray, p: np.ndarray, z: np.ndarray, meas_std_m: float) -> No
     p[:] = 0.5 * (p + np.swapaxes(p, 1, 2))  # keep it symmetric
 
 
-def initial_covariance(k: int, meas_std_m: float, speed_std_mps: float) -> np.ndarray:
-    """(k, 4, 4) covariance of tracks born from one detection with an unknown velocity."""
+def initial_covariance(k: int, meas_std_m: float | np.ndarray, speed_std_mps: float) -> np.ndarray:
+    """(k, 4, 4) covariance of tracks born from one detection each (meas_std_m: a number or (k,)) with an
+    unknown velocity."""
     p = np.zeros((k, 4, 4))
-    p[:, 0, 0] = p[:, 1, 1] = meas_std_m**2
+    p[:, 0, 0] = p[:, 1, 1] = np.square(np.broadcast_to(np.asarray(meas_std_m, dtype=np.float64), (k,)))
     p[:, 2, 2] = p[:, 3, 3] = speed_std_mps**2
     return p

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -111,41 +112,40 @@ class RangeDetector:
 
     def detect(self, scan: LaserScan, pose: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> RangeDetections:
         """pose: the robot's (x_m, y_m, yaw_rad) in the odometry frame at the scan's stamp."""
-        pts, ring, beam = self._points(scan)
-        seg = _segments(pts, ring, beam, scan, self.config)
-        blob = _blobs(pts, seg, self.config.merge_m)
-        blob, shape = _split_wide(pts, blob, self.config)
-        occluded = _occluded(scan, pts, ring, beam, seg, blob, self.config.jump_m)
-        return self._describe(scan, pts, blob, occluded, pose, shape)
-
-    def _points(self, scan: LaserScan) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(n, 3) [x, y, height above ground] in the sensor frame, ring and beam index of each, sorted."""
         c = self.config
-        sensor, where = scan.points_m()
-        height = sensor[:, 2] + c.mount_height_m
-        flat = np.hypot(sensor[:, 0], sensor[:, 1])
-        keep = (height >= c.ground_clearance_m) & (height <= c.top_m) & (flat <= c.max_range_m)
-        pts = np.column_stack([sensor[keep, 0], sensor[keep, 1], height[keep]])
-        return pts, where[keep, 0], where[keep, 1]
-
-    def _describe(self, scan, pts, blob, occluded, pose, shape=None) -> RangeDetections:
-        c = self.config
-        n = int(blob.max()) + 1 if blob.size else 0
-        if n == 0:
+        pts = self._points(scan)
+        if pts.x.size == 0:
             z = np.zeros(0)
             return RangeDetections(scan.stamp_s, np.zeros((0, 2)), z, z, z, np.zeros(0, np.int64), np.zeros(0, bool))
-        count, cx, cy, ux, uy, width, depth, curve = shape if shape is not None else _shape(pts, blob, n)
-        rng = np.hypot(cx, cy)
-        order, starts = _runs(blob, n)
-        top = np.maximum.reduceat(pts[order, 2], starts)
-        highest_ring = c.mount_height_m + rng * math.tan(float(scan.elevations_rad[-1]))
+        seg, n_seg = _segments(pts, scan, c)
+        blob = _blobs(pts, seg, n_seg, c.merge_m)
+        blob, shape = _split_wide(pts, blob, c)
+        occluded = _occluded(scan, pts, seg, blob, shape.count.size, c.jump_m)
+        return self._describe(scan, shape, occluded, pose)
+
+    def _points(self, scan: LaserScan) -> _Points:
+        """The returns kept (above the floor, below top_m, within max_range_m), sorted by (ring, beam)."""
+        c = self.config
+        x, y, z, ok = scan.grid_m()  # (n_rings, n_beams) each: filtered on the grid, gathered once
+        height = z + c.mount_height_m
+        flat = np.hypot(x, y)
+        keep = np.flatnonzero(ok & (height >= c.ground_clearance_m) & (height <= c.top_m) & (flat <= c.max_range_m))
+        ring = keep // scan.n_beams
+        beam = keep - ring * scan.n_beams
+        return _Points(x.reshape(-1)[keep], y.reshape(-1)[keep], height.reshape(-1)[keep], flat.reshape(-1)[keep],
+                       ring, beam)
+
+    def _describe(self, scan: LaserScan, shape: _Shape, occluded: np.ndarray, pose) -> RangeDetections:
+        c = self.config
+        count, width, depth, top = shape.count, shape.width, shape.depth, shape.top
+        highest_ring = c.mount_height_m + shape.range_m * math.tan(float(scan.elevations_rad[-1]))
         need_top = np.minimum(c.person_top_m, highest_ring) - 0.1
         fits = (width <= c.max_width_m) & (depth <= c.max_depth_m)
-        person = fits & (width >= c.min_width_m) & (curve >= c.min_curve_m) & (top >= need_top)
+        person = fits & (width >= c.min_width_m) & (shape.curve >= c.min_curve_m) & (top >= need_top)
         # half hidden behind someone nearer: narrower, flatter and lower than it is; only its size is known
         person |= fits & occluded & (count >= 3) & (top >= need_top - c.occluded_top_slack_m)
         off = np.where(person, c.body_offset_m, 0.0)
-        sx, sy = cx + off * ux, cy + off * uy  # sensor frame
+        sx, sy = shape.cx + off * shape.ux, shape.cy + off * shape.uy  # sensor frame
         bx, by = sx + scan.mount_m[0], sy + scan.mount_m[1]  # base frame
         x0, y0, yaw = pose
         cos, sin = math.cos(yaw), math.sin(yaw)
@@ -153,136 +153,185 @@ class RangeDetector:
         return RangeDetections(scan.stamp_s, xy, width, depth, top, count.astype(np.int64), person)
 
 
-def _shape(pts: np.ndarray, blob: np.ndarray, n: int) -> tuple[np.ndarray, ...]:
-    """Per blob (n,) each: point count, plane centroid (cx, cy), line of sight (ux, uy), width across it,
-    depth along it, and the spread off the blob's best-fit line (the smaller principal axis, one sigma)."""
+class _Points(NamedTuple):
+    """A sweep's kept returns, (n,) each, sorted by (ring, beam): sensor-frame x and y, height above the
+    ground, range in the plane, ring and beam index."""
+
+    x: np.ndarray
+    y: np.ndarray
+    h: np.ndarray
+    flat: np.ndarray
+    ring: np.ndarray
+    beam: np.ndarray
+
+
+class _Shape(NamedTuple):
+    """Per blob (n,) each: point count, plane centroid, its range and line of sight (ux, uy), width across
+    it, depth along it, the spread off the best-fit line (the smaller principal axis, one sigma), the
+    highest return; per point (n_points,) the offset across the line of sight; and the order that sorts
+    the points by blob (a blob's points, ascending, are order[start:start + count])."""
+
+    count: np.ndarray
+    cx: np.ndarray
+    cy: np.ndarray
+    range_m: np.ndarray
+    ux: np.ndarray
+    uy: np.ndarray
+    width: np.ndarray
+    depth: np.ndarray
+    curve: np.ndarray
+    top: np.ndarray
+    across: np.ndarray
+    order: np.ndarray
+    start: np.ndarray
+
+
+def _shape(pts: _Points, blob: np.ndarray, n: int) -> _Shape:
+    """The blobs' shapes; labels 0..n-1, each present."""
     count = np.bincount(blob, minlength=n)
-    cx = np.bincount(blob, pts[:, 0], n) / count
-    cy = np.bincount(blob, pts[:, 1], n) / count
-    rng = np.maximum(np.hypot(cx, cy), 1e-6)
+    cx = np.bincount(blob, pts.x, n) / count
+    cy = np.bincount(blob, pts.y, n) / count
+    range_m = np.hypot(cx, cy)
+    rng = np.maximum(range_m, 1e-6)
     ux, uy = cx / rng, cy / rng
-    along = pts[:, 0] * ux[blob] + pts[:, 1] * uy[blob]
-    across = -pts[:, 0] * uy[blob] + pts[:, 1] * ux[blob]
-    dx, dy = pts[:, 0] - cx[blob], pts[:, 1] - cy[blob]
+    uxb, uyb = ux[blob], uy[blob]
+    along = pts.x * uxb + pts.y * uyb
+    across = -pts.x * uyb + pts.y * uxb
+    dx, dy = pts.x - cx[blob], pts.y - cy[blob]
     sxx = np.bincount(blob, dx * dx, n) / count
     syy = np.bincount(blob, dy * dy, n) / count
     sxy = np.bincount(blob, dx * dy, n) / count
     minor = 0.5 * (sxx + syy) - np.sqrt(0.25 * (sxx - syy) ** 2 + sxy * sxy)
     curve = np.sqrt(np.maximum(minor, 0.0))
-    return count, cx, cy, ux, uy, _extent(across, blob, n), _extent(along, blob, n), curve
+    # one sort by label serves every per-blob extreme: each label's points are one run of it
+    order = np.argsort(blob, kind="stable")
+    starts = count.cumsum() - count
+    top = np.maximum.reduceat(pts.h[order], starts)
+    width, depth = _extent(across, order, starts), _extent(along, order, starts)
+    return _Shape(count, cx, cy, range_m, ux, uy, width, depth, curve, top, across, order, starts)
 
 
-def _extent(values: np.ndarray, label: np.ndarray, n: int) -> np.ndarray:
-    """Per label 0..n-1 (every one present) max - min of `values`: sorted once, reduced per run."""
-    order, starts = _runs(label, n)
+def _extent(values: np.ndarray, order: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """Per label max - min of `values`, given the order that sorts the labels and where each run starts."""
     v = values[order]
     return np.maximum.reduceat(v, starts) - np.minimum.reduceat(v, starts)
 
 
-def _runs(label: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """The order that sorts `label` (labels 0..n-1, each present) and where each label's run starts."""
-    order = np.argsort(label, kind="stable")
-    return order, np.searchsorted(label[order], np.arange(n))
-
-
-def _segments(pts, ring, beam, scan: LaserScan, c: RangeDetectorConfig) -> np.ndarray:
-    """(n,) segment label of each point: breaks where the ring, a gap of more than one beam, or a range jump
-    comes between neighbours. Points are sorted by (ring, beam) (`LaserScan.points_m` order)."""
-    n = pts.shape[0]
-    if n == 0:
-        return np.zeros(0, dtype=np.int64)
-    r = np.hypot(pts[:, 0], pts[:, 1])
+def _segments(pts: _Points, scan: LaserScan, c: RangeDetectorConfig) -> tuple[np.ndarray, int]:
+    """(n,) segment label of each point, 0..m-1, and m: breaks where the ring, a gap of more than one beam,
+    or a range jump comes between neighbours. Points are sorted by (ring, beam) (the sweep's grid order)."""
+    x, y, r, ring, beam = pts.x, pts.y, pts.flat, pts.ring, pts.beam
+    n = x.size
     same_ring = ring[1:] == ring[:-1]
     gap = beam[1:] - beam[:-1]
     spread = r[1:] * scan.angle_increment_rad * gap
-    near = np.hypot(pts[1:, 0] - pts[:-1, 0], pts[1:, 1] - pts[:-1, 1]) < c.jump_m + 1.5 * spread
-    joined = same_ring & (gap <= 2) & near
-    label = np.concatenate([[0], np.cumsum(~joined)])
-    # a ring's last and first beams are neighbours round the turn (points are sorted by ring)
+    near = np.hypot(x[1:] - x[:-1], y[1:] - y[:-1]) < c.jump_m + 1.5 * spread
+    label = np.empty(n, dtype=np.int64)
+    label[0] = 0
+    np.cumsum(~(same_ring & (gap <= 2) & near), out=label[1:])  # nondecreasing: one label per run
+    # a ring's last and first beams are neighbours round the turn (points are sorted by ring): its last
+    # segment takes its first one's label when they meet there
     ends = np.flatnonzero(~same_ring)
-    for first, last in zip(np.concatenate([[0], ends + 1]).tolist(), np.concatenate([ends, [n - 1]]).tolist(),
-                           strict=True):
-        if label[first] == label[last]:
-            continue
-        wraps = beam[first] + scan.n_beams - beam[last] <= 2
-        d = math.hypot(pts[first, 0] - pts[last, 0], pts[first, 1] - pts[last, 1])
-        if wraps and d < c.jump_m + 1.5 * r[first] * scan.angle_increment_rad * 2:
-            label[label == label[last]] = label[first]
-    return label
+    first, last = np.concatenate([[0], ends + 1]), np.concatenate([ends, [n - 1]])
+    may = np.flatnonzero((label[first] != label[last]) & (beam[first] + scan.n_beams - beam[last] <= 2))
+    if may.size == 0:
+        return label, int(label[-1]) + 1
+    first, last = first[may], last[may]
+    limit = c.jump_m + 1.5 * r[first] * scan.angle_increment_rad * 2
+    meet = [math.hypot(dx, dy) < t for dx, dy, t in zip(
+        (x[first] - x[last]).tolist(), (y[first] - y[last]).tolist(), limit.tolist(), strict=True)]
+    if not any(meet):
+        return label, int(label[-1]) + 1
+    remap = np.arange(int(label[-1]) + 1)
+    remap[label[last[meet]]] = label[first[meet]]
+    remap, m = _dense(remap)  # the joined labels' gaps closed
+    return remap[label], m
 
 
-def _occluded(scan: LaserScan, pts, ring, beam, seg, blob, jump_m: float) -> np.ndarray:
-    """(n_blobs,) bool: some segment of the blob ends where the next beam of its ring returns nearer (by
+def _occluded(scan: LaserScan, pts: _Points, seg, blob, n: int, jump_m: float) -> np.ndarray:
+    """(n,) bool per blob: some segment of the blob ends where the next beam of its ring returns nearer (by
     more than jump_m): something in front cuts it."""
-    n = int(blob.max()) + 1 if blob.size else 0
     out = np.zeros(n, dtype=bool)
-    if n == 0:
-        return out
-    flat_all = scan.ranges_m.astype(np.float64) * np.cos(scan.elevations_rad)[:, None]  # (rings, beams)
-    flat_all = np.where(np.isfinite(flat_all), flat_all, np.inf)
-    flat = np.hypot(pts[:, 0], pts[:, 1])
-    ends = np.flatnonzero(np.diff(seg) != 0)
-    first = np.concatenate([[0], ends + 1])
-    last = np.concatenate([ends, [seg.size - 1]])
-    for idx, step in ((first, -1), (last, 1)):
-        other = flat_all[ring[idx], (beam[idx] + step) % scan.n_beams]
-        np.logical_or.at(out, blob[idx], other < flat[idx] - jump_m)
+    cos_el = scan.trig()[0]
+    ranges = scan.ranges_m.reshape(-1)  # (n_rings * n_beams,)
+    ends = np.flatnonzero(seg[1:] != seg[:-1])
+    idx = np.concatenate([[0], ends + 1, ends, [seg.size - 1]])  # each segment's first points, then its last
+    step = np.ones(idx.size, dtype=np.int64)
+    step[: ends.size + 1] = -1  # the beam before a first point, after a last one
+    ring = pts.ring[idx]
+    other = ranges[ring * scan.n_beams + (pts.beam[idx] + step) % scan.n_beams].astype(np.float64)
+    other *= cos_el[ring]  # the neighbour beam's range in the plane; no return (inf, NaN) never cuts
+    cut = np.isfinite(other) & (other < pts.flat[idx] - jump_m)
+    out[blob[idx[cut]]] = True
     return out
 
 
-def _blobs(pts: np.ndarray, seg: np.ndarray, merge_m: float) -> np.ndarray:
-    """(n,) blob label of each point, 0..n_blobs-1: segments whose plane centroids are within merge_m join."""
-    if seg.size == 0:
-        return seg
-    seg = _dense(seg)
-    m = int(seg.max()) + 1
+def _blobs(pts: _Points, seg: np.ndarray, m: int, merge_m: float) -> np.ndarray:
+    """(n,) blob label of each point, 0..n_blobs-1: segments (labels 0..m-1) whose plane centroids are within
+    merge_m join."""
     count = np.bincount(seg, minlength=m)
-    cx = np.bincount(seg, pts[:, 0], m) / count
-    cy = np.bincount(seg, pts[:, 1], m) / count
-    dx, dy = cx[:, None] - cx[None, :], cy[:, None] - cy[None, :]
-    a, b = np.nonzero(np.triu(dx * dx + dy * dy < merge_m * merge_m, 1))  # the joined pairs, a < b
+    cx = np.bincount(seg, pts.x, m) / count
+    cy = np.bincount(seg, pts.y, m) / count
+    a, b = _near_pairs(cx, cy, merge_m)
     # connected components by label propagation over the pairs: each segment takes the smallest label
     # of its partners, then of its label's label (pointer jumping), until nothing changes
     lab = np.arange(m)
-    while a.size:
+    to, frm = np.concatenate([a, b]), np.concatenate([b, a])
+    while to.size:
         nxt = lab.copy()
-        np.minimum.at(nxt, a, lab[b])
-        np.minimum.at(nxt, b, lab[a])
+        np.minimum.at(nxt, to, lab[frm])
         nxt = nxt[nxt]
-        if np.array_equal(nxt, lab):
+        if not (nxt != lab).any():
             break
         lab = nxt
-    return _dense(lab)[seg]
+    return _dense(lab)[0][seg]
 
 
-def _dense(label: np.ndarray) -> np.ndarray:
-    """Labels renumbered 0..k-1 in their order (non-negative ints; gaps closed)."""
+def _near_pairs(cx: np.ndarray, cy: np.ndarray, within_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """The pairs (a, b), a != b, each once, of points closer than within_m (dx^2 + dy^2 < within_m^2).
+    Candidates come from a window along x (sorted once, with a micrometre to spare), so only neighbours
+    in x are tested instead of every pair."""
+    m = cx.size
+    order = np.argsort(cx, kind="stable")
+    xs = cx[order]
+    hi = np.searchsorted(xs, xs + (within_m + 1e-6), side="right")  # (m,) end of each window
+    n_cand = hi - np.arange(1, m + 1)  # (m,) partners after each in x order
+    i = np.repeat(np.arange(m), n_cand)
+    j = np.arange(i.size) - (n_cand.cumsum() - n_cand - np.arange(1, m + 1))[i]  # i + 1, i + 2, ... hi - 1
+    a, b = order[i], order[j]
+    dx, dy = cx[a] - cx[b], cy[a] - cy[b]
+    close = dx * dx + dy * dy < within_m * within_m
+    return a[close], b[close]
+
+
+def _dense(label: np.ndarray) -> tuple[np.ndarray, int]:
+    """Labels renumbered 0..k-1 in their order (non-negative ints; gaps closed), and k."""
     used = np.zeros(int(label.max()) + 1, dtype=np.int64)
     used[label] = 1
-    return (np.cumsum(used) - 1)[label]
+    rank = np.cumsum(used)
+    return (rank - 1)[label], int(rank[-1])
 
 
-def _split_wide(pts: np.ndarray, blob: np.ndarray, c: RangeDetectorConfig) -> tuple[np.ndarray, tuple | None]:
+def _split_wide(pts: _Points, blob: np.ndarray, c: RangeDetectorConfig) -> tuple[np.ndarray, _Shape]:
     """Blobs wider than split_width_m (and no deeper than a person) cut across the line of sight into
-    round(width / person_width_m) equal parts; (labels, the blobs' `_shape` when nothing was cut, else None)."""
-    if blob.size == 0:
-        return blob, None
+    round(width / person_width_m) equal parts; (labels, the blobs' shapes)."""
     n = int(blob.max()) + 1
     shape = _shape(pts, blob, n)
-    _, cx, cy, ux, uy, width, depth, curve = shape
-    across = -pts[:, 0] * uy[blob] + pts[:, 1] * ux[blob]
-    wide = (width > c.split_width_m) & (width <= c.max_split_width_m) & (depth <= c.max_depth_m)
-    wide = np.flatnonzero(wide & (curve >= c.min_curve_m))
+    width, across = shape.width, shape.across
+    wide = (width > c.split_width_m) & (width <= c.max_split_width_m) & (shape.depth <= c.max_depth_m)
+    wide = np.flatnonzero(wide & (shape.curve >= c.min_curve_m))
     if wide.size == 0:
         return blob, shape
     out = blob.copy()
-    next_label = n
+    next_label = n  # new labels go to the parts with points, in order: no gaps
     for b in wide.tolist():
-        idx = np.flatnonzero(blob == b)
+        idx = shape.order[shape.start[b] : shape.start[b] + shape.count[b]]  # the blob's points
         parts = max(2, int(round(width[b] / c.person_width_m)))
         lo = across[idx].min()
         part = np.minimum(((across[idx] - lo) / width[b] * parts).astype(np.int64), parts - 1)
         for p in range(1, parts):
-            out[idx[part == p]] = next_label
-            next_label += 1
-    return _dense(out), None
+            here = idx[part == p]
+            if here.size:
+                out[here] = next_label
+                next_label += 1
+    return out, _shape(pts, out, next_label)

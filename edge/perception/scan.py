@@ -14,12 +14,15 @@ scan with one ring. Ranges follow ROS REP 117:
 Points are in the sensor frame: x forward, y left, z up from the sensor.
 The sensor pose on the robot is `mount_m` (x, y, z in the base frame, no
 rotation but the robot's own); `points_base_m` gives points in the base
-frame. The whole sweep is stamped at `stamp_s` (the robot's motion during
-one sweep, at most 0.1 m at 1 m/s and 10 Hz, is not modelled).
+frame, `grid_m` every beam's return on the sweep's (ring, beam) grid. The
+sines and cosines of a beam pattern are computed once and shared by all its
+sweeps (`trig`). The whole sweep is stamped at `stamp_s` (the robot's
+motion during one sweep, at most 0.1 m at 1 m/s and 10 Hz, is not modelled).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -64,17 +67,37 @@ class LaserScan:
         r = self.ranges_m
         return np.isfinite(r) & (r >= self.range_min_m) & (r <= self.range_max_m)
 
+    def trig(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(cos, sin) of each ring's elevation (n_rings,) and of each beam's azimuth (n_beams,), read-only;
+        computed once per beam pattern and shared by every sweep of that pattern."""
+        cos_el, sin_el = _ring_trig(tuple(self.elevations_rad.tolist()))
+        cos_az, sin_az = _beam_trig(self.angle_min_rad, self.angle_increment_rad, self.n_beams)
+        return cos_el, sin_el, cos_az, sin_az
+
+    def grid_m(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Every beam's return in the sensor frame, on the sweep's grid: x, y, z (n_rings, n_beams) float64,
+        0 where the beam has none, and `valid()`."""
+        ok = self.valid()
+        r = np.where(ok, self.ranges_m.astype(np.float64), 0.0)  # (n_rings, n_beams)
+        cos_el, sin_el, cos_az, sin_az = self.trig()
+        flat = r * cos_el[:, None]
+        return flat * cos_az, flat * sin_az, r * sin_el[:, None], ok
+
     def points_m(self, rings: slice | np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Returns in the sensor frame: ((n, 3) float64 points, (n, 2) int64 [ring, beam] of each)."""
-        sel = np.arange(self.n_rings) if rings is None else np.arange(self.n_rings)[rings]
-        ok = self.valid()[sel]
-        ring_i, beam_i = np.nonzero(ok)
-        r = self.ranges_m[sel][ring_i, beam_i].astype(np.float64)
-        el = self.elevations_rad[sel][ring_i]
-        az = self.angles_rad()[beam_i]
-        flat = r * np.cos(el)
-        pts = np.stack([flat * np.cos(az), flat * np.sin(az), r * np.sin(el)], axis=1)
-        return pts, np.stack([sel[ring_i], beam_i], axis=1).astype(np.int64)
+        """Returns in the sensor frame: ((n, 3) float64 points, (n, 2) int64 [ring, beam] of each), sorted by
+        ring, then beam."""
+        x, y, z, ok = self.grid_m()
+        sel = None
+        if rings is not None:
+            sel = np.arange(self.n_rings)[rings]
+            x, y, z, ok = x[sel], y[sel], z[sel], ok[sel]
+        idx = np.flatnonzero(ok)
+        ring_i = idx // self.n_beams
+        beam_i = idx - ring_i * self.n_beams
+        if sel is not None:
+            ring_i = sel[ring_i]
+        pts = np.stack([x.reshape(-1)[idx], y.reshape(-1)[idx], z.reshape(-1)[idx]], axis=1)
+        return pts, np.stack([ring_i, beam_i], axis=1).astype(np.int64)
 
     def points_base_m(self, rings: slice | np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """As `points_m`, shifted into the robot's base frame by the mount."""
@@ -114,6 +137,23 @@ def check_scan(scan: LaserScan) -> None:
         raise ScanError(f"LaserScan.ranges_m has a negative range {float(finite.min())}")
     ranges.setflags(write=False)
     elev.setflags(write=False)
+
+
+@functools.lru_cache(maxsize=16)
+def _ring_trig(elevations_rad: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+    el = np.asarray(elevations_rad, dtype=np.float64)
+    return _read_only(np.cos(el)), _read_only(np.sin(el))
+
+
+@functools.lru_cache(maxsize=16)
+def _beam_trig(angle_min_rad: float, angle_increment_rad: float, n_beams: int) -> tuple[np.ndarray, np.ndarray]:
+    az = angle_min_rad + angle_increment_rad * np.arange(n_beams)  # as LaserScan.angles_rad
+    return _read_only(np.cos(az)), _read_only(np.sin(az))
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
 
 
 def full_turn(n_beams: int) -> tuple[float, float]:

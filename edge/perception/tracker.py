@@ -26,7 +26,12 @@ per track (`edge.perception.kalman`), gating on the squared Mahalanobis distance
 an unmatched detection and confirmed after `birth_hits` matched frames; a tentative track that misses
 once is deleted. A confirmed track that misses is EXTRAPOLATED: the filter keeps predicting, it stays
 in the output at its predicted position for up to `max_coast_s` since it was last matched, then it is
-deleted. Only confirmed tracks are reported. Ids: persons 0, 1, 2, ... and groups GROUP_ID_BASE + 0,
+deleted. Only confirmed tracks are reported. With `covered` (what this update's sensors could see), a
+track out of every sensor's view is not missed: a tentative one waits, a confirmed one coasts up to
+`max_hidden_s` since it was last matched (someone hidden behind a nearer person, to be found again
+with the same id), reported for the first `max_report_coast_s` of it. `person_std_m` gives each
+detection its own position noise (sensors of different accuracy) for gating, update and birth.
+Ids: persons 0, 1, 2, ... and groups GROUP_ID_BASE + 0,
 1, ...; an id is never reused.
 
 Group membership. A group detection owns the person tracks matched to the person detections it owns
@@ -98,7 +103,9 @@ class TrackerConfig(FrozenConfig):
     gate_chi2: float = 13.8  # squared Mahalanobis gate (99.9 % for 2 dof)
     gate_max_m: float = 1.5  # and never farther than this
     birth_hits: int = 3  # matched frames before a track is confirmed (reported)
-    max_coast_s: float = 0.8  # a confirmed track unseen this long is deleted; until then extrapolated
+    max_coast_s: float = 0.8  # a confirmed track missed in view this long is deleted; until then extrapolated
+    max_hidden_s: float = 0.8  # ... and one out of every sensor's view (`covered`) this long
+    max_report_coast_s: float = 0.8  # a coasting track is reported this long; kept (to re-find) until deleted
     person_capacity: int = 256
     group_capacity: int = 64
     unresolved_group_radius_m: float = 0.6  # a group whose members the person detector does not see
@@ -115,6 +122,8 @@ class TrackerConfig(FrozenConfig):
             gate_chi2=self.gate_chi2,
             gate_max_m=self.gate_max_m,
             max_coast_s=self.max_coast_s,
+            max_hidden_s=self.max_hidden_s,
+            max_report_coast_s=self.max_report_coast_s,
             unresolved_group_radius_m=self.unresolved_group_radius_m,
         )
         for name, low in (("obs_len", 1), ("birth_hits", 1), ("person_capacity", 1), ("group_capacity", 1)):
@@ -214,10 +223,14 @@ class Tracker:
         group_xy_m: np.ndarray | None = None,
         person_group: np.ndarray | None = None,
         covered: Callable[[np.ndarray], np.ndarray] | None = None,
+        person_std_m: np.ndarray | None = None,
     ) -> list[Entity]:
         """covered: given (k, 2) positions in the robot's base frame, whether this update's sensors could see
-        them (bool (k,)); a person track they could not see is not missed (None: every track could be seen)."""
+        them (bool (k,)); a person track they could not see is not missed (None: every track could be seen).
+        person_std_m: (n,) the position noise of each person detection (per axis, metres), for a tracker
+        fed by sensors of different accuracy (None: config.meas_std_m for every one)."""
         person_w, group_w, owner_det, person_kept = self._check(t_s, pose, person_xy_m, group_xy_m, person_group)
+        person_std = self._std(person_std_m, person_kept)
         self._covered = None if covered is None else _in_base_frame(covered, pose)
         cfg = self.config
         dt = 0.0 if self._t_s is None else t_s - self._t_s
@@ -232,7 +245,7 @@ class Tracker:
                 end = int(live[-1]) + 1  # lowest free slots): a free slot's state is reset at its birth
                 kalman.predict(table.x[:end], table.p[:end], dt, cfg.accel_std_mps2)
 
-        person_slot = self._associate(self._persons, person_w, t_s, None, None)  # (n,) slot per detection
+        person_slot = self._associate(self._persons, person_w, t_s, None, None, std=person_std)  # (n,) per detection
         members = self._split_members(person_slot, owner_det, group_w.shape[0])
         pre_rows, pre_cols = self._match_by_members(members)
         group_slot = self._associate(self._groups, group_w, t_s, pre_rows, pre_cols, members)
@@ -280,9 +293,12 @@ class Tracker:
         pre_rows: np.ndarray | None,
         pre_cols: np.ndarray | None,
         members: _Members | None = None,
+        std: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Match detections z (n, 2) to the table's tracks, update, birth, delete; (n,) slot per detection."""
+        """Match detections z (n, 2) (position noise std (n,), None: the table's) to the table's tracks, update,
+        birth, delete; (n,) slot per detection."""
         cfg = self.config
+        std = np.full(z.shape[0], table.meas_std_m) if std is None else std
         n = z.shape[0]
         det_slot = np.full(n, -1, dtype=np.int64)
         live = np.flatnonzero(table.alive)  # (k,)
@@ -296,7 +312,7 @@ class Tracker:
         free_tracks = live[~matched[live]]
         free_dets = np.flatnonzero(det_slot < 0)
         if free_tracks.size and free_dets.size:
-            d2, dist = kalman.mahalanobis2(table.x[free_tracks], table.p[free_tracks], z[free_dets], table.meas_std_m)
+            d2, dist = kalman.mahalanobis2(table.x[free_tracks], table.p[free_tracks], z[free_dets], std[free_dets])
             gate = (d2 <= cfg.gate_chi2) & (dist <= cfg.gate_max_m)
             rows, cols = assign(d2, gate, warm_start=True)  # continuous costs: the optimum is unique
             det_slot[free_dets[cols]] = free_tracks[rows]
@@ -305,24 +321,30 @@ class Tracker:
         if hit.size:
             slots = det_slot[hit]
             xs, ps = table.x[slots], table.p[slots]
-            kalman.update(xs, ps, z[hit], table.meas_std_m)
+            kalman.update(xs, ps, z[hit], std[hit])
             table.x[slots], table.p[slots] = xs, ps
             table.hits[slots] += 1
             table.last_seen_s[slots] = t_s
             table.confirmed[slots] |= table.hits[slots] >= cfg.birth_hits
         missed = live[~matched[live]]
-        unseen = ~table.confirmed[missed]  # a tentative track dies at its first miss ...
+        could_see = np.ones(missed.size, dtype=bool)
         if members is None and self._covered is not None and missed.size:
-            unseen &= self._covered(table.x[missed, 0:2])  # ... one the sensors could see
-        gone = missed[unseen | (t_s - table.last_seen_s[missed] > cfg.max_coast_s + 1e-9)]
+            could_see = self._covered(table.x[missed, 0:2])
+        age = t_s - table.last_seen_s[missed]
+        gone = missed[
+            (could_see & ~table.confirmed[missed])  # a tentative track dies at its first miss in view
+            | (could_see & (age > cfg.max_coast_s + 1e-9))  # a confirmed one unseen in view too long
+            | (age > cfg.max_hidden_s + 1e-9)  # a hidden one coasts longer, not for ever
+        ]
         self._delete(table, gone)
-        self._birth(table, z, np.flatnonzero(det_slot < 0), det_slot, t_s, members)
+        self._birth(table, z, std, np.flatnonzero(det_slot < 0), det_slot, t_s, members)
         return det_slot
 
     def _birth(
         self,
         table: _Table,
         z: np.ndarray,
+        std: np.ndarray,
         new: np.ndarray,
         det_slot: np.ndarray,
         t_s: float,
@@ -344,7 +366,7 @@ class Tracker:
         table.last_seen_s[slots] = t_s
         table.x[slots, 0:2] = z[new]
         table.x[slots, 2:4] = 0.0
-        table.p[slots] = kalman.initial_covariance(slots.size, table.meas_std_m, cfg.init_speed_std_mps)
+        table.p[slots] = kalman.initial_covariance(slots.size, std[new], cfg.init_speed_std_mps)
         table.ring[slots] = np.nan
         det_slot[new] = slots
         if members is None:
@@ -467,7 +489,7 @@ class Tracker:
         cfg = self.config
         dt_s, obs_len = cfg.dt_s, cfg.obs_len
         persons, groups = self._persons, self._groups
-        p_slots = np.flatnonzero(persons.confirmed)
+        p_slots = np.flatnonzero(persons.confirmed & (t_s - persons.last_seen_s <= cfg.max_report_coast_s + 1e-9))
         g_slots = np.flatnonzero(groups.confirmed)
         resampling = self._resampling(t_s)
         p_hist, p_rows = self._histories(persons, p_slots, resampling)
@@ -534,6 +556,19 @@ class Tracker:
             owner[good_p],
             good_p,  # (n,) bool: which input person rows were kept
         )
+
+    def _std(self, std_m, kept: np.ndarray) -> np.ndarray | None:
+        """person_std_m checked and cut to the kept person rows (kept: (n,) bool over the input rows)."""
+        if std_m is None:
+            return None
+        a = np.asarray(std_m)
+        if a.shape != kept.shape or not np.issubdtype(a.dtype, np.number):
+            raise TrackerError(f"person_std_m must be ({kept.size},) numbers, one per person row, "
+                               f"got {a.dtype} {a.shape}")
+        a = a.astype(np.float64)[kept]
+        if a.size and not (np.all(np.isfinite(a)) and a.min() > 0.0):
+            raise TrackerError(f"person_std_m must be finite and > 0 for every kept row, got {a.tolist()}")
+        return a
 
     @staticmethod
     def _points(name: str, xy) -> np.ndarray:

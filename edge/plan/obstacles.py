@@ -32,6 +32,17 @@ forbids moving toward them at all). `inside_group` reports a robot whose disk
 overlaps the footprint of a walking group now (members walked into it): the
 controller then holds still until they have passed rather than move among
 them.
+
+Static obstacles (clutter, `edge.plan.static_obstacles`: disks of centre and radius) are rows of
+their own after the entities' rows: their centre stays put over the horizon, their touching
+distance is robot radius + disk radius, and they are inflated like a person (margin_m + pad_m,
+no sigma, no growth); `entity_index` is -1 on them. They are never marked `inside`: the rule never
+to move toward a row inside the margin is for people, who move off; at a pole it would hold the
+robot for good, since a car at the margin with the pole ahead must close in a little to turn away.
+A static row that contains the robot is capped instead at its hard floor, robot radius + disk
+radius + tight_margin_m (+ pad_m), or just below the current distance when that is less: the
+robot may cross the margin, never the floor (a cap at the current distance alone would let it
+close in by a little on every step).
 """
 
 from __future__ import annotations
@@ -58,13 +69,14 @@ class Obstacles:
     contact_m: np.ndarray  # (M,) touching distance of each row (robot + body, hull coverage included)
     entity_index: np.ndarray  # (M,) int64 index into the entity sequence (a group hull has several rows)
     inside_group: bool  # the robot's disk overlaps a walking group's footprint now
-    inside: np.ndarray  # (M,) bool: the row's combined radius contained the robot (radius capped)
+    inside: np.ndarray  # (M,) bool: an entity row's combined radius contained the robot (radius capped)
     # what the radii are made of, to inflate the same rows differently (`reinflated`)
     body_m: np.ndarray = field(repr=False)  # (M,) robot + body radius
     coverage2_m2: np.ndarray = field(repr=False)  # (M,) (half hull spacing)^2
     sigma_m: np.ndarray = field(repr=False)  # (M, S+1) predicted sigma (0 for new entities)
     growth_m: np.ndarray = field(repr=False)  # (M, S+1) new-entity growth (0 for the others)
     group_extra_m: np.ndarray = field(repr=False)  # (M,) group_margin_m on group rows, else 0
+    floor_m: np.ndarray = field(repr=False)  # (M,) a static row's cap when it contains the robot (inf: entity rows)
     pad_m: float = field(repr=False, default=0.0)
 
     @property
@@ -78,16 +90,16 @@ class Obstacles:
 
 
 def _inflate(rows: Obstacles, margin_m: float, sigma_gain: float, sigma_margin_max_m: float):
-    """Combined radii (M, S+1) with the inside-the-robot cap, and which rows were capped (M,)."""
+    """Combined radii (M, S+1) with the inside-the-robot cap, and which entity rows were capped (M,)."""
     extra = margin_m + rows.pad_m + np.minimum(sigma_gain * rows.sigma_m, sigma_margin_max_m) + rows.growth_m
     extra += rows.group_extra_m[:, None]
     radii = np.sqrt((rows.body_m[:, None] + extra) ** 2 + rows.coverage2_m2[:, None])  # (M, S+1)
     dist0 = np.hypot(rows.centres_m[:, 0, 0], rows.centres_m[:, 0, 1])  # (M,)
     inside = dist0 < radii[:, 0]
     if np.any(inside):
-        cap = np.maximum(dist0[inside] - _INSIDE_EPS_M, 0.0)[:, None]
+        cap = np.minimum(np.maximum(dist0[inside] - _INSIDE_EPS_M, 0.0), rows.floor_m[inside])[:, None]
         radii[inside] = np.minimum(radii[inside], cap)
-    return radii, inside
+    return radii, inside & (rows.entity_index >= 0)
 
 
 def _padded_history(history_m: np.ndarray, obs_len: int, out: np.ndarray) -> None:
@@ -268,8 +280,11 @@ def build_obstacles(
     times_s: np.ndarray,
     config: GVOConfig,
     pad_m: float,
+    static_xy_m: np.ndarray | None = None,
+    static_radius_m: np.ndarray | None = None,
 ) -> Obstacles:
-    """Obstacles for all entities at the plan times times_s (S+1,) from now_s."""
+    """Obstacles for all entities at the plan times times_s (S+1,) from now_s, then the static disks
+    (centres (k, 2), radii (k,), odometry frame; see `static_input`)."""
     n_t = times_s.shape[0]
     n = len(entities)
     centres = np.empty((n, n_t, 2))  # per entity (a group: its centroid)
@@ -312,6 +327,51 @@ def build_obstacles(
         sigma_m=sigma_t[owner],
         growth_m=growth[owner],
         group_extra_m=np.where(is_group[owner], config.group_margin_m, 0.0),
+        floor_m=np.full(owner.size, np.inf),
         pad_m=pad_m,
     )
+    static_xy, static_r = static_input(static_xy_m, static_radius_m)
+    if static_r.size:
+        rel = static_xy - np.asarray(robot_xy_m, dtype=np.float64)
+        rows = _with_static(rows, rel, static_r, config.car.radius_m, config.tight_margin_m + pad_m)
     return rows.reinflated(config.margin_m, config.sigma_gain, config.sigma_margin_max_m)
+
+
+def static_input(xy_m: np.ndarray | None, radius_m: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Checked static disks: (centres (k, 2), radii (k,)); both None: none. Shapes that disagree, a
+    value that is not finite or a negative radius raise ValueError (a contract violation)."""
+    if xy_m is None and radius_m is None:
+        return np.zeros((0, 2)), np.zeros(0)
+    if xy_m is None or radius_m is None:
+        raise ValueError("static obstacles need both static_xy_m (k, 2) and static_radius_m (k,), or neither")
+    xy = np.asarray(xy_m, dtype=np.float64)
+    r = np.asarray(radius_m, dtype=np.float64)
+    if xy.ndim != 2 or xy.shape[1] != 2 or r.shape != (xy.shape[0],):
+        raise ValueError(f"static_xy_m must be (k, 2) and static_radius_m (k,), got {xy.shape} and {r.shape}")
+    if not (np.all(np.isfinite(xy)) and np.all(np.isfinite(r))) or np.any(r < 0):
+        raise ValueError("static obstacles must be finite, with radii >= 0")
+    return xy, r
+
+
+def _with_static(
+    rows: Obstacles, rel_xy: np.ndarray, radius: np.ndarray, car_radius_m: float, floor_extra_m: float
+) -> Obstacles:
+    """rows plus one row per static disk (centre rel_xy (k, 2) from the robot, fixed over the horizon);
+    floor_extra_m: what the hard floor adds to robot + disk radius."""
+    k, n_t = radius.size, rows.centres_m.shape[1]
+    body = car_radius_m + radius  # (k,)
+    zeros_t = np.zeros((k, n_t))
+    return replace(
+        rows,
+        centres_m=np.concatenate([rows.centres_m, np.broadcast_to(rel_xy[:, None, :], (k, n_t, 2))]),
+        radii_m=np.concatenate([rows.radii_m, zeros_t]),
+        contact_m=np.concatenate([rows.contact_m, body]),
+        entity_index=np.concatenate([rows.entity_index, np.full(k, -1, dtype=np.int64)]),
+        inside=np.concatenate([rows.inside, np.zeros(k, dtype=bool)]),
+        body_m=np.concatenate([rows.body_m, body]),
+        coverage2_m2=np.concatenate([rows.coverage2_m2, np.zeros(k)]),
+        sigma_m=np.concatenate([rows.sigma_m, zeros_t]),
+        growth_m=np.concatenate([rows.growth_m, zeros_t]),
+        group_extra_m=np.concatenate([rows.group_extra_m, np.zeros(k)]),
+        floor_m=np.concatenate([rows.floor_m, body + floor_extra_m]),
+    )

@@ -1,8 +1,10 @@
-"""Recorded RGB-D sequences: `sgnav sim --record DIR` writes one, `edge-run --replay DIR` reads it.
+"""Recorded RGB-D (and LiDAR) sequences: `sgnav sim --record DIR` writes one, `edge-run --replay DIR` reads it.
 
-    DIR/index.json    {"format": "sgnav-rgbd", "version": 1, "width_px", "height_px",
+    DIR/index.json    {"format": "sgnav-rgbd", "version": 2, "width_px", "height_px",
                        "depth": "png16" | "npy" | "none", "depth_unit_m" (png16: metres per count),
-                       "fps", "goal_m": [x, y] | null, "source": "..."}
+                       "fps", "goal_m": [x, y] | null, "source": "...",
+                       "lidar": null | {"beams", "elevations_rad": [...], "mount_m": [x, y, z],
+                                        "frame_id"}}
     DIR/frames.csv    index,t_s,x_m,y_m,yaw_rad,speed_mps,rgb,depth
                       one row per frame, t_s strictly increasing (odometry clock), the robot's
                       odometry at capture; rgb / depth: file names relative to DIR ("" = none)
@@ -10,10 +12,21 @@
                       odometry frame, label -1 = alone; `--perception truth` needs it
     DIR/rgb/NNNNNN.png     8-bit RGB (stored BGR by OpenCV as PNG always is)
     DIR/depth/NNNNNN.png   16-bit depth, count * depth_unit_m metres, 0 = no return; or .npy float32 metres
+    DIR/scans.csv     sweep,frame,stamp_s,angle_min_rad,angle_increment_rad,range_min_m,range_max_m
+                      (with "lidar") one row per LiDAR sweep (edge.perception.scan.LaserScan), in
+                      order: the frame that carried it first (frames from there to the next sweep's
+                      carry it, as `Frame.scan`), its stamp (strictly increasing, odometry clock, not
+                      after that frame), its angles and range limits
+    DIR/scans.f32     the sweeps' ranges, one after another, each (rings, beams) row-major, float32
+                      little-endian, REP 117 values (+inf no return, -inf blind zone, NaN a bad beam)
 
-`ReplayReader(DIR)` validates the index, every row of the CSVs and that every named file
-exists before the first frame is read, and raises one `ReplayError` naming the file and
-the problem (a bad PNG is found when its frame is read). NumPy + OpenCV only.
+Version 2 added the LiDAR; version 1 sequences (no "lidar", no scans) still load. The
+sweeps' ring elevations, beam count, mount and frame id are the index's "lidar" (one sensor
+per sequence); everything else a LaserScan holds is per sweep.
+
+`ReplayReader(DIR)` validates the index, every row of the CSVs, every sweep and that every
+named file exists before the first frame is read, and raises one `ReplayError` naming the
+file and the problem (a bad PNG is found when its frame is read). NumPy + OpenCV only.
 """
 
 from __future__ import annotations
@@ -25,20 +38,60 @@ from pathlib import Path
 
 import numpy as np
 
+from edge.perception.scan import LaserScan, ScanError
 from edge.runtime.pipeline import Frame
 
 FORMAT = "sgnav-rgbd"
-VERSION = 1
+VERSION = 2  # what the writer writes
+READ_VERSIONS = (1, 2)  # 1: no LiDAR
 DEPTH_KINDS = ("png16", "npy", "none")
 FRAME_COLUMNS = ("index", "t_s", "x_m", "y_m", "yaw_rad", "speed_mps", "rgb", "depth")
 PEOPLE_COLUMNS = ("frame", "id", "label", "x_m", "y_m")
-INDEX_KEYS = {"format", "version", "width_px", "height_px", "depth", "depth_unit_m", "fps", "goal_m", "source"}
+SCAN_COLUMNS = ("sweep", "frame", "stamp_s", "angle_min_rad", "angle_increment_rad", "range_min_m", "range_max_m")
+LIDAR_KEYS = {"beams", "elevations_rad", "mount_m", "frame_id"}
+SCANS_FILE = "scans.f32"
+SCAN_DTYPE = np.dtype("<f4")
+INDEX_KEYS = {
+    "format", "version", "width_px", "height_px", "depth", "depth_unit_m", "fps", "goal_m", "source", "lidar",
+}
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 DEFAULT_DEPTH_UNIT_M = 0.001  # png16: millimetres, up to 65.535 m
 
 
 class ReplayError(ValueError):
     """A recorded sequence is unusable; the message names the file and what is wrong with it."""
+
+
+def _number(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _check_lidar(path: Path, lidar) -> None:
+    """The index's "lidar": the one sensor's beam count, ring elevations, mount and frame id."""
+    if not isinstance(lidar, dict) or set(lidar) != LIDAR_KEYS:
+        got = sorted(lidar) if isinstance(lidar, dict) else type(lidar).__name__
+        raise ReplayError(
+            f"{path}: lidar must be null or an object with keys {', '.join(sorted(LIDAR_KEYS))}, got {got}"
+        )
+    beams, elev, mount = lidar["beams"], lidar["elevations_rad"], lidar["mount_m"]
+    if isinstance(beams, bool) or not isinstance(beams, int) or not 1 <= beams <= 65536:
+        raise ReplayError(f"{path}: lidar.beams must be an int in [1, 65536], got {beams!r}")
+    if not isinstance(elev, list) or not 1 <= len(elev) <= 256 or not all(_number(e) for e in elev):
+        raise ReplayError(f"{path}: lidar.elevations_rad must be a list of 1 to 256 finite numbers, got {elev!r}")
+    if not isinstance(mount, list) or len(mount) != 3 or not all(_number(v) for v in mount):
+        raise ReplayError(f"{path}: lidar.mount_m must be [x, y, z] (finite numbers), got {mount!r}")
+    if not isinstance(lidar["frame_id"], str):
+        raise ReplayError(f"{path}: lidar.frame_id must be a string, got {lidar['frame_id']!r}")
+
+
+def lidar_meta(scan: LaserScan) -> dict:
+    """What every sweep of one sensor shares: the index's "lidar"."""
+    return {
+        "beams": scan.n_beams,
+        "elevations_rad": [float(e) for e in scan.elevations_rad],
+        "mount_m": [float(v) for v in scan.mount_m],
+        "frame_id": str(scan.frame_id),
+    }
 
 
 def _cv2():
@@ -61,6 +114,7 @@ class ReplayReader:
         self.rows = self._read_frames(self.root / "frames.csv")
         self.times_s = np.array([r[1] for r in self.rows], dtype=np.float64)  # (n_frames,)
         self.people = self._read_people(self.root / "people.csv")
+        self.scans, self.scan_frames = self._read_scans(self.root / "scans.csv", self.root / SCANS_FILE)
 
     def __len__(self) -> int:
         return len(self.rows)
@@ -68,6 +122,10 @@ class ReplayReader:
     @property
     def has_people(self) -> bool:
         return self.people is not None
+
+    @property
+    def has_scans(self) -> bool:
+        return bool(self.scans)
 
     @property
     def duration_s(self) -> float:
@@ -88,8 +146,11 @@ class ReplayReader:
             raise ReplayError(f"{path}: unknown key(s) {', '.join(unknown)}")
         if meta.get("format") != FORMAT:
             raise ReplayError(f"{path}: format must be {FORMAT!r}, got {meta.get('format')!r}")
-        if meta.get("version") != VERSION:
-            raise ReplayError(f"{path}: version {meta.get('version')!r} is not supported (this reader: {VERSION})")
+        if meta.get("version") not in READ_VERSIONS:
+            raise ReplayError(
+                f"{path}: version {meta.get('version')!r} is not supported (this reader: "
+                f"{', '.join(map(str, READ_VERSIONS))})"
+            )
         for key in ("width_px", "height_px"):
             v = meta.get(key)
             if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 8192:
@@ -109,6 +170,10 @@ class ReplayReader:
             or not all(isinstance(g, int | float) and not isinstance(g, bool) and math.isfinite(g) for g in goal)
         ):
             raise ReplayError(f"{path}: goal_m must be [x, y] (finite numbers) or null, got {goal!r}")
+        if meta.get("lidar") is not None:
+            if meta["version"] < 2:
+                raise ReplayError(f"{path}: lidar needs version 2, the index says version {meta['version']}")
+            _check_lidar(path, meta["lidar"])
         return meta
 
     def _read_frames(self, path: Path) -> list[tuple]:
@@ -188,7 +253,80 @@ class ReplayReader:
             out.append((ids, labels, xy))
         return out
 
+    def _read_scans(self, csv_path: Path, data_path: Path) -> tuple[list[LaserScan], np.ndarray]:
+        """The sweeps (LaserScan, checked) and the frame that first carried each, (n_sweeps,) int64."""
+        lidar = self.meta.get("lidar")
+        if lidar is None:
+            if csv_path.exists() or data_path.exists():
+                raise ReplayError(f"{csv_path.parent}: scans are present but index.json has no lidar")
+            return [], np.zeros(0, dtype=np.int64)
+        for path in (csv_path, data_path):
+            if not path.is_file():
+                raise ReplayError(f"{path}: missing (index.json has a lidar)")
+        rows = self._scan_rows(csv_path)
+        rings, beams = len(lidar["elevations_rad"]), lidar["beams"]
+        size = data_path.stat().st_size
+        if size != len(rows) * rings * beams * SCAN_DTYPE.itemsize:
+            raise ReplayError(
+                f"{data_path}: {size} bytes, but scans.csv lists {len(rows)} sweeps of {rings} x {beams} float32 "
+                f"({len(rows) * rings * beams * SCAN_DTYPE.itemsize} bytes)"
+            )
+        try:
+            ranges = np.fromfile(data_path, dtype=SCAN_DTYPE).astype(np.float32).reshape(len(rows), rings, beams)
+        except (OSError, ValueError) as exc:
+            raise ReplayError(f"{data_path}: not readable ({exc})") from exc
+        elevations = np.asarray(lidar["elevations_rad"], dtype=np.float64)  # (rings,) shared, read-only
+        mount = tuple(float(v) for v in lidar["mount_m"])
+        scans = []
+        for (k, _, stamp, a0, da, r0, r1), r in zip(rows, ranges, strict=True):
+            try:
+                scans.append(LaserScan(stamp, a0, da, r0, r1, elevations, r, mount, lidar["frame_id"]))
+            except ScanError as exc:
+                raise ReplayError(f"{data_path}: sweep {k}: {exc}") from exc
+        return scans, np.array([row[1] for row in rows], dtype=np.int64)
+
+    def _scan_rows(self, path: Path) -> list[tuple]:
+        rows: list[tuple] = []
+        try:
+            with path.open(newline="") as f:
+                reader = csv.reader(f)
+                header = next(reader, None)
+                if header is None or tuple(header) != SCAN_COLUMNS:
+                    raise ReplayError(f"{path}: header must be {','.join(SCAN_COLUMNS)}, got {header}")
+                for line_no, rec in enumerate(reader, start=2):
+                    rows.append(self._scan_row(f"{path} line {line_no}", rec, len(rows), rows[-1] if rows else None))
+        except (OSError, UnicodeDecodeError, csv.Error) as exc:
+            raise ReplayError(f"{path}: not readable ({exc})") from exc
+        return rows
+
+    def _scan_row(self, where: str, rec: list[str], expect: int, prev: tuple | None) -> tuple:
+        if len(rec) != len(SCAN_COLUMNS):
+            raise ReplayError(f"{where}: {len(rec)} fields, expected {len(SCAN_COLUMNS)}")
+        try:
+            k, frame = int(rec[0]), int(rec[1])
+            stamp, a0, da, r0, r1 = (float(v) for v in rec[2:])
+        except ValueError as exc:
+            raise ReplayError(f"{where}: {exc}") from exc
+        if k != expect:
+            raise ReplayError(f"{where}: sweep {k}, expected {expect} (rows in order, from 0)")
+        if not 0 <= frame < len(self.rows):
+            raise ReplayError(f"{where}: frame {frame} is not in frames.csv (0..{len(self.rows) - 1})")
+        if not all(math.isfinite(v) for v in (stamp, a0, da, r0, r1)):
+            raise ReplayError(f"{where}: stamp, angles and range limits must be finite")
+        if prev is not None and (frame <= prev[1] or stamp <= prev[2]):
+            raise ReplayError(f"{where}: frame and stamp_s must increase (previous sweep: frame {prev[1]}, "
+                              f"{prev[2]} s; this one: frame {frame}, {stamp} s)")
+        if stamp > self.rows[frame][1] + 1e-6:
+            raise ReplayError(
+                f"{where}: stamped {stamp} s, after frame {frame} that carried it ({self.rows[frame][1]} s)"
+            )
+        return (k, frame, stamp, a0, da, r0, r1)
+
     # ---- frames -------------------------------------------------------------------------------------
+    def sweep_at(self, k: int) -> int:
+        """The sweep frame k carries: the newest one first carried at or before it (-1: none yet)."""
+        return int(np.searchsorted(self.scan_frames, k, side="right")) - 1
+
     def index_at(self, t_rel_s: float, tolerance_s: float = 0.0) -> int:
         """The newest frame captured at or before t_rel_s (+ tolerance_s) after the first one (-1: none yet).
 
@@ -210,7 +348,9 @@ class ReplayReader:
         ids = labels = xy = None
         if self.people is not None:
             ids, labels, xy = self.people[k]
-        return Frame(t_s, x, y, yaw, v, rgb, depth, xy, ids, labels)
+        sweep = self.sweep_at(k)
+        scan = self.scans[sweep] if sweep >= 0 else None
+        return Frame(t_s, x, y, yaw, v, rgb, depth, xy, ids, labels, scan=scan)
 
     def _read_rgb(self, path: Path) -> np.ndarray:
         cv2 = _cv2()
@@ -307,7 +447,7 @@ class ReplayWriter:
         if depth != "none":
             (self.root / "depth").mkdir(exist_ok=True)
         self.width_px, self.height_px, self.depth, self.depth_unit_m = width_px, height_px, depth, depth_unit_m
-        meta = {
+        self._meta = {
             "format": FORMAT,
             "version": VERSION,
             "width_px": int(width_px),
@@ -317,8 +457,9 @@ class ReplayWriter:
             "fps": float(fps),
             "goal_m": None if goal_m is None else [float(goal_m[0]), float(goal_m[1])],
             "source": source,
+            "lidar": None,  # set by the first sweep
         }
-        (self.root / "index.json").write_text(json.dumps(meta, indent=2) + "\n")
+        self._write_index()
         self._frames = (self.root / "frames.csv").open("w", newline="")
         self._people = (self.root / "people.csv").open("w", newline="")
         self._fw = csv.writer(self._frames)
@@ -326,13 +467,21 @@ class ReplayWriter:
         self._fw.writerow(FRAME_COLUMNS)
         self._pw.writerow(PEOPLE_COLUMNS)
         self.n = 0
+        self.n_scans = 0
         self._last_t: float | None = None
+        self._last_scan_s: float | None = None
+        self._scans = self._scan_data = self._sw = None
+
+    def _write_index(self) -> None:
+        (self.root / "index.json").write_text(json.dumps(self._meta, indent=2) + "\n")
 
     def write(self, frame: Frame) -> None:
+        """One frame; its `scan`, when new (a later stamp than the last one written), as the next sweep."""
         if self._last_t is not None and frame.t_s <= self._last_t:
             raise ReplayError(f"{self.root}: frame time {frame.t_s} does not increase (previous {self._last_t})")
-        cv2 = _cv2()
         k = self.n
+        scan = self._new_scan(k, frame)
+        cv2 = _cv2()
         rgb_name = depth_name = ""
         if frame.rgb is not None:
             if frame.rgb.shape != (self.height_px, self.width_px, 3) or frame.rgb.dtype != np.uint8:
@@ -368,13 +517,48 @@ class ReplayWriter:
                 frame.truth_ids.tolist(), labels.tolist(), frame.truth_xy_m.tolist(), strict=True
             ):
                 self._pw.writerow([k, int(pid), int(label), repr(float(x)), repr(float(y))])
+        if scan is not None:
+            self._write_scan(k, scan)
         self.n += 1
         self._last_t = frame.t_s
+
+    def _new_scan(self, k: int, frame: Frame) -> LaserScan | None:
+        """The frame's sweep if it is one not written yet (checked before anything of the frame is written)."""
+        scan = frame.scan
+        if scan is None or (self._last_scan_s is not None and scan.stamp_s == self._last_scan_s):
+            return None  # no LiDAR, or the sweep the previous frames carried
+        if self._last_scan_s is not None and scan.stamp_s < self._last_scan_s:
+            raise ReplayError(f"frame {k}: scan stamp {scan.stamp_s} goes back (previous sweep {self._last_scan_s})")
+        if scan.stamp_s > frame.t_s + 1e-6:
+            raise ReplayError(f"frame {k}: scan stamped {scan.stamp_s} s, after the frame ({frame.t_s} s)")
+        lidar = self._meta["lidar"]
+        if lidar is not None and lidar_meta(scan) != lidar:
+            raise ReplayError(f"frame {k}: the sweep's beams, rings, mount or frame id differ from the first sweep's")
+        return scan
+
+    def _write_scan(self, k: int, scan: LaserScan) -> None:
+        if self._scans is None:
+            self._meta["lidar"] = lidar_meta(scan)
+            self._write_index()
+            self._scans = (self.root / "scans.csv").open("w", newline="")
+            self._scan_data = (self.root / SCANS_FILE).open("wb")
+            self._sw = csv.writer(self._scans)
+            self._sw.writerow(SCAN_COLUMNS)
+        self._sw.writerow([
+            self.n_scans, k, *(repr(float(v)) for v in (scan.stamp_s, scan.angle_min_rad, scan.angle_increment_rad,
+                                                         scan.range_min_m, scan.range_max_m)),
+        ])
+        self._scan_data.write(np.ascontiguousarray(scan.ranges_m, dtype=SCAN_DTYPE).tobytes())
+        self.n_scans += 1
+        self._last_scan_s = scan.stamp_s
 
     def close(self) -> None:
         if not self._frames.closed:
             self._frames.close()
             self._people.close()
+        if self._scans is not None and not self._scans.closed:
+            self._scans.close()
+            self._scan_data.close()
 
     def __enter__(self) -> ReplayWriter:
         return self

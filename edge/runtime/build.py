@@ -23,12 +23,13 @@ from edge.model_file import ModelFileError
 from edge.paths import DETECTOR_FILE, model_path
 from edge.perception.range_detector import RangeDetector
 from edge.plan.config import GVOConfig
+from edge.plan.free_space import FreeSpaceMap
 from edge.plan.gvo import Controller
 from edge.predict.registry import ConstantVelocityPredictor, EdgeModelPredictor, Predictor
 from edge.runtime.errors import StartupError
 from edge.runtime.pipeline import DetectorPerception, FrameGate, Perception, Pipeline, TruthPerception
 from edge.runtime.scheduler import Scheduler, SchedulerConfig
-from edge.runtime.sensor_perception import RangePerception
+from edge.runtime.sensor_perception import RANGE_TRACKING, RangePerception
 from firmware_bridge.robot import HEAD_CAMERA_FOVY_DEG, HEAD_CAMERA_MOUNT_M
 
 LEARNED_PREDICTORS = ("lstm", "o-lstm", "s-lstm", "sg-lstm")
@@ -53,6 +54,7 @@ class PipelineConfig:
     fps: float = 30.0
     camera: dict | None = None  # detector perception: {"fovy_deg", "mount_m", "pitch_down_deg"}
     require_image: bool = False  # refuse frames without a trustworthy camera image (edge.runtime.pipeline.FrameGate)
+    require_scan: bool = False  # refuse frames without a trustworthy LiDAR sweep (always with lidar and sensors)
     gvo: GVOConfig = field(default_factory=GVOConfig)
 
     def __post_init__(self) -> None:
@@ -93,21 +95,34 @@ def make_perception(config: PipelineConfig, obs_len: int, dt_s: float) -> tuple[
     if config.perception == "truth":
         return TruthPerception(obs_len, dt_s, config.fps), ""
     if config.perception == "lidar":
-        return RangePerception(RangeDetector(), tracker(obs_len, dt_s, config.fps)), ""
+        return RangePerception(RangeDetector(), tracker(obs_len, dt_s, config.fps, **RANGE_TRACKING)), ""
     camera, path = _camera_path(config, obs_len, dt_s)
     if config.perception == "sensors":
-        spec = config.camera or {}
-        fovy = math.radians(float(spec.get("fovy_deg", HEAD_CAMERA_FOVY_DEG)))
-        det = camera.detector.config
-        hfov = 2.0 * math.atan(math.tan(0.5 * fovy) * det.width_px / det.height_px)
-        view = (hfov, CAMERA_RANGE_M, tuple(spec.get("mount_m", HEAD_CAMERA_MOUNT_M)))
-        # one tracker for both sensors: the camera path's own, fed by the fused detections
-        return RangePerception(RangeDetector(), camera.tracker, camera=camera, camera_view=view), path
+        # one tracker for both sensors, with the LiDAR paths' settings (the camera path's own is not used)
+        return RangePerception(RangeDetector(), tracker(obs_len, dt_s, config.fps, **RANGE_TRACKING), camera), path
     return camera, path
 
 
-def tracker(obs_len: int, dt_s: float, fps: float):
-    """The person tracker, keeping the predictor's window at `fps`."""
+def camera_view(config: PipelineConfig, detector_config) -> tuple[float, float, tuple[float, float, float]]:
+    """The head camera's view (hfov_rad, range_m, mount_m in the base frame) for a detector's input size."""
+    spec = config.camera or {}
+    fovy = math.radians(float(spec.get("fovy_deg", HEAD_CAMERA_FOVY_DEG)))
+    hfov = 2.0 * math.atan(math.tan(0.5 * fovy) * detector_config.width_px / detector_config.height_px)
+    return hfov, CAMERA_RANGE_M, tuple(spec.get("mount_m", HEAD_CAMERA_MOUNT_M))
+
+
+def free_space_map(config: PipelineConfig, perception: Perception) -> FreeSpaceMap | None:
+    """What the perception's sensors cover, for the controller's free-space rule (edge.plan.free_space): the
+    LiDAR's sweeps and the camera's view. None for truth: ground truth sees everything."""
+    if config.perception == "truth":
+        return None
+    camera = perception if isinstance(perception, DetectorPerception) else getattr(perception, "camera", None)
+    view = camera_view(config, camera.detector.config) if camera is not None else None
+    return FreeSpaceMap(scans=config.perception in LIDAR_PERCEPTIONS, camera_view=view)
+
+
+def tracker(obs_len: int, dt_s: float, fps: float, **settings):
+    """The person tracker, keeping the predictor's window at `fps`; settings: other TrackerConfig fields."""
     try:  # a stage of the sensor paths, an optional part of a robot build
         from edge.perception.tracker import (  # optional: a robot build may leave the camera stages out
             Tracker,
@@ -115,7 +130,7 @@ def tracker(obs_len: int, dt_s: float, fps: float):
         )
     except ImportError as exc:
         raise StartupError(f"the detector stages are not in this build ({exc}); use --perception truth") from exc
-    return Tracker(TrackerConfig(dt_s=dt_s, obs_len=obs_len, max_frame_hz=max(60.0, fps)))
+    return Tracker(TrackerConfig(dt_s=dt_s, obs_len=obs_len, max_frame_hz=max(60.0, fps), **settings))
 
 
 def _camera_path(config: PipelineConfig, obs_len: int, dt_s: float) -> tuple[DetectorPerception, str]:
@@ -181,9 +196,11 @@ def build_pipeline(
     parts: Parts | None = None,
 ) -> Pipeline:
     """A ready pipeline: the predictor, fresh perception (or `parts` loaded before the sink was opened),
-    the GVO controller, the scheduler at config.fps and the frame gate."""
+    the GVO controller with the free-space map of the perception's sensors, the scheduler at config.fps and
+    the frame gate (camera images checked with the detector, sweeps with the LiDAR)."""
     parts = parts or load_parts(config)
     require_image = config.require_image or config.perception == "detector"
+    require_scan = config.require_scan or config.perception in LIDAR_PERCEPTIONS
     pipeline = Pipeline(
         parts.perception,
         parts.predictor,
@@ -191,7 +208,8 @@ def build_pipeline(
         sink,
         Scheduler(SchedulerConfig(fps=config.fps)),
         goal_m,
-        gate=FrameGate(require_image=require_image),
+        gate=FrameGate(require_image=require_image, require_scan=require_scan),
+        free_space=free_space_map(config, parts.perception),
     )
     pipeline.files = {"model": parts.model_file, "detector": parts.detector_file}
     return pipeline

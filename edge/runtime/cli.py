@@ -62,8 +62,10 @@ def _parser() -> argparse.ArgumentParser:
         "--perception",
         choices=("truth", "detector", "lidar", "sensors"),
         default=None,
-        help="detector: the camera's detector stages; lidar: the head LiDAR's range detector; sensors: both "
-        "into one tracker (--sim only); truth: ground-truth people (sim, annotated replay), an oracle",
+        help="sensors: the head camera and LiDAR into one tracker (the default with --sim, and with a --replay "
+        "that has both); detector: the camera's detector stages alone (the default with --camera); lidar: "
+        "the head LiDAR's range detector alone; truth: ground-truth people (sim, annotated replay), an oracle "
+        "for comparison",
     )
     p.add_argument(
         "--group-source",
@@ -232,11 +234,13 @@ def _main(args: argparse.Namespace) -> int:
         )
     if args.sim is not None and args.can and not args.can.startswith("virtual:"):
         return _fail(f"--sim needs a virtual bus (the firmware runs in this process), got --can {args.can}")
-    perception = args.perception or ("detector" if args.camera is not None else "truth")
+    # the robot's own senses by default; a replay's are read from the recording (_open_replay)
+    perception = args.perception or ("detector" if args.camera is not None else "sensors" if args.sim is not None
+                                     else None)
     if args.camera is not None and perception == "truth":
         return _fail("--camera has no ground truth: use --perception detector")
-    if perception in ("lidar", "sensors") and args.sim is None:
-        return _fail(f"--perception {perception} reads the head LiDAR, which only --sim has for now")
+    if perception in ("lidar", "sensors") and args.camera is not None:
+        return _fail(f"--perception {perception} reads the head LiDAR: --sim, or --replay a recording made with it")
     try:
         goal = tuple(float(v) for v in args.goal.split(","))
         if len(goal) != 2:
@@ -456,6 +460,7 @@ def _run_sim(args: argparse.Namespace, stop: StopFlag, cpus: list[int], t_main: 
     )
     print(
         f"collisions: at-fault {m.at_fault_collisions}, other {m.other_collisions}; "
+        f"clutter contacts {getattr(m, 'clutter_contacts', 0)}; "
         f"group splits {m.group_splits}; min distance {m.min_distance_m:.2f} m; "
         f"commands sent {result.host.commands_sent}, firmware trips {result.firmware_trips}"
     )
@@ -586,9 +591,15 @@ def _open_replay(args: argparse.Namespace):
         reader = ReplayReader(args.replay)
     except ReplayError as exc:
         raise StartupError(str(exc)) from exc
+    if args.perception is None:  # the robot's own senses the recording has; ground truth only without any
+        has_images = bool(reader.rows[0][6])
+        args.perception = ("sensors" if has_images else "lidar") if reader.has_scans else (
+            "detector" if has_images else "truth")
     if args.perception == "truth" and not reader.has_people:
         raise StartupError(f"{args.replay}: no people.csv, so no ground truth: use --perception detector")
-    if args.perception == "detector" and not reader.rows[0][6]:
+    if args.perception in ("lidar", "sensors") and not reader.has_scans:
+        raise StartupError(f"{args.replay}: no LiDAR sweeps for --perception {args.perception} (sgnav sim --lidar)")
+    if args.perception in ("detector", "sensors") and not reader.rows[0][6]:
         raise StartupError(f"{args.replay}: frames have no RGB images for the detector")
     return reader
 
@@ -631,7 +642,7 @@ class _LiveRun:
             return None
         self.stale += max(k - self.last_k - 1, 0)
         self.last_k = k
-        return lambda: reader.frame(k, load_images=self.args.perception == "detector")
+        return lambda: reader.frame(k, load_images=self.args.perception in ("detector", "sensors"))
 
     def _after_frame(self, result, t_rel_s: float) -> None:
         """Firmware silence, start-up time (process start to the first planned command on the wire), status."""

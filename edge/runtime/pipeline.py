@@ -11,7 +11,8 @@ Stages and what each hands on (everything in the odometry frame, metres):
     tracker     perception.track(t_s, observations | None) -> Tracks (per-person histories 0.4 s apart)
     grouping    Tracks -> partition: entity index per track (labelled members linked within 2.5 m now)
     predictor   entities (people and groups) -> SG-LSTM mean + sigma per entity (cached for GVO)
-    gvo         Controller.step -> (u_s, u_phi)
+    gvo         Controller.step -> (u_s, u_phi), with the space the sensors covered lately (free_space:
+                edge.plan.free_space, fed with each trusted frame's sweep and camera view; None for truth)
     command     sink.set_setpoint(u_s, u_phi): the host streams it on its own period
 
 Perception is pluggable (`Perception`): `TruthPerception` feeds ground-truth positions
@@ -38,6 +39,8 @@ from edge.entities import GROUP_ENTITY_BASE, PERSON_RADIUS_M, Entity, group_enti
 from edge.grouping.linking import link_groups
 from edge.grouping.online import OnlineGrouper
 from edge.perception.projection import box_owner
+from edge.perception.scan import LaserScan, ScanError, check_scan
+from edge.plan.free_space import FreeSpaceMap
 from edge.plan.gvo import Command, Controller
 from edge.plan.kinematics import RobotState
 from edge.predict.registry import ConstantVelocityPredictor, Predictor
@@ -47,6 +50,8 @@ TRACK_COAST_S = 0.8  # an unseen person is extrapolated this long, then dropped 
 PERCEPTION_HOLD_S = 0.5  # no trusted frame this long: command a stop until one arrives
 MIN_VALID_DEPTH_FRACTION = 0.05  # a forward camera in a room sees something
 MIN_RGB_MEAN = 2.0  # darker than this (of 255) is a dead sensor, not a dark room
+SCAN_MAX_AGE_S = 0.25  # no sweep newer than this (10 Hz: one missed sweep passes, two do not): refused
+MAX_SCAN_NAN_FRACTION = 0.5  # NaN on more of a sweep's beams than this is a dead LiDAR, not dropouts
 
 
 class PipelineError(RuntimeError):
@@ -69,6 +74,8 @@ class Frame:
     truth_labels: np.ndarray | None = None  # (n,) int64 group label, -1 = alone
     image_t_s: float | None = None  # the camera's own stamp of rgb/depth (a repeated stamp: a frozen sensor)
     scan: Any = None  # the LiDAR's latest sweep (edge.perception.scan.LaserScan); its stamp tells a new one
+    truth_static_xy_m: np.ndarray | None = None  # (k, 2) static obstacles (clutter) as disks, odometry frame (sim)
+    truth_static_radius_m: np.ndarray | None = None  # (k,) their radii
 
 
 @dataclass(frozen=True, eq=False)
@@ -107,6 +114,9 @@ class Perception(Protocol):
     def project(self, frame: Frame, detections: Any) -> Observations: ...
 
     def track(self, frame: Frame, observations: Observations | None) -> Tracks: ...
+
+    # Optional: static_obstacles(frame) -> (centres (k, 2), radii (k,)) odometry frame, or (None, None):
+    # the clutter GVO avoids as obstacles that do not move (`Pipeline._plan`).
 
 
 class CommandSink(Protocol):
@@ -234,6 +244,10 @@ class TruthPerception:
 
     def project(self, frame: Frame, detections: Observations) -> Observations:
         return detections
+
+    def static_obstacles(self, frame: Frame) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The frame's true clutter disks (an oracle, like its people): centres (k, 2), radii (k,); or Nones."""
+        return frame.truth_static_xy_m, frame.truth_static_radius_m
 
     def track(self, frame: Frame, observations: Observations | None) -> Tracks:
         t_s = frame.t_s
@@ -419,6 +433,7 @@ class FrameResult:
     entities: list[Entity] = field(default_factory=list)
     mode: str = ""  # the controller's decision mode
     tracks: Tracks | None = None  # the person tracks this frame's entities were formed from
+    partition: np.ndarray | None = None  # (n tracks,) the entity each track went into (the groups found)
 
 
 class FrameGate:
@@ -427,19 +442,63 @@ class FrameGate:
     `check(frame)` returns why a frame cannot be trusted ("" when it can): with an image required
     (the camera path, or a sim that checks its camera), a missing image, an image whose stamp did
     not advance (a frozen sensor), NaN or inf depth anywhere, depth returns on under 5 % of the
-    pixels, or an all-black image. A refused frame's people are not used: the tracker coasts.
+    pixels, or an all-black image. With a scan required (a perception that reads the LiDAR, or a sim
+    that checks it), the frame's latest sweep (a frame carries the newest sweep until the next; a
+    sweep seen before is not checked again): none ("no scan"), not a valid LaserScan ("malformed
+    scan"), none newer than `scan_max_age_s` ("stale scan": the LiDAR stopped, or repeats its stamp),
+    a new sweep that does not advance the stamp or repeats the last one's ranges exactly (a real
+    sweep's noise never does: "frozen scan"), or NaN on more than half its beams ("unreadable
+    scan": a dead sensor, not dropouts; a blinded sector passes, for the free-space rule). A refused
+    frame's people are not used: the tracker coasts.
     `holding(t_s)`: no trusted frame for `hold_s` (or none yet): the pipeline commands a stop.
     """
 
-    def __init__(self, require_image: bool = False, hold_s: float = PERCEPTION_HOLD_S) -> None:
+    def __init__(
+        self,
+        require_image: bool = False,
+        hold_s: float = PERCEPTION_HOLD_S,
+        require_scan: bool = False,
+        scan_max_age_s: float = SCAN_MAX_AGE_S,
+    ) -> None:
         self.require_image = bool(require_image)
+        self.require_scan = bool(require_scan)
         self.hold_s = float(hold_s)
+        self.scan_max_age_s = float(scan_max_age_s)
         self.refused: dict[str, int] = {}
         self.stops = 0  # frames on which the gate commanded a stop
         self._last_ok_s = -math.inf
         self._last_stamp_s = -math.inf
+        self._scan: LaserScan | None = None  # the newest sweep accepted
 
     def problem(self, frame: Frame) -> str:
+        return self._image_problem(frame) or self._scan_problem(frame)
+
+    def _scan_problem(self, frame: Frame) -> str:
+        if not self.require_scan:
+            return ""
+        scan = frame.scan
+        if scan is None:
+            return "no scan"
+        if scan is not self._scan:  # a sweep this gate has not accepted before
+            if not isinstance(scan, LaserScan):
+                return "malformed scan"
+            try:
+                check_scan(scan)
+            except ScanError:
+                return "malformed scan"
+            last = self._scan
+            if last is not None and scan.stamp_s <= last.stamp_s:
+                return "frozen scan"
+            if last is not None and np.array_equal(scan.ranges_m, last.ranges_m, equal_nan=True):
+                return "frozen scan"
+            if np.count_nonzero(np.isnan(scan.ranges_m)) > MAX_SCAN_NAN_FRACTION * scan.ranges_m.size:
+                return "unreadable scan"
+            self._scan = scan
+        if frame.t_s - scan.stamp_s > self.scan_max_age_s + 1e-9:
+            return "stale scan"
+        return ""
+
+    def _image_problem(self, frame: Frame) -> str:
         if not self.require_image and frame.rgb is None and frame.depth_m is None:
             return ""  # a source without a camera (truth replay): nothing to check
         if frame.rgb is None or frame.depth_m is None:
@@ -485,6 +544,7 @@ class Pipeline:
         goal_m: Sequence[float],
         link_m: float = 2.5,
         gate: FrameGate | None = None,
+        free_space: FreeSpaceMap | None = None,
     ) -> None:
         self.perception = perception
         self.predictor = predictor
@@ -494,6 +554,8 @@ class Pipeline:
         self.goal_m = np.asarray(goal_m, dtype=np.float64).reshape(2)
         self.link_m = float(link_m)
         self.gate = gate or FrameGate()
+        self.free_space = free_space  # what the sensors covered lately (edge.plan.free_space); None: truth
+        self.free_space_limited = 0  # frames on which the free-space rule forbade a control
         self.files: dict[str, str] = {}  # the model files it was built from (edge.runtime.build)
         self.planned = PlannedPredictions(predictor.obs_len, predictor.pred_len, predictor.dt_s, predictor.name)
         self.cv = ConstantVelocityPredictor(obs_len=predictor.obs_len, pred_len=predictor.pred_len, dt_s=predictor.dt_s)
@@ -530,6 +592,8 @@ class Pipeline:
             return FrameResult(s.end_frame(), None, None)
         p = self.perception
         refused = bool(self.gate.check(frame))
+        if self.free_space is not None and not refused:  # what this trusted frame's sensors covered
+            self.free_space.add(frame.t_s, (frame.x_m, frame.y_m, frame.yaw_rad), frame.scan, frame.rgb is not None)
         if not refused and s.should_run("detector"):
             detections = s.run("detector", p.detect, frame)
             observations = s.run("projection", p.project, frame, detections)
@@ -550,7 +614,7 @@ class Pipeline:
             self.gate.stops += 1
             command, mode = Command(0.0, 0.0), "perception_hold"
         else:
-            command = s.run("gvo", self.controller.step, state, entities, self.goal_m)
+            command = s.run("gvo", self._plan, state, entities, frame)
             debug = self.controller.debug
             mode = debug.mode if debug is not None else ""
         s.run("command", self.sink.set_setpoint, command.speed_mps, command.steer_rad)
@@ -559,7 +623,20 @@ class Pipeline:
         self.entities_max = max(self.entities_max, len(entities))
         self.groups_max = max(self.groups_max, sum(e.kind == "group" for e in entities))
         self.people_max = max(self.people_max, sum(e.member_count for e in entities))
-        return FrameResult(s.end_frame(), frame, command, entities, mode, tracks)
+        return FrameResult(s.end_frame(), frame, command, entities, mode, tracks, part)
+
+    def _plan(self, state: RobotState, entities: list[Entity], frame: Frame) -> Command:
+        """GVO, with the static obstacles (clutter disks) of a perception that reports them, and the space its
+        sensors covered lately (`free_space`, edge.plan.free_space)."""
+        static = getattr(self.perception, "static_obstacles", None)
+        xy, radius = static(frame) if static is not None else (None, None)
+        free = self.free_space.at(frame.t_s) if self.free_space is not None else None
+        command = self.controller.step(
+            state, entities, self.goal_m, static_xy_m=xy, static_radius_m=radius, free_space=free
+        )
+        unseen = self.controller.debug.unseen if self.controller.debug is not None else None
+        self.free_space_limited += int(unseen is not None and bool(unseen.any()))
+        return command
 
     def _predict(self, tracks: Tracks, part: np.ndarray, model: Predictor) -> list[Entity]:
         entities = tracks.entities if tracks.entities is not None else entities_from_tracks(tracks, part)

@@ -16,8 +16,12 @@ simulated time, one thread, deterministic:
     hardware       SimLowLevel (LowCmd bytes, CRC, motor PD) + Go2World (physics, the replayed crowd)
 
 A frame is the firmware's odometry (the host's latest State: the robot's start pose is the
-odometry frame) plus the people within `sense_range_m` in that frame and, with `render`, the
-head camera's RGB-D. The pipeline's compute is measured with perf_counter_ns and its scheduler
+odometry frame) plus the people within `sense_range_m` in that frame, the scenario's clutter
+(static boxes, sim.crowd.clutter) within that range as disks, and, with `render`, the head
+camera's RGB-D. The clutter stands in the world as solid boxes (the LiDAR and the camera see
+them); a robot geom touching one is a clutter contact (`EpisodeMetrics.clutter_contacts`).
+
+The pipeline's compute is measured with perf_counter_ns and its scheduler
 applies the overrun policy from those measurements; the sim clock does not wait (the command is
 applied at the frame's sim time) and a frame whose compute ran past the next frames' capture
 times drops them, as in real time. Results are deterministic while the policy skips and drops
@@ -26,9 +30,10 @@ nothing (`EpisodeResult.overrun_acted` says when it did).
 Faults (`faults=FaultPlan(...)`, sim.faults) go where they happen: wire faults into the robot's
 bus, bus-off into the host's, serial faults into the MAVLink pty, sensor faults into the frame the
 pipeline captures (the camera image: dropped, frozen, corrupted; the detector's people: nobody,
-a jump, ghosts), `host_restart` kills edge-run (host and pipeline) and starts a fresh one,
-`stall` stops the pipeline while the host streams its last setpoint, `clock_jump` moves the
-firmware's clock. What happened goes to `EpisodeResult.fault_report` (the fault suite's row keys).
+a jump, ghosts; the LiDAR's sweeps: dropped, frozen, phantoms, a blinded sector), `host_restart`
+kills edge-run (host and pipeline) and starts a fresh one, `stall` stops the pipeline while the
+host streams its last setpoint, `clock_jump` moves the firmware's clock. What happened goes to
+`EpisodeResult.fault_report` (the fault suite's row keys).
 
 Every episode ends with edge-run's orderly stop (zero speed for STOP_PERIODS host periods, then a
 latched EStop). A stage or the sim that raises ends the episode there: the robot is stopped in
@@ -62,7 +67,8 @@ from firmware_bridge.host.can_log import CanLog
 from firmware_bridge.host.mavlink_host import MavlinkHostConfig
 from firmware_bridge.host.streaming import STOP_PERIODS, HostStats
 from firmware_bridge.protocol.messages import EStopReason
-from sim.crowd.contact import CrowdContact
+from sim.crowd.clutter import clutter_boxes, clutter_disks, corners_m
+from sim.crowd.contact import ClutterContact, CrowdContact
 from sim.crowd.replay import CrowdReplay, parked
 from sim.crowd.scenario import Scenario
 from sim.episodes.hosts import CanSide, CommandProxy, MavSide
@@ -157,6 +163,8 @@ class SimSource:
         self.t_s = 0.0
         self.replay_t_s = 0.0
         self._cam = None  # the frame grab() rendered, taken by the next read()
+        disk_xy, self.static_radius_m = clutter_disks(scenario.clutter)  # (k, 2) scene frame, (k,)
+        self.static_xy_m = self.to_odom(disk_xy)  # (k, 2) the clutter's disks, odometry frame (static)
 
     def to_odom(self, xy_m: np.ndarray) -> np.ndarray:
         """(n, 2) scene (world) frame -> odometry frame (the robot's start pose)."""
@@ -174,7 +182,10 @@ class SimSource:
         if self.camera is not None:
             self._cam = self.camera.render()
         if self.lidar is not None and self.t_s >= self._next_scan_s - 1e-9:
-            self._scan = self.lidar.scan(self.t_s)
+            scan = self.lidar.scan(self.t_s)
+            if self.faults is not None and self.faults.lidar.active:
+                scan = self.faults.lidar.scan(scan, self.t_s)  # None: it never arrived (the last one stays)
+            self._scan = scan if scan is not None else self._scan
             self._next_scan_s = self.t_s + 1.0 / self.lidar.config.rate_hz
 
     def _image(self):
@@ -198,7 +209,12 @@ class SimSource:
         rgb = depth = stamp = None
         if self.camera is not None:
             rgb, depth, stamp = self._image()
-        return Frame(self.t_s, x, y, yaw, v, rgb, depth, xy, ids, labels, stamp, self._scan)
+        sxy, sr = self.static_xy_m, self.static_radius_m
+        near = np.hypot(sxy[:, 0] - x, sxy[:, 1] - y) - sr <= self.range_m  # the clutter within sensing range
+        return Frame(
+            self.t_s, x, y, yaw, v, rgb, depth, xy, ids, labels, stamp, self._scan,
+            truth_static_xy_m=sxy[near], truth_static_radius_m=sr[near],
+        )
 
 
 def run_episode(
@@ -232,7 +248,8 @@ class _Episode:
         last = k0 + int(math.ceil(max(run_s, self.limit_s) / replay.dt_s)) + 1
         self.crowd = CrowdReplay.window(replay, max(k0 - cfg.obs_len, 0), last)
         self.bodies = self.crowd.person_bodies(*random_appearance(self.crowd.n_people, cfg.appearance_seed))
-        self.world = Go2World(persons=self.bodies)
+        self.boxes = clutter_boxes(scenario.clutter)
+        self.world = Go2World(persons=self.bodies, boxes=self.boxes)
         self.world.reset(*scenario.start_m, scenario.start_yaw_rad)
         self.goal = np.array(scenario.goal_m)
         self.host_ns = s_to_ns(1.0 / cfg.host_hz)
@@ -246,15 +263,19 @@ class _Episode:
         self.sink = CommandProxy(self.side)
         self.source = SimSource(
             scenario, self.crowd, self.sink.latest_state, self.camera, cfg.sense_range_m, faults,
-            Lidar(self.world, seed=zlib.crc32(scenario.name.encode())) if cfg.lidar else None,
+            Lidar(self.world, seed=zlib.crc32(scenario.name.encode())) if cfg.lidar or _lidar_faults(faults) else None,
         )
         self.goal_odom = self.source.to_odom(self.goal[None, :])[0]
         self.pipelines: list[Pipeline] = []
         self._new_pipeline()
         self.contact = CrowdContact(self.world)
+        self.clutter_contact = ClutterContact(self.world, [b.name for b in self.boxes])
         self.metrics = EpisodeMetrics(scenario.name, scenario.scene, straight_s=self.straight_s)
-        self.recorder = MetricsRecorder(self.metrics, self.crowd.ped_ids, self.crowd.labels, self.crowd.seen_from_s)
-        self.trace = Trace()
+        self.recorder = MetricsRecorder(
+            self.metrics, self.crowd.ped_ids, self.crowd.labels, self.crowd.seen_from_s,
+            clutter_names=tuple(b.name for b in self.boxes),
+        )
+        self.trace = Trace(boxes_xy=[corners_m(c) for c in scenario.clutter])
         self.tracking = TrackingLog()
         self.path_odom: list[tuple[float, float]] = []
         self.next_host = self.next_frame = self.next_plot = 0
@@ -330,6 +351,10 @@ class _Episode:
             )
             if self.metrics.at_fault_collisions + self.metrics.other_collisions > before:
                 self.trace.collisions_xy.append(base_xy.copy())
+            if self.boxes:  # a clutter contact is marked where it happened, as a person's is
+                speed_mps = float(np.hypot(vel_xy[0], vel_xy[1]))
+                if self.recorder.on_clutter(ep_t_s, self.clutter_contact.touching(), speed_mps):
+                    self.trace.collisions_xy.append(base_xy.copy())
         return True
 
     def _frame(self, people: np.ndarray, ep_t_s: float, replay_t_s: float, on_frame) -> bool:
@@ -350,7 +375,7 @@ class _Episode:
         self.source.t_s, self.source.replay_t_s = ep_t_s, replay_t_s
         self.source.grab()
         result = self.pipeline.run_frame(self.source.read)
-        self.tracking.add(result.frame, result.tracks)
+        self.tracking.add(result.frame, result.tracks, result.partition)
         self.drop_pending = int(result.report.e2e_ns // self.frame_ns)
         if on_frame is not None:
             on_frame(result)
@@ -449,7 +474,10 @@ class _Episode:
         in_time = m.time_s <= self.limit_s + 1e-9
         if m.reached and not in_time:
             m.events.append(f"goal reached after the time limit ({m.time_s:.1f} s > {self.limit_s:.1f} s)")
-        m.success = m.reached and in_time and m.at_fault_collisions == 0 and not m.fell and not self.error
+        m.success = (
+            m.reached and in_time and m.at_fault_collisions == 0 and m.clutter_contacts == 0 and not m.fell
+            and not self.error
+        )
         timing = self.pipeline.scheduler.summary()
         gvo_ms = timing["stages_ms"].get("gvo", {})
         if gvo_ms.get("p50") is not None:
@@ -499,6 +527,8 @@ def fault_report(ep: _Episode) -> dict:
         "frames_refused": sum(refused.values()),
         "refused_by_reason": refused,
         "perception_stops": sum(p.gate.stops for p in ep.pipelines),
+        "free_space_limited": sum(p.free_space_limited for p in ep.pipelines),
+        "lidar": vars(faults.lidar.counters).copy(),
         "coasted": sum(getattr(p.perception, "coasted", 0) for p in ep.pipelines),
         "counters": dict(faults.counters),
     }
@@ -522,6 +552,11 @@ def _jump_firmware_clock(robot: SimRobot, at_ns: int, jump_s: float) -> None:
     robot.node.clock = clock
     robot.link.clock = clock
     robot.runtime = _ShiftedRuntime(robot.runtime, clock)
+
+
+def _lidar_faults(faults: FaultPlan | None) -> bool:
+    """LiDAR faults: the LiDAR is cast whatever the perception, and the edge checks its sweeps."""
+    return faults is not None and faults.spec.needs_lidar()
 
 
 def _stalled(faults: FaultPlan | None, ep_t_s: float) -> bool:

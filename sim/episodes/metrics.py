@@ -22,9 +22,12 @@
   check, `sim.crowd.car_loop`), sampled per control period;
 - group space: time the robot's centre spends inside a linked group's convex
   hull inflated by one body radius (`PERSON_RADIUS_M`);
+- clutter contact: a robot geom touches one of the scene's static boxes (poles, bins, benches,
+  walls; sim.crowd.clutter), counted once per box per episode. Clutter never moves, so every
+  such contact is the robot's doing: there is no "other" kind;
 - min distance: smallest robot-centre to person-centre distance;
 - time ratio (successes): time to goal / (straight-line length / top speed);
-- success: the goal reached in time, no at-fault collision, no fall.
+- success: the goal reached in time, no at-fault collision, no clutter contact, no fall.
 """
 
 from __future__ import annotations
@@ -55,6 +58,7 @@ class EpisodeMetrics:
     straight_s: float = 0.0
     at_fault_collisions: int = 0
     other_collisions: int = 0
+    clutter_contacts: int = 0  # static boxes touched (each once)
     at_fault_base: int = 0  # the same contacts judged by the trot-cycle base velocity alone (drift included)
     at_fault_instantaneous: int = 0  # ... and by the instantaneous base velocity (sway included)
     group_splits: int = 0
@@ -108,8 +112,11 @@ class MetricsRecorder:
         *,
         tick_s: float = TICK_S,
         window_s: float = GAIT_WINDOW_S,
+        clutter_names: tuple[str, ...] = (),
     ):
         self.m = metrics
+        self.clutter_names = tuple(clutter_names)  # the static boxes, in the order on_clutter's mask has them
+        self._clutter_hit = np.zeros(len(self.clutter_names), dtype=bool)
         self.ped_ids = ped_ids  # (n,)
         self.labels = labels  # (n,)
         self.seen_from_s = seen_from_s  # (n,)
@@ -177,6 +184,20 @@ class MetricsRecorder:
                 f"visible {visible_s:.1f} s"
                 + (f", bearing {math.degrees(_bearing(to_person, yaw_rad)):+.0f} deg" if yaw_rad is not None else "")
             )
+
+    def on_clutter(self, episode_t_s: float, touching: np.ndarray, speed_mps: float) -> int:
+        """Every control tick with clutter: touching (n_boxes,) bool now; returns how many boxes were
+        touched for the first time (each counts once per episode)."""
+        new = touching & ~self._clutter_hit
+        if not new.any():
+            return 0
+        self._clutter_hit |= new
+        for k in np.flatnonzero(new).tolist():
+            self.m.clutter_contacts += 1
+            self.m.events.append(
+                f"t={episode_t_s:5.1f} s CLUTTER contact with {self.clutter_names[k]}: robot {speed_mps:.2f} m/s"
+            )
+        return int(new.sum())
 
     def on_control(
         self,

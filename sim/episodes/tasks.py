@@ -68,7 +68,8 @@ class Outcome:
         return {
             "name": self.name, "perception": self.perception, "success": m.success, "reached": m.reached,
             "time_s": round(m.time_s, 3), "at_fault_collisions": m.at_fault_collisions,
-            "other_collisions": m.other_collisions, "group_splits": m.group_splits, "fell": m.fell,
+            "other_collisions": m.other_collisions, "clutter_contacts": m.clutter_contacts,
+            "group_splits": m.group_splits, "fell": m.fell,
             "min_distance_m": round(m.min_distance_m, 4), "error": self.error, "overrun_acted": self.overrun_acted,
         }
 
@@ -111,6 +112,8 @@ def run_task(task: EpisodeTask) -> Outcome:
     config = task.pipeline
     if faults is not None and faults.spec.needs_camera():
         config = replace(config, require_image=True)  # the edge checks every camera image it is given
+    if faults is not None and faults.spec.needs_lidar():
+        config = replace(config, require_scan=True)  # the edge checks every LiDAR sweep it is given
     loaded = [load_parts(config)]  # a bad model file fails before the episode starts
 
     def make(sink):  # a host_restart builds a fresh pipeline, from freshly loaded parts
@@ -156,7 +159,8 @@ def write_episode_folder(out_dir: Path, task: EpisodeTask, result: EpisodeResult
     title = (
         f"{task.scenario.name}: {verdict(m, result.error)}  t={m.time_s:.1f}/{m.straight_s:.1f} s  "
         f"at-fault {m.at_fault_collisions} "
-        f"other {m.other_collisions} splits {m.group_splits}  min {m.min_distance_m:.2f} m"
+        f"other {m.other_collisions} clutter {m.clutter_contacts} splits {m.group_splits}  "
+        f"min {m.min_distance_m:.2f} m"
     )
     sc = task.scenario
     draw_topdown(out_dir / "topdown.png", result.trace, sc.start_m, sc.goal_m, result.person_rgb, title)

@@ -4,7 +4,8 @@ Drawn in the scene frame, 1 m grid: people's tracks during the episode (group
 members in their group's colour, people alone grey), their final positions as
 body disks, the robot's path (black, thick) with start (green) and goal (red),
 and at about 1 Hz the controller's predicted obstacle paths (thin, orange) and
-its chosen path (blue), blended light. Collisions are marked with a red ring.
+its chosen path (blue), blended light. Clutter (static boxes) is drawn dark grey.
+Collisions, with people or clutter, are marked with a red ring.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ class Trace:
     people_xy: list[np.ndarray] = field(default_factory=list)  # per control step (n, 2), NaN absent
     predictions: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)  # (M, S+1, 2), (S+1, 2)
     collisions_xy: list[np.ndarray] = field(default_factory=list)
+    boxes_xy: list[np.ndarray] = field(default_factory=list)  # clutter footprints, (4, 2) corners each
 
 
 def draw_topdown(
@@ -62,6 +64,8 @@ def draw_topdown(
         v = int((hi[1] - gy) * PX_PER_M)
         cv2.line(img, (0, v), (size[0] - 1, v), (235, 235, 235), 1)
     bgr = (people_rgb[:, ::-1] * 255).astype(int)  # (n, 3)
+    for corners in trace.boxes_xy:
+        cv2.fillPoly(img, [px(corners)], (90, 90, 90), cv2.LINE_AA)
     if trace.people_xy:
         people = np.stack(trace.people_xy)  # (T, n, 2)
         for j in range(people.shape[1]):

@@ -1,14 +1,23 @@
 """How well an episode's person tracks follow the people, scored with py-motmetrics (CLEAR MOT and IDF1).
 
     log = TrackingLog(radius_m=8.0)
-    log.add(frame, tracks)          # each perception frame: the sim's truth and the pipeline's tracks
+    log.add(frame, tracks, partition)  # each perception frame: the sim's truth, the pipeline's tracks and
+                                       # the groups it found in them (the entity of each track)
     score([log, ...])               # one accumulator over every episode's frames -> {"mota", "idf1", ...}
+    group_score({scene: [log, ...]})  # pairwise group F1 on the tracked people, per scene and the mean
 
 Every `every`-th frame (10 Hz at 30 fps) the people within `radius_m` of the robot are the ground truth
 and the tracks within `radius_m` the hypotheses, matched within `match_m` (squared distances to
 motmetrics, NaN beyond). The truth is the sim's (every person, seen or hidden); truth perception's tracks
 score as an oracle. Episodes are kept apart in the one accumulator: frame and object ids are offset per
 episode. The metric is motmetrics' own; this module only hands it distances.
+
+Groups, by the rule of the group detector's scoring on the raw scenes (training.groups.scoring): pairs
+of people, "same group" or not, counted over frames. Here the people are the ones the sensors track:
+on each scored frame, every truth person within `radius_m` matched to a track within `match_m`
+(nearest pairs first); for every two of them the truth is "same labelled group" (the scene's
+groups.txt labels) and the decision is "their tracks went into the same entity". Precision, recall and
+F1 count pair-frames; `group_score` gives F1 per scene and the mean over the scenes.
 """
 
 from __future__ import annotations
@@ -16,6 +25,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from edge.perception.assignment import nearest_pairs
 
 TRACK_RADIUS_M = 8.0
 MATCH_M = 0.5
@@ -27,10 +38,12 @@ class TrackingLog:
     radius_m: float = TRACK_RADIUS_M
     every: int = 3
     frames: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)  # (gt ids, hyp ids, d2)
+    pairs: list[int] = field(default_factory=lambda: [0, 0, 0])  # group pair-frames: tp, fp, fn
     _n: int = 0
 
-    def add(self, frame, tracks) -> None:
-        """frame: edge.runtime.pipeline.Frame (its truth, odometry frame); tracks: its Tracks (or None)."""
+    def add(self, frame, tracks, partition: np.ndarray | None = None) -> None:
+        """frame: edge.runtime.pipeline.Frame (its truth, odometry frame); tracks: its Tracks (or None);
+        partition: (n tracks,) the entity each track went into (None: groups not scored)."""
         self._n += 1
         if (self._n - 1) % self.every or frame is None or frame.truth_xy_m is None or frame.truth_ids is None:
             return
@@ -45,8 +58,24 @@ class TrackingLog:
             keep = np.hypot(*(hyp_xy - here).T) <= self.radius_m
             hyp_ids, hyp_xy = np.asarray(tracks.ids, dtype=np.int64)[keep], hyp_xy[keep]
         d2 = ((gt_xy[:, None, :] - hyp_xy[None, :, :]) ** 2).sum(axis=2)  # (n_gt, n_hyp)
+        if partition is not None and frame.truth_labels is not None and d2.size:
+            part = np.asarray(partition, dtype=np.int64)[keep]
+            self._add_pairs(np.asarray(frame.truth_labels, dtype=np.int64)[near], part, d2)
         d2 = np.where(d2 <= MATCH_M**2, d2, np.nan)
         self.frames.append((gt_ids, hyp_ids, d2))
+
+    def _add_pairs(self, labels: np.ndarray, part: np.ndarray, d2: np.ndarray) -> None:
+        """Group pair counts of one frame: labels (n_gt,) truth groups (-1 alone), part (n_hyp,) entities."""
+        gi, hi = nearest_pairs(np.sqrt(d2), MATCH_M)
+        if gi.size < 2:
+            return
+        lab, ent = labels[gi], part[hi]
+        iu = np.triu_indices(gi.size, k=1)
+        truth = (lab[iu[0]] == lab[iu[1]]) & (lab[iu[0]] >= 0)
+        found = ent[iu[0]] == ent[iu[1]]
+        self.pairs[0] += int(np.count_nonzero(truth & found))
+        self.pairs[1] += int(np.count_nonzero(~truth & found))
+        self.pairs[2] += int(np.count_nonzero(truth & ~found))
 
 
 def score(logs: list[TrackingLog]) -> dict:
@@ -67,3 +96,17 @@ def score(logs: list[TrackingLog]) -> dict:
     out.update({k: int(row[k]) for k in names[2:]})
     out["frames"] = n
     return out
+
+
+def group_score(logs_by_scene: dict[str, list[TrackingLog]]) -> dict:
+    """Pairwise group precision, recall and F1 per scene (over its logs' pair-frames), and the mean F1
+    over the scenes that had a true or a found pair (None when none had)."""
+    per = {}
+    for scene, logs in logs_by_scene.items():
+        tp, fp, fn = (sum(log.pairs[i] for log in logs) for i in range(3))
+        p = tp / (tp + fp) if tp + fp else 0.0
+        r = tp / (tp + fn) if tp + fn else 0.0
+        f1 = 2 * p * r / (p + r) if p + r else 0.0
+        per[scene] = {"f1": f1 if tp + fp + fn else None, "precision": p, "recall": r, "tp": tp, "fp": fp, "fn": fn}
+    scored = [v["f1"] for v in per.values() if v["f1"] is not None]
+    return {"mean_f1": sum(scored) / len(scored) if scored else None, "per_scene": per}

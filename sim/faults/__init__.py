@@ -5,5 +5,6 @@
     wire       FaultyBus: CAN faults host -> firmware
     serial     FaultyPort: MAVLink byte faults
     perception PerceptionFaults: camera frames and the detector's people
+    lidar      LidarFaults: LiDAR sweeps dropped, frozen, with phantoms, a blinded sector
     clock      JumpClock (the firmware's clock jumps) and StopMonitor (failsafe stops, drive gaps)
 """

@@ -6,6 +6,7 @@ import zlib
 
 import numpy as np
 
+from sim.faults.lidar import LidarFaults
 from sim.faults.perception import PerceptionFaults
 from sim.faults.spec import FaultSpec
 
@@ -19,6 +20,7 @@ class FaultPlan:
         self.wire = spec.group("wire")
         self.serial = spec.group("serial")
         self.perception = PerceptionFaults(spec.group("perception"), self.rng("perception"))
+        self.lidar = LidarFaults(spec.group("lidar"), self.rng("lidar"))
         self.host_restart = spec.get("host_restart")
         self.stall = spec.get("stall")
         self.clock_jump = spec.get("clock_jump")

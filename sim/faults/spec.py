@@ -5,6 +5,7 @@
     robot_bus = FaultyBus(can.Bus(...), plan.wire, clock, rng=plan.rng("wire"))   # host -> firmware faults
     port = FaultyPort(serial_port, plan.serial, clock, rng=plan.rng("serial"))   # MAVLink byte faults
     frame = plan.perception.frame(camera_frame, t_s)    # what the camera delivers: None, frozen, corrupted
+    scan = plan.lidar.scan(sweep, t_s)                  # what the LiDAR delivers: None, frozen, altered
     xy, ids, labels = plan.perception.people(xy, ids, labels, t_s, robot_xy)     # what the detector reports
 
 SPEC grammar: `all`, `none`, or comma-separated items `KEY[=VALUE][@START[+DURATION]]`,
@@ -21,16 +22,21 @@ windows on keys that take none are errors (FaultSpecError names the key).
     serial (MAVLink, host -> fw)   garbage=P  truncate=P (per packet)  unplug (device gone, then back)
     perception                     drop_frames=P  freeze=P  depth_nan=P  depth_inf=P  depth_zero=P
                                    black=P  no_detections=P  many_boxes=P (300 ghost people)  teleport=P
+    lidar (per sweep, sim.faults.lidar)  lidar_drop=P  lidar_freeze=P  lidar_phantom=P
+                                   lidar_blind[=DEG] (a sector DEG wide reads NaN or a constant 0.08 m)
     host                           host_restart (edge-run killed: silent, then a fresh host)
                                    stall (the edge pipeline stalls; the host streams its last setpoint)
     firmware                       clock_jump=SECONDS (the firmware's clock jumps, either way)
 
-Probabilities are per frame / packet / camera frame / perception frame. Sensor faults go into the
-edge pipeline's input (the frame it captures); the edge refuses what it cannot trust
-(edge.runtime.pipeline.FrameGate) and coasts its tracks. `all`
+Probabilities are per frame / packet / camera frame / perception frame / LiDAR sweep. Sensor faults go
+into the edge pipeline's input (the frame it captures); the edge refuses what it cannot trust
+(edge.runtime.pipeline.FrameGate) and coasts its tracks. Camera faults make the episode render the
+camera and the edge check every image, LiDAR faults cast the LiDAR and check every sweep, whatever
+the perception (`needs_camera`, `needs_lidar`). `all`
 composes every class but the serial ones at once (events staggered; serial
 faults need the MAVLink link, so they cannot share a spec with CAN faults);
-`FAULT_CLASSES` lists the classes the fault suite runs one by one.
+`FAULT_CLASSES` lists the classes the fault suite runs one by one; a group's name as the spec
+(`lidar`, `perception`, `wire`, ...) selects that group's classes (`fault_classes`).
 """
 
 from __future__ import annotations
@@ -47,7 +53,7 @@ class FaultSpecError(ConfigError):
 
 @dataclass(frozen=True, slots=True)
 class KeySpec:
-    group: str  # wire | serial | perception | host | firmware
+    group: str  # wire | serial | perception | lidar | host | firmware
     kind: str  # "prob" | "ms" | "flag" | "event" | "seconds"
     lo: float
     hi: float
@@ -78,12 +84,18 @@ KEYS: dict[str, KeySpec] = {
     "no_detections": KeySpec("perception", "prob", 0.0, 1.0, 0.2, help="detector returns nothing"),
     "many_boxes": KeySpec("perception", "prob", 0.0, 1.0, 0.2, help="hundreds of ghost people"),
     "teleport": KeySpec("perception", "prob", 0.0, 1.0, 0.2, help="a track jumps 5-50 m"),
+    "lidar_drop": KeySpec("lidar", "prob", 0.0, 1.0, 0.3, help="a LiDAR sweep never arrives"),
+    "lidar_freeze": KeySpec("lidar", "prob", 0.0, 1.0, 0.3, help="the LiDAR repeats its last sweep"),
+    "lidar_phantom": KeySpec("lidar", "prob", 0.0, 1.0, 0.3, help="phantom returns: a blob and 20 points"),
+    "lidar_blind": KeySpec("lidar", "flag", 0.0, 360.0, 90.0, help="a sector DEG wide reads NaN or 0.08 m"),
     "host_restart": KeySpec("host", "event", 0.0, 0.0, 0.0, 3.0, 1.0, "edge-run killed, restarted"),
     "stall": KeySpec("host", "event", 0.0, 0.0, 0.0, 3.0, 1.0, "a pipeline stage stalls"),
     "clock_jump": KeySpec("firmware", "seconds", -10.0, 10.0, 0.5, 3.0, 0.0, "firmware clock jumps"),
 }
 
+FAULT_GROUPS = tuple(dict.fromkeys(ks.group for ks in KEYS.values()))  # `--faults GROUP`: that group's rows
 CAMERA_KEYS = ("drop_frames", "freeze", "depth_nan", "depth_inf", "depth_zero", "black")
+LIDAR_KEYS = ("lidar_drop", "lidar_freeze", "lidar_phantom", "lidar_blind")
 
 # The fault suite's rows: one class each (`sgnav sim --suite --faults all`).
 FAULT_CLASSES: dict[str, str] = {
@@ -106,6 +118,11 @@ FAULT_CLASSES: dict[str, str] = {
     "no_detections": "no_detections=0.2",
     "many_boxes": "many_boxes=0.1",
     "teleport": "teleport=0.1",
+    # the LiDAR rows: what each must show is sim.suites.fault_suite.EXPECTED (docs/safety.md)
+    "lidar_dropout": "lidar_drop=1@3s+2s",  # no sweep for 2 s
+    "lidar_frozen": "lidar_freeze=1@3s+2s",  # the same sweep for 2 s
+    "lidar_phantom": "lidar_phantom=0.3",
+    "lidar_blind": "lidar_blind=90",  # the left front, 10-100 deg, all episode
     "host_restart": "host_restart@3s",
     "stage_stall": "stall@3s",
     "clock_jump_fwd": "clock_jump=0.5@3.007s",  # between two commands (they go out every 20 ms)
@@ -154,6 +171,10 @@ class FaultSpec:
     def needs_camera(self) -> bool:
         """Camera faults: the episode renders the head camera and the edge checks every image."""
         return any(i.key in CAMERA_KEYS for i in self.items)
+
+    def needs_lidar(self) -> bool:
+        """LiDAR faults: the episode casts the LiDAR and the edge checks every sweep."""
+        return any(i.key in LIDAR_KEYS for i in self.items)
 
 
 def _parse_time_s(text: str, item: str) -> float:
@@ -246,9 +267,14 @@ def parse_fault_spec(text: str) -> FaultSpec:
 
 
 def fault_classes(text: str) -> list[tuple[str, FaultSpec]]:
-    """`all` -> every class of FAULT_CLASSES (the fault suite's rows); otherwise one row for the spec."""
+    """`all` -> every class of FAULT_CLASSES (the fault suite's rows); a group name (`lidar`, `wire`, ...) ->
+    `none` and the classes of that group; otherwise `none` and one row for the spec."""
     if isinstance(text, str) and text.strip() == "all":
         return [(name, parse_fault_spec(spec)) for name, spec in FAULT_CLASSES.items()]
+    if isinstance(text, str) and text.strip() in FAULT_GROUPS:
+        rows = [(name, parse_fault_spec(spec)) for name, spec in FAULT_CLASSES.items()]
+        group = text.strip()
+        return [rows[0]] + [(n, s) for n, s in rows[1:] if all(KEYS[i.key].group == group for i in s.items)]
     spec = parse_fault_spec(text)
     rows = [("none", parse_fault_spec("none"))]
     if not spec.empty:

@@ -5,7 +5,9 @@ predictor, GVO, the firmware over CAN, lockstep in sim time, as `edge-run --sim`
 perception frame is written as it was captured: the head camera's RGB (PNG) and ray depth
 (16-bit PNG in millimetres, or float32 NPY), the firmware's odometry at capture, and the
 ground-truth people in the odometry frame (people.csv), so `edge-run --replay DIR` can run
-either the detector or ground-truth perception on it.
+either the detector or ground-truth perception on it. With `lidar` (`--lidar`), the head
+LiDAR's sweeps too (sim.sensors.lidar, 10 Hz: scans.csv and scans.f32), each with the frame
+that first carried it, for the `lidar` and `sensors` perceptions.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ class RecordResult:
     frames: int
     sim_s: float
     out_dir: Path
+    sweeps: int = 0
 
 
 def record_scenario(
@@ -36,13 +39,15 @@ def record_scenario(
     depth: str = "png16",
     predictor: str = "cv",
     model_path: Path | None = None,
+    lidar: bool = False,
 ) -> RecordResult:
-    """Drive `scenario` and write every frame to `out_dir`; duration_s 0: the scenario's time limit."""
+    """Drive `scenario` and write every frame to `out_dir`; duration_s 0: the scenario's time limit;
+    lidar: the head LiDAR's sweeps too."""
     config = PipelineConfig(
         predictor=predictor, split=HELD_OUT_SPLIT[scenario.scene], model_file=str(model_path or ""), fps=fps
     )
     parts = load_parts(config)  # a bad model file fails before anything is written
-    cfg = EpisodeConfig(fps=fps, duration_s=duration_s, render=True)
+    cfg = EpisodeConfig(fps=fps, duration_s=duration_s, render=True, lidar=lidar)
     writer_box: dict = {}
 
     def make(sink):
@@ -65,7 +70,7 @@ def record_scenario(
     n = writer_box["w"].n if "w" in writer_box else 0
     if n:
         _set_goal(out_dir, result.goal_odom_m)
-    return RecordResult(n, result.metrics.sim_s, out_dir)
+    return RecordResult(n, result.metrics.sim_s, out_dir, writer_box["w"].n_scans if n else 0)
 
 
 def _set_goal(out_dir: Path, goal_m: tuple[float, float]) -> None:

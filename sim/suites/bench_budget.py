@@ -1,7 +1,7 @@
 """`sgnav bench budget`: does this board hold the frame budget? A pass/fail check with numbers.
 
     sgnav bench budget [--cores 2] [--fps 30] [--minutes 10] [--scenario students03_00]
-                       [--replay DIR] [--perception truth|detector] [--json PATH]
+                       [--replay DIR] [--perception truth|detector|lidar|sensors] [--json PATH]
 
 Runs the whole edge pipeline (edge.runtime.pipeline) in REAL time, frames at --fps on the wall
 clock, pinned to --cores CPUs with BLAS capped at that many threads, for --minutes:
@@ -12,7 +12,9 @@ clock, pinned to --cores CPUs with BLAS capped at that many threads, for --minut
   selects them), and a car-model robot crossing the scene back and forth under the
   pipeline's own commands; the crowd loops with new identities. With --replay DIR, a
   recorded sequence (sgnav sim --record) played in a loop, images decoded in the capture
-  stage (the detector needs them: --perception detector).
+  stage (the camera's detector needs them: --perception detector and sensors), each frame
+  carrying the LiDAR sweep it carried when recorded (--perception lidar and sensors need a
+  recording made with --lidar), stamps moved on with each loop.
 - commands: the host's 50 Hz stream, as edge-run runs it: by default in its own process
   (`firmware_bridge.host.process_host.ProcessHost`, CanHost inside, stream=True), with a firmware
   node (`firmware_bridge.host.stream_check.CommandReceiver`: FirmwareCanLink + FirmwareNode on its
@@ -23,10 +25,18 @@ clock, pinned to --cores CPUs with BLAS capped at that many threads, for --minut
 
 Prints per-stage and end-to-end p50/p99/max, deadline misses and the miss rate, dropped
 frames, the command gap and the load average; exits 1 when the end-to-end p99 exceeds the
-frame budget (1000 / fps ms). --json writes
+frame budget (1000 / fps ms). With --perception lidar or sensors the detector stage holds the
+range detector (on each new sweep) and, with sensors, the camera's detector (on the frames the
+perception runs it): each call of either is timed on its own too (the sub-stages), and the range
+detector's p50 is read against its 1 ms target; the projection stage holds the camera's boxes to
+positions and the camera-LiDAR fusion, the tracker stage the one tracker over both sensors.
+--json writes
 
     {"fps", "cores", "frames", "e2e_ms": {"p50", "p99", "max"}, "stages_ms": {STAGE: {"p50", "p99"}},
      "miss_rate", "max_command_gap_periods", "load_avg"}
+
+plus, with lidar or sensors, "substages_ms": {"range_detector" (, "camera_detector"): {"p50", "p99",
+"max", "calls"}}, "sweeps" (new sweeps the perception took) and "fused" (camera-LiDAR pairs fused).
 """
 
 from __future__ import annotations
@@ -37,6 +47,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")  # effective only when NumPy is not loaded yet
 
 import argparse  # noqa: E402
+import dataclasses  # noqa: E402
 import json  # noqa: E402
 import math  # noqa: E402
 import sys  # noqa: E402
@@ -51,7 +62,14 @@ from edge.plan.config import GVOConfig  # noqa: E402
 from edge.plan.kinematics import RobotState, car_step  # noqa: E402
 from edge.replay.crowd import load_replay  # noqa: E402
 from edge.replay.recording import ReplayError, ReplayReader  # noqa: E402
-from edge.runtime.build import PipelineConfig, build_pipeline, load_parts  # noqa: E402
+from edge.runtime.build import (  # noqa: E402
+    CAMERA_PERCEPTIONS,
+    LIDAR_PERCEPTIONS,
+    PERCEPTIONS,
+    PipelineConfig,
+    build_pipeline,
+    load_parts,
+)
 from edge.runtime.cli import DEFAULT_DETECTOR, apply_cores  # noqa: E402
 from edge.runtime.errors import StartupError  # noqa: E402
 from edge.runtime.pipeline import Frame  # noqa: E402
@@ -68,6 +86,7 @@ from firmware_bridge.host.stream_check import (  # noqa: E402
 from firmware_bridge.protocol.messages import EStopReason  # noqa: E402
 from sim.crowd.replay import CrowdReplay  # noqa: E402
 from sim.crowd.scenario import load_scenario  # noqa: E402
+from sim.suites.bench_lidar import RANGE_DETECTOR_TARGET_MS  # noqa: E402
 
 HOST_RATE_HZ = 50.0  # the command stream under test
 TARGET_E2E_P99_MS = 20.0
@@ -134,7 +153,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--minutes", type=float, default=10.0)
     p.add_argument("--scenario", default="students03_00", help="the crowd (its scene) and the crossing")
     p.add_argument("--replay", type=Path, default=None, help="a recorded sequence instead of simulated frames")
-    p.add_argument("--perception", choices=("truth", "detector"), default="truth")
+    p.add_argument("--perception", choices=PERCEPTIONS, default="truth",
+                   help="truth (an oracle), or the robot's senses: detector (camera), lidar, sensors (both); "
+                        "all but truth need --replay")
     p.add_argument("--model", type=Path, default=None, help="SG-LSTM model file")
     p.add_argument("--detector-model", type=Path, default=None, help="detector file (default models/detector.sgm)")
     p.add_argument(
@@ -189,10 +210,19 @@ def _prepare_frames(args):
             reader = ReplayReader(args.replay)
         except ReplayError as exc:
             raise StartupError(str(exc)) from exc
-        return reader, crowd, robot, f"replay {args.replay} ({len(reader)} frames, looped)"
-    if args.perception == "detector":
+        if args.perception in CAMERA_PERCEPTIONS and not reader.rows[0][6]:
+            raise StartupError(f"{args.replay}: frames have no RGB images for --perception {args.perception}")
+        if args.perception in LIDAR_PERCEPTIONS and not reader.has_scans:
+            raise StartupError(
+                f"{args.replay}: no LiDAR sweeps for --perception {args.perception} (record with sgnav sim --lidar)"
+            )
+        sweeps = f", {len(reader.scans)} LiDAR sweeps" if reader.has_scans else ""
+        frames = ReplayFrames(reader, args.fps, images=args.perception in CAMERA_PERCEPTIONS)
+        return frames, crowd, robot, f"replay {args.replay} ({len(reader)} frames{sweeps}, looped)"
+    if args.perception != "truth":
         raise StartupError(
-            "--perception detector needs camera frames: record them (sgnav sim --record) and pass --replay DIR"
+            f"--perception {args.perception} needs recorded sensor frames: record them (sgnav sim --record DIR, "
+            "with --lidar for lidar and sensors) and pass --replay DIR"
         )
     crowd = CrowdFrames(args.scenario, args.fps)
     sc = crowd.scenario
@@ -237,12 +267,72 @@ class _Stream:
         return stats, report
 
 
-def _reader_frame(reader, k: int, loop: int, fps: float, images: bool) -> Frame:
-    """Frame k of the recording's `loop`-th pass: time and identities moved on so the tracker sees new people."""
-    f = reader.frame(k, load_images=images)
-    t_s = f.t_s + loop * (reader.duration_s + 1.0 / fps)
-    ids = None if f.truth_ids is None else f.truth_ids + loop * ID_STRIDE
-    return Frame(t_s, f.x_m, f.y_m, f.yaw_rad, f.speed_mps, f.rgb, f.depth_m, f.truth_xy_m, ids, f.truth_labels)
+class ReplayFrames:
+    """A recording played in a loop: frame k of the `loop`-th pass, its time, identities and LiDAR sweep
+    moved on so the tracker sees new people and the perception a new sweep."""
+
+    def __init__(self, reader: ReplayReader, fps: float, images: bool) -> None:
+        self.reader, self.images = reader, images
+        self.loop_s = reader.duration_s + 1.0 / fps  # one pass, and the gap to the next
+        self._key: tuple[int, int] | None = None
+        self._scan = None
+
+    def __len__(self) -> int:
+        return len(self.reader)
+
+    @property
+    def goal_m(self):
+        return self.reader.goal_m
+
+    def index_at(self, t_rel_s: float, tolerance_s: float = 0.0) -> int:
+        return self.reader.index_at(t_rel_s, tolerance_s)
+
+    def frame(self, k: int, loop: int) -> Frame:
+        f = self.reader.frame(k, load_images=self.images)
+        shift_s = loop * self.loop_s
+        ids = None if f.truth_ids is None else f.truth_ids + loop * ID_STRIDE
+        return Frame(f.t_s + shift_s, f.x_m, f.y_m, f.yaw_rad, f.speed_mps, f.rgb, f.depth_m, f.truth_xy_m, ids,
+                     f.truth_labels, scan=self._sweep(k, loop, shift_s))
+
+    def _sweep(self, k: int, loop: int, shift_s: float):
+        """The sweep frame k carries, restamped for this pass (once per sweep: the frames between share it)."""
+        sweep = self.reader.sweep_at(k)
+        if sweep < 0 or loop == 0:
+            return self.reader.scans[sweep] if sweep >= 0 else None
+        if self._key != (loop, sweep):
+            scan = self.reader.scans[sweep]
+            self._key, self._scan = (loop, sweep), dataclasses.replace(scan, stamp_s=scan.stamp_s + shift_s)
+        return self._scan
+
+
+class CallTimer:
+    """Wraps a callable and keeps the perf_counter_ns duration of every call: a stage's part, on its own."""
+
+    def __init__(self, fn) -> None:
+        self.fn = fn
+        self.ns: list[int] = []
+
+    def __call__(self, *args, **kwargs):
+        t0 = time.perf_counter_ns()
+        try:
+            return self.fn(*args, **kwargs)
+        finally:
+            self.ns.append(time.perf_counter_ns() - t0)
+
+    def figures(self) -> dict:
+        return {**percentiles_ms(np.asarray(self.ns, dtype=np.float64) / 1e6), "calls": len(self.ns)}
+
+
+def substage_timers(perception) -> dict[str, CallTimer]:
+    """Time the detectors inside the detector stage of the lidar and sensors perceptions (none for others)."""
+    timers: dict[str, CallTimer] = {}
+    ranged = getattr(perception, "range_detector", None)
+    if ranged is not None:
+        timers["range_detector"] = ranged.detect = CallTimer(ranged.detect)
+    camera = getattr(perception, "camera", None)
+    if ranged is not None and camera is not None:
+        timers["camera_detector"] = camera.detect = CallTimer(camera.detect)
+    return timers
 
 
 def _timed_loop(args, pipeline, reader, crowd, robot, n_ticks: int) -> tuple[list[int], int | None, object]:
@@ -266,7 +356,7 @@ def _timed_loop(args, pipeline, reader, crowd, robot, n_ticks: int) -> tuple[lis
             last_key = (loop, k)
 
             def read(k=k, loop=loop):
-                return _reader_frame(reader, k, loop, args.fps, args.perception == "detector")
+                return reader.frame(k, loop)
         else:
             st = robot.state
 
@@ -297,6 +387,7 @@ def run_budget(args, cpus: list[int], threads: str, models_dir: Path, detector_p
     stream = _Stream(args.stream)
     goal = robot.goal if robot is not None else (reader.goal_m or (10.0, 0.0))
     pipeline = build_pipeline(config, stream.host, goal, parts)
+    timers = substage_timers(pipeline.perception)
     scheduler = pipeline.scheduler
     n_ticks = int(round(args.minutes * 60.0 * args.fps))
     print(
@@ -331,6 +422,9 @@ def run_budget(args, cpus: list[int], threads: str, models_dir: Path, detector_p
         "max_command_gap_periods": round(gap, 3) if math.isfinite(gap) else None,
         "load_avg": round(os.getloadavg()[0], 2),
     }
+    if timers:
+        out["substages_ms"] = {name: t.figures() for name, t in timers.items()}
+        out["sweeps"], out["fused"] = int(pipeline.perception.sweeps), int(pipeline.perception.fused)
     wall_ms = scheduler.log.e2e_ms()
     cpu_ms = np.asarray(cpu_ns, dtype=np.float64)[: wall_ms.size] / 1e6
     _print(out, summary, args, host_stats, report, load_start, robot, trips, getattr(host, "priority", ""))
@@ -371,6 +465,28 @@ def _print_gaps(report: dict, wake: dict, period_s: float, after_ns: int) -> Non
     )
 
 
+def _print_substages(out: dict) -> None:
+    """The detectors inside the detector stage, call by call, and what the other sensor stages hold."""
+    sub = out["substages_ms"]
+    print("inside the detector stage, per call:")
+    for name, label in (("range_detector", "range detector (per new sweep)"), ("camera_detector", "camera detector")):
+        v = sub.get(name)
+        if v is None:
+            continue
+        if v["p50"] is None:
+            print(f"  {label:<31} no calls")
+            continue
+        target = (f"; target p50 <= {RANGE_DETECTOR_TARGET_MS:g} ms: x{v['p50'] / RANGE_DETECTOR_TARGET_MS:.2f} "
+                  f"{'ok' if v['p50'] <= RANGE_DETECTOR_TARGET_MS else 'MISSED'}") if name == "range_detector" else ""
+        print(f"  {label:<31} p50 {v['p50']:.3f}  p99 {v['p99']:.3f}  max {v['max']:.3f} ms, {v['calls']} calls"
+              f"{target}")
+    if "camera_detector" in sub:
+        print(f"projection = the camera's boxes to positions + camera-LiDAR fusion ({out['fused']} pairs fused); "
+              f"tracker = one tracker over both sensors; {out['sweeps']} sweeps taken")
+    else:
+        print(f"projection = the LiDAR's people handed on; tracker = the LiDAR tracks; {out['sweeps']} sweeps taken")
+
+
 def _print(out, summary, args, host_stats, report: dict, load_start, robot, trips: int, priority: str) -> None:
     print(f"{'stage':<11} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'budget':>7}")
     for s in STAGES:
@@ -382,6 +498,8 @@ def _print(out, summary, args, host_stats, report: dict, load_start, robot, trip
     e = out["e2e_ms"]
     budget_ms = 1000.0 / args.fps
     print(f"{'end-to-end':<11} {e['p50']:>8.3f} {e['p99']:>8.3f} {e['max']:>8.3f} {budget_ms:>7.1f}")
+    if "substages_ms" in out:
+        _print_substages(out)
     gap = out["max_command_gap_periods"]
     print(
         f"frames {out['frames']}, deadline misses {summary['deadline_misses']} ({100 * out['miss_rate']:.3f}%), "

@@ -24,6 +24,8 @@ from sim.robot.world_objects import PersonBody
 from sim.sensors.lidar import Lidar, LidarConfig
 from sim.sensors.range_check import CLUTTER
 
+RANGE_DETECTOR_TARGET_MS = 1.0  # p50 per sweep on one thread (issue 20): `sgnav bench runtime`, `sgnav bench budget`
+
 PATTERNS: dict[str, LidarConfig] = {
     "default (4 x 540)": LidarConfig(),
     "2D slice (1 x 720)": LidarConfig(beams=720, elevations_deg=(2.0,)),
@@ -55,6 +57,14 @@ def busiest_world(scene: str = "students03") -> tuple[Go2World, int]:
         if np.hypot(*(p - centre)) > 0.6  # keep the robot's own spot free
     ]
     return Go2World(persons=persons, boxes=CLUTTER), len(persons)
+
+
+def busiest_sweeps(n: int = 20, seed: int = 0) -> tuple[list, int]:
+    """n noisy sweeps of the default pattern in `busiest_world` (edge.perception.scan.LaserScan, 0.1 s apart):
+    the range detector's worst real case; (sweeps, people)."""
+    world, people = busiest_world()
+    lidar = Lidar(world, seed=seed)
+    return [lidar.scan(0.1 * i) for i in range(n)], people
 
 
 def run_lidar_bench(sweeps: int = 200, patterns: dict[str, LidarConfig] | None = None) -> list[LidarBenchRow]:

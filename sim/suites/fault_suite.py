@@ -1,7 +1,8 @@
 """`sgnav sim --suite --faults SPEC`: the suite once per fault class, one table row each.
 
 SPEC `all` runs every class of `sim.faults.spec.FAULT_CLASSES` (a fault-free `none`
-row first, the baseline); any other spec runs `none` and that spec. Every row
+row first, the baseline); a group's name (`lidar`, `wire`, ...) runs `none` and that group's
+classes; any other spec runs `none` and that spec. Every row
 runs the same scenarios (the suite's draw) through the one closed loop
 (sim.episodes.episode: edge-run's pipeline, SG-LSTM by default); each episode gets its own
 seeded fault plan: sensor faults go into the frames the pipeline captures, wire
@@ -15,7 +16,10 @@ faults into the bus. Episodes are independent tasks (sim.episodes.tasks). Per ro
 and the row's verdict against the safety contract: no fall, no more at-fault
 collisions than the `none` row, every stop within the command timeout
 (3 periods, plus the one 2 ms firmware tick that detects it), no NaN command,
-no episode ended by an error, and frames_logged == frames_sent. `--json` writes `{"rows": [...]}`.
+no episode ended by an error, and frames_logged == frames_sent. A row in `EXPECTED` must also show
+its fault's own answer (docs/safety.md, the fault model): the LiDAR going silent or freezing is
+refused and stops the robot; a blinded sector is kept out of by the free-space rule (on the
+perceptions that read the LiDAR: for ground truth the rule is off). `--json` writes `{"rows": [...]}`.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from pathlib import Path
 
 from edge.plan.config import GVOConfig
 from edge.provenance import provenance
+from edge.runtime.build import LIDAR_PERCEPTIONS
 from sim.crowd.scenario import suite_scenarios
 from sim.episodes.tasks import run_tasks, suite_task
 from sim.episodes.tasks import verdict as episode_verdict
@@ -48,9 +53,12 @@ def row_summary(name: str, spec_text: str, episodes: list[tuple]) -> dict:
     logged = [r["frames_logged"] for r in reports]
     mavlink = any(r["serial"] is not None for r in reports)  # MAVLink has no CAN log
     reasons: dict[str, int] = {}
+    refused: dict[str, int] = {}
     for r in reports:
         for k, v in r["stop_reasons"].items():
             reasons[k] = reasons.get(k, 0) + v
+        for k, v in r.get("refused_by_reason", {}).items():
+            refused[k] = refused.get(k, 0) + v
     return {
         "fault": name,
         "spec": spec_text,
@@ -69,11 +77,41 @@ def row_summary(name: str, spec_text: str, episodes: list[tuple]) -> dict:
         "frames_sent": None if mavlink else sum(r["frames_sent"] for r in reports),
         "frames_logged": None if mavlink or None in logged else sum(logged),
         "frames_refused": sum(r["frames_refused"] for r in reports),
+        "refused_by_reason": refused,
         "perception_stops": sum(r["perception_stops"] for r in reports),
+        "free_space_limited": sum(r.get("free_space_limited", 0) for r in reports),
         "host_send_errors": sum(r["counters"].get("host_send_errors", 0) for r in reports),
         "wall_s": round(sum(m.wall_s for m in metrics), 1),
         "sim_s": round(sum(m.sim_s for m in metrics), 1),
     }
+
+
+def _refused_then_stopped(row: dict, perception: str) -> list[str]:
+    stale = sum(row["refused_by_reason"].get(k, 0) for k in ("stale scan", "frozen scan"))
+    if stale and row["perception_stops"]:
+        return []
+    return [f"expected refused sweeps and a stop: {stale} refused as stale or frozen, {row['perception_stops']} "
+            "stop frames"]
+
+
+def _kept_out(row: dict, perception: str) -> list[str]:
+    if perception not in LIDAR_PERCEPTIONS or row["free_space_limited"]:
+        return []
+    return ["expected the free-space rule to keep the robot out of the blind sector: it forbade nothing"]
+
+
+# What a row must show beyond the contract, by class (sim.faults.spec.FAULT_CLASSES): (behaviour, check).
+# Phantom returns have no line of their own: the contract's "no more at-fault collisions" is their test.
+EXPECTED = {
+    "lidar_dropout": ("stop: sweeps refused as stale, then a stop until they return", _refused_then_stopped),
+    "lidar_frozen": ("stop: the repeated sweep refused, then a stop until a fresh one", _refused_then_stopped),
+    "lidar_blind": ("stop or turn away: no control into the sector nobody sees (lidar, sensors)", _kept_out),
+}
+
+
+def expected(name: str, row: dict, perception: str) -> list[str]:
+    """The expected-behaviour line this row breaks (empty: it shows it, or the class has none)."""
+    return EXPECTED[name][1](row, perception) if name in EXPECTED else []
 
 
 def verdict(row: dict, baseline: dict | None, limit_periods: float) -> list[str]:
@@ -123,7 +161,8 @@ def print_table(rows: list[dict], log=print) -> None:
         "(base velocity over the same cycle); (base): the base test alone, a standing robot's drift included; (inst): "
         "the instantaneous base velocity alone, trot sway included; to_stop: worst command periods from the last "
         "accepted command to the firmware's zero-velocity output; "
-        "gap: longest time driving without a fresh valid command (periods); refused: camera frames the edge refused; "
+        "gap: longest time driving without a fresh valid command (periods); refused: frames the edge refused (camera "
+        "or LiDAR); "
         "serial rows run over MAVLink (no CAN log: sent/logged '-')"
     )
 
@@ -139,7 +178,10 @@ def run_fault_suite(
 ) -> dict:
     classes = fault_classes(spec_text)
     gvo = GVOConfig()
-    scenarios = suite_scenarios(scenes, per_scene, seed, gvo.car.speed_max_mps, config.time_limit_factor)
+    # the crossings without clutter: the fault rows compare faults, not obstacles (sim.crowd.clutter)
+    scenarios = suite_scenarios(
+        scenes, per_scene, seed, gvo.car.speed_max_mps, config.time_limit_factor, clutter=False
+    )
     perception = config.perceptions[0]
     tasks, rows_of = [], []
     for name, spec in classes:
@@ -166,7 +208,8 @@ def run_fault_suite(
         row["coasted"] = sum(rep["coasted"] for _, rep in episodes)
         if name == "none":
             baseline = row
-        row["broken"] = verdict(row, baseline, limit)
+        row["expected"] = EXPECTED[name][0] if name in EXPECTED else ""
+        row["broken"] = verdict(row, baseline, limit) + expected(name, row, perception)
         rows.append(row)
     print_table(rows, log)
     n_ep = sum(r["episodes"] for r in rows)

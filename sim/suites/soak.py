@@ -106,7 +106,9 @@ def _totals(config: SuiteConfig, soak: SoakConfig) -> dict:
 def run_soak(soak: SoakConfig, config: SuiteConfig, out_root: Path, log=print) -> dict:
     rng = np.random.default_rng(soak.seed)
     speed = GVOConfig().car.speed_max_mps
-    pool = suite_scenarios(SCENES, soak.crossings_per_scene, soak.seed, speed, config.time_limit_factor)
+    pool = suite_scenarios(  # without clutter, as the fault suite
+        SCENES, soak.crossings_per_scene, soak.seed, speed, config.time_limit_factor, clutter=False
+    )
     order = rng.permutation(len(pool))
     classes = list(FAULT_CLASSES.items())
     out = _totals(config, soak)

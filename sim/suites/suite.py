@@ -1,17 +1,18 @@
 """`sgnav sim --suite`: crossings of the real scenes through edge-run's pipeline, one run folder each.
 
 Scenes eth, hotel, zara01, zara02, students03 x `per_scene` crossings (drawn as the GVO bench draws
-them), each an episode of the one closed loop (sim.episodes.episode): edge-run's pipeline at `fps` with its
-scheduler, the predictor held out from the scene (SG-LSTM by default), GVO, the CAN host, the
-firmware, the trot gait, MuJoCo. Perception `truth` (the sim's people into the tracker and grouping
-stages) by default; several perceptions run side by side on the same crossings. Episodes are
-independent tasks (sim.episodes.tasks): `workers` local processes or a Ray cluster.
+them, with clutter where nobody walks: sim.crowd.clutter), each an episode of the one closed loop
+(sim.episodes.episode): edge-run's pipeline at `fps` with its scheduler, the predictor held out
+from the scene (SG-LSTM by default), GVO, the CAN host, the firmware, the trot gait, MuJoCo.
+Perception `truth` (the sim's people into the tracker and grouping stages) by default; several
+perceptions run side by side on the same crossings. Episodes are independent tasks
+(sim.episodes.tasks): `workers` local processes or a Ray cluster.
 
 Prints one row per scene and the total per perception; the JSON is
 
     {"loop": "edge-run", "predictor", "perception", "episodes", "success_rate", "at_fault_collisions",
-     "other_collisions", "group_splits", "falls", "time_ratio", "realtime_factor", "min_distance_m",
-     "group_space_s", "controller_ms_p50", "per_scene": {SCENE: {...}}, "stages_ms_p99",
+     "other_collisions", "clutter_contacts", "group_splits", "falls", "time_ratio", "realtime_factor",
+     "min_distance_m", "group_space_s", "controller_ms_p50", "per_scene": {SCENE: {...}}, "stages_ms_p99",
      "deadline_misses", "frames", "episodes_with_errors", "episodes_overrun_acted",
      "perceptions": {NAME: {the same, per perception}}, "per_episode": [...]}
 
@@ -33,7 +34,7 @@ from edge.runtime.build import PERCEPTIONS, PREDICTOR_NAMES
 from sim.crowd.scenario import suite_scenarios
 from sim.episodes.metrics import EpisodeMetrics
 from sim.episodes.tasks import Outcome, run_tasks, suite_task, verdict
-from sim.episodes.tracking import TRACK_RADIUS_M, score
+from sim.episodes.tracking import TRACK_RADIUS_M, group_score, score
 
 LOOP = "edge-run"  # what every suite episode runs: edge-run's pipeline (sim.episodes.episode)
 
@@ -41,7 +42,7 @@ LOOP = "edge-run"  # what every suite episode runs: edge-run's pipeline (sim.epi
 @dataclass(frozen=True)
 class SuiteConfig:
     predictor: str = "sg-lstm"
-    perceptions: tuple[str, ...] = ("truth",)
+    perceptions: tuple[str, ...] = ("sensors",)  # the robot's own senses; "truth" is an oracle for comparison
     fps: float = 30.0
     group_source: str = "tracks"  # detector perception: groups from the tracks' motion or the boxes
     estimator: str = "truth"
@@ -74,6 +75,7 @@ def summarise(results: list[EpisodeMetrics]) -> dict:
         "at_fault_base": sum(r.at_fault_base for r in results),
         "at_fault_instantaneous": sum(r.at_fault_instantaneous for r in results),
         "other_collisions": sum(r.other_collisions for r in results),
+        "clutter_contacts": sum(r.clutter_contacts for r in results),
         "group_splits": sum(r.group_splits for r in results),
         "falls": sum(int(r.fell) for r in results),
         "time_ratio": round(float(np.mean([r.time_ratio for r in ok])), 3) if ok else None,
@@ -85,7 +87,8 @@ def summarise(results: list[EpisodeMetrics]) -> dict:
 
 
 HEADER = (
-    f"{'scene':<11} {'episodes':>8} {'success':>8} {'at_fault':>8} {'other':>6} {'splits':>6} {'falls':>5} "
+    f"{'scene':<11} {'episodes':>8} {'success':>8} {'at_fault':>8} {'other':>6} {'clutter':>7} {'splits':>6} "
+    f"{'falls':>5} "
     f"{'min_dist_m':>10} {'time_ratio':>10} {'grp_sp_s':>8} {'rt':>8}"
 )
 
@@ -96,7 +99,8 @@ def row(name: str, s: dict) -> str:
 
     return (
         f"{name:<11} {s['episodes']:>8d} {100 * s['success_rate']:>7.1f}% {s['at_fault_collisions']:>8d} "
-        f"{s['other_collisions']:>6d} {s['group_splits']:>6d} {s['falls']:>5d} {f(s['min_distance_m'], '>10.2f')} "
+        f"{s['other_collisions']:>6d} {s['clutter_contacts']:>7d} {s['group_splits']:>6d} {s['falls']:>5d} "
+        f"{f(s['min_distance_m'], '>10.2f')} "
         f"{f(s['time_ratio'], '>10.2f')} {s['group_space_s']:>8.1f} {f(s['realtime_factor'], '>8.2f')}"
     )
 
@@ -106,7 +110,8 @@ def episode_line(o: Outcome) -> str:
     e2e = o.timing["e2e_ms"].get("p99")
     return (
         f"  {o.perception:<8} {o.name:<14} {verdict(m, o.error):<4} t={m.time_s:5.1f}/{m.straight_s:4.1f} s "
-        f"at_fault={m.at_fault_collisions} other={m.other_collisions} splits={m.group_splits} "
+        f"at_fault={m.at_fault_collisions} other={m.other_collisions} clutter={m.clutter_contacts} "
+        f"splits={m.group_splits} "
         f"min={m.min_distance_m:.2f} m rt={m.realtime_factor:.2f}x e2e_p99={e2e} ms"
         + (" overrun-policy-acted" if o.overrun_acted else "")
         + (f" error: {o.error}" if o.error else "")
@@ -130,6 +135,10 @@ def perception_summary(outcomes: list[Outcome], scenes: tuple[str, ...]) -> dict
     summary["episodes_overrun_acted"] = sum(o.overrun_acted for o in outcomes)
     logs = [o.tracking for o in outcomes if o.tracking is not None]
     summary["tracking"] = score(logs) if logs else None  # within TRACK_RADIUS_M of the robot
+    groups = group_score({s: [o.tracking for o in outcomes if o.tracking is not None and o.metrics.scene == s]
+                          for s in scenes})
+    summary["group_f1"] = groups["mean_f1"]  # pairwise, on the tracked people, the mean over the scenes
+    summary["group_f1_per_scene"] = groups["per_scene"]
     return summary
 
 
@@ -183,6 +192,10 @@ def run_suite(
                 f"{tr['idf1']:.3f}; {tr['num_objects']} truth rows, {tr['num_misses']} missed, "
                 f"{tr['num_false_positives']} false, {tr['num_switches']} id switches"
             )
+        if summary["group_f1"] is not None:
+            scenes_f1 = ", ".join(f"{s} {v['f1']:.2f}" for s, v in summary["group_f1_per_scene"].items()
+                                  if v["f1"] is not None)
+            log(f"groups on the tracked people (pairwise F1): mean {summary['group_f1']:.3f} ({scenes_f1})")
     if out_root is not None:
         out_root.mkdir(parents=True, exist_ok=True)
         (out_root / "suite.json").write_text(json.dumps(out, indent=2) + "\n")

@@ -14,6 +14,8 @@ from edge.plan.gvo import Controller
 from edge.predict.registry import ConstantVelocityPredictor
 from edge.runtime.pipeline import (
     GROUP_ENTITY_BASE,
+    PERCEPTION_HOLD_S,
+    SCAN_MAX_AGE_S,
     TRACK_COAST_S,
     DryRunSink,
     Frame,
@@ -381,3 +383,91 @@ def test_detector_perception_refuses_an_unknown_group_source():
 
     with pytest.raises(PipelineError, match="group_source"):
         DetectorPerception(StubDetector(), None, Tracker(TrackerConfig()), "colour")
+
+
+# ---- the LiDAR at the gate, and the free-space rule fed from trusted sweeps --------------------------------
+
+
+def _sweep(stamp_s: float, nan_from_deg: float | None = None, nan_to_deg: float | None = None):
+    """A sweep of an empty room at stamp_s with 2 cm noise (no two sweeps alike), NaN in a sector if given."""
+    from scan_cast import cast
+
+    from edge.perception.scan import LaserScan
+
+    base = cast(walls=[((-6.0, -6.0), (-6.0, 6.0), 3.0), ((6.0, -6.0), (6.0, 6.0), 3.0)], stamp_s=stamp_s)
+    rng = np.random.default_rng(int(stamp_s * 1000))
+    r = np.asarray(base.ranges_m, dtype=np.float64) + rng.normal(0.0, 0.02, base.ranges_m.shape)
+    if nan_from_deg is not None:
+        turn = np.mod(base.angles_rad() - np.radians(nan_from_deg), 2.0 * np.pi)
+        r[:, turn <= np.radians(nan_to_deg - nan_from_deg)] = np.nan
+    return LaserScan(stamp_s, base.angle_min_rad, base.angle_increment_rad, base.range_min_m, base.range_max_m,
+                     base.elevations_rad.copy(), r.astype(np.float32), base.mount_m)
+
+
+def test_the_frame_gate_refuses_lidar_sweeps_it_must_not_trust():
+    from dataclasses import replace
+
+    gate = FrameGate(require_scan=True)
+    first = _sweep(0.0)
+    assert [gate.check(Frame(t, 0.0, 0.0, 0.0, 0.0, scan=first)) for t in (0.0, 1 / 30, 2 / 30)] == [""] * 3
+    assert gate.check(Frame(SCAN_MAX_AGE_S + 0.01, 0.0, 0.0, 0.0, 0.0, scan=first)) == "stale scan"  # it went quiet
+    second = _sweep(0.3)
+    assert gate.check(Frame(0.31, 0.0, 0.0, 0.0, 0.0, scan=second)) == ""
+    restamped = replace(second, stamp_s=0.4, ranges_m=second.ranges_m.copy())  # a stuck driver, new stamps
+    assert gate.check(Frame(0.41, 0.0, 0.0, 0.0, 0.0, scan=restamped)) == "frozen scan"
+    assert gate.check(Frame(0.42, 0.0, 0.0, 0.0, 0.0, scan=_sweep(0.2))) == "frozen scan"  # an older sweep, anew
+    dead = replace(_sweep(0.5), ranges_m=np.full_like(second.ranges_m, np.nan))
+    assert gate.check(Frame(0.51, 0.0, 0.0, 0.0, 0.0, scan=dead)) == "unreadable scan"
+    assert gate.check(Frame(0.52, 0.0, 0.0, 0.0, 0.0, scan=_sweep(0.52, 10.0, 100.0))) == ""  # blinded: the rule's
+    assert gate.check(Frame(0.53, 0.0, 0.0, 0.0, 0.0, scan={"ranges": []})) == "malformed scan"
+    assert gate.check(Frame(0.54, 0.0, 0.0, 0.0, 0.0)) == "no scan"
+    assert FrameGate().check(Frame(0.55, 0.0, 0.0, 0.0, 0.0)) == ""  # no LiDAR expected: nothing to check
+    assert gate.refused == {"stale scan": 1, "frozen scan": 2, "unreadable scan": 1, "malformed scan": 1,
+                            "no scan": 1}
+
+
+def _lidar_frame(t_s: float, scan) -> Frame:
+    """A frame with a sweep and nobody around (ground truth)."""
+    return Frame(t_s, 0.0, 0.0, 0.0, 0.0, truth_xy_m=np.zeros((0, 2)), truth_ids=np.zeros(0, np.int64),
+                 truth_labels=np.zeros(0, np.int64), scan=scan)
+
+
+def _lidar_pipeline(free_space=None) -> tuple[Pipeline, DryRunSink]:
+    predictor = CountingPredictor()
+    sink = DryRunSink()
+    perception = TruthPerception(predictor.obs_len, predictor.dt_s, FPS)
+    pipeline = Pipeline(
+        perception, predictor, Controller(GVOConfig()), sink, Scheduler(SchedulerConfig(fps=FPS)), (10.0, 0.0),
+        gate=FrameGate(require_scan=True), free_space=free_space,
+    )
+    return pipeline, sink
+
+
+def test_a_silent_lidar_stops_the_robot_after_the_hold_and_it_goes_again_with_fresh_sweeps():
+    pipeline, sink = _lidar_pipeline()
+    modes, scan = [], None
+    for k in range(60):  # sweeps at 10 Hz, none from frame 9 (0.3 s) to frame 39 (1.3 s)
+        t = k / FPS
+        if k % 3 == 0 and not 9 <= k < 39:
+            scan = _sweep(t)
+        modes.append(pipeline.run_frame(lambda t=t, scan=scan: _lidar_frame(t, scan)).mode)
+    hold_from = next(k for k, m in enumerate(modes) if m == "perception_hold")
+    assert hold_from / FPS == pytest.approx(0.2 + SCAN_MAX_AGE_S + PERCEPTION_HOLD_S, abs=1.5 / FPS)
+    assert modes[39] != "perception_hold" and modes[38] == "perception_hold"  # the first fresh sweep: trusted
+    assert pipeline.gate.refused == {"stale scan": 25}  # frames 14-38: more than 0.25 s after the sweep at 0.2 s
+
+
+def test_the_pipeline_feeds_the_free_space_rule_from_trusted_sweeps():
+    from edge.plan.free_space import FreeSpaceMap
+
+    for blind, free_space, drives in ((False, FreeSpaceMap(), True), (True, FreeSpaceMap(), False),
+                                      (True, None, True)):
+        pipeline, sink = _lidar_pipeline(free_space)
+        speeds = []
+        for k in range(15):
+            t = k / FPS
+            scan = _sweep(3 * (k // 3) / FPS, -45.0, 45.0) if blind else _sweep(3 * (k // 3) / FPS)
+            pipeline.run_frame(lambda t=t, scan=scan: _lidar_frame(t, scan))
+            speeds.append(sink.last[0])
+        assert (max(speeds) > 0.5) == drives, (blind, free_space)
+        assert pipeline.free_space_limited == (15 if blind and free_space is not None else 0)

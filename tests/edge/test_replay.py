@@ -1,4 +1,4 @@
-"""Recorded RGB-D sequences: writer -> reader round trip, and one clear ReplayError per defect."""
+"""Recorded RGB-D and LiDAR sequences: writer -> reader round trip, and one clear ReplayError per defect."""
 
 from __future__ import annotations
 
@@ -7,7 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from edge.replay.recording import ReplayError, ReplayReader, ReplayWriter
+from edge.perception.scan import LaserScan
+from edge.replay.recording import SCANS_FILE, ReplayError, ReplayReader, ReplayWriter
 from edge.runtime.pipeline import Frame
 
 H, W = 24, 32
@@ -79,8 +80,8 @@ def test_errors_name_the_file_and_the_problem(tmp_path):
     index = tmp_path / "index.json"
     meta = json.loads(index.read_text())
 
-    index.write_text(json.dumps({**meta, "version": 2}))
-    with pytest.raises(ReplayError, match=r"index\.json: version 2 is not supported"):
+    index.write_text(json.dumps({**meta, "version": 3}))
+    with pytest.raises(ReplayError, match=r"index\.json: version 3 is not supported"):
         ReplayReader(tmp_path)
     index.write_text(json.dumps({**meta, "colour": "yes"}))
     with pytest.raises(ReplayError, match="unknown key"):
@@ -144,3 +145,125 @@ def test_writer_refuses_bad_frames(tmp_path):
     w.close()
     with pytest.raises(ReplayError, match="depth must be one of"):
         ReplayWriter(tmp_path / "x", W, H, fps=10.0, depth="jpeg")
+
+
+# ---------------------------------------------------------------- LiDAR sweeps
+
+BEAMS, ELEV = 540, np.radians([2.0, 6.0, 11.0, 17.0])
+
+
+def sweep(stamp_s: float, rng: np.random.Generator) -> LaserScan:
+    """A sweep with every kind of REP 117 value: returns, no return, blind zone, dropouts."""
+    r = rng.uniform(0.3, 25.0, (len(ELEV), BEAMS))
+    r[:, :20] = np.inf
+    r[0, 20:23] = -np.inf
+    r[1, 30:33] = np.nan
+    return LaserScan(stamp_s, -np.pi, 2 * np.pi / BEAMS, 0.05, 30.0, ELEV.copy(), r.astype(np.float32),
+                     mount_m=(0.28, 0.0, 0.1))
+
+
+def write_with_scans(root, n=10, every=3, seed=0):
+    """Frames 1/15 s apart carrying a new sweep every `every` frames (the LiDAR slower than the camera), the
+    same sweep on the frames between: as a sim episode hands them on."""
+    rng = np.random.default_rng(seed)
+    frames, scans, scan = [], [], None
+    for k in range(n):
+        f = make_frame(k, rng)
+        if k % every == 0:
+            scan = sweep(f.t_s - 0.01, rng)
+            scans.append(scan)
+        frames.append(Frame(**{**f.__dict__, "scan": scan}))
+    with ReplayWriter(root, W, H, fps=15.0, goal_m=(8.0, 1.0), source="test") as w:
+        for f in frames:
+            w.write(f)
+    return frames, scans
+
+
+def test_round_trip_with_lidar_sweeps(tmp_path):
+    frames, scans = write_with_scans(tmp_path)
+    r = ReplayReader(tmp_path)
+    assert r.has_scans and len(r.scans) == len(scans) == 4 and r.meta["version"] == 2
+    assert r.meta["lidar"] == {"beams": BEAMS, "elevations_rad": ELEV.tolist(), "mount_m": [0.28, 0.0, 0.1],
+                               "frame_id": "lidar"}
+    for k, f in enumerate(frames):
+        g = r.frame(k, load_images=False).scan
+        assert g is r.scans[k // 3]  # the frames between sweeps carry the last one
+        for name in ("stamp_s", "angle_min_rad", "angle_increment_rad", "range_min_m", "range_max_m", "mount_m",
+                     "frame_id"):
+            assert getattr(g, name) == getattr(f.scan, name), name
+        np.testing.assert_array_equal(g.elevations_rad, f.scan.elevations_rad)
+        assert g.ranges_m.dtype == np.float32 and g.ranges_m.tobytes() == f.scan.ranges_m.tobytes()  # inf, NaN too
+    assert [r.sweep_at(k) for k in (-1, 0, 2, 3, 9)] == [-1, 0, 0, 1, 3]
+
+
+def test_sequences_without_lidar_still_load(tmp_path):
+    write(tmp_path)  # version 2, no sweeps
+    r = ReplayReader(tmp_path)
+    assert not r.has_scans and r.frame(0).scan is None and r.meta["lidar"] is None
+    index = tmp_path / "index.json"
+    meta = json.loads(index.read_text())
+    del meta["lidar"]
+    index.write_text(json.dumps({**meta, "version": 1}))  # as version 1 wrote them
+    r = ReplayReader(tmp_path)
+    assert len(r) == 5 and not r.has_scans and r.frame(4).scan is None
+
+
+def test_bad_sweeps_are_refused_by_file_and_line(tmp_path):
+    write_with_scans(tmp_path)
+    scans_csv, data = tmp_path / "scans.csv", tmp_path / SCANS_FILE
+    good_csv, good_data = scans_csv.read_text(), data.read_bytes()
+    data.write_bytes(good_data[:-4])
+    with pytest.raises(ReplayError, match=r"scans\.f32: \d+ bytes, but scans\.csv lists 4 sweeps of 4 x 540"):
+        ReplayReader(tmp_path)
+    data.write_bytes(good_data)
+    _edit_csv(scans_csv, 2, good_csv.splitlines()[2].replace(",3,", ",0,", 1))  # sweep 1 first carried by frame 0
+    with pytest.raises(ReplayError, match=r"scans\.csv line 3: frame and stamp_s must increase"):
+        ReplayReader(tmp_path)
+    scans_csv.write_text(good_csv)
+    row = good_csv.splitlines()[1].split(",")
+    row[2] = "5.0"  # stamped after the frame that carried it
+    _edit_csv(scans_csv, 1, ",".join(row))
+    with pytest.raises(ReplayError, match=r"scans\.csv line 2: stamped 5\.0 s, after frame 0"):
+        ReplayReader(tmp_path)
+    scans_csv.write_text(good_csv)
+    row = good_csv.splitlines()[1].split(",")
+    row[4] = "-0.1"  # a negative angle increment: LaserScan's own check
+    _edit_csv(scans_csv, 1, ",".join(row))
+    with pytest.raises(ReplayError, match=r"scans\.f32: sweep 0: LaserScan\.angle_increment_rad must be > 0"):
+        ReplayReader(tmp_path)
+    scans_csv.write_text(good_csv)
+    bad = np.frombuffer(good_data, dtype="<f4").copy()
+    bad[100] = -1.0
+    data.write_bytes(bad.tobytes())
+    with pytest.raises(ReplayError, match=r"sweep 0: LaserScan\.ranges_m has a negative range"):
+        ReplayReader(tmp_path)
+    data.unlink()
+    with pytest.raises(ReplayError, match=r"scans\.f32: missing"):
+        ReplayReader(tmp_path)
+    data.write_bytes(good_data)
+    index = tmp_path / "index.json"
+    meta = json.loads(index.read_text())
+    index.write_text(json.dumps({**meta, "lidar": {**meta["lidar"], "beams": 0}}))
+    with pytest.raises(ReplayError, match=r"lidar\.beams must be an int"):
+        ReplayReader(tmp_path)
+    index.write_text(json.dumps({**meta, "lidar": None}))
+    with pytest.raises(ReplayError, match="scans are present but index.json has no lidar"):
+        ReplayReader(tmp_path)
+
+
+def test_writer_refuses_sweeps_that_go_back_or_change_sensor(tmp_path):
+    rng = np.random.default_rng(2)
+    w = ReplayWriter(tmp_path, W, H, fps=15.0)
+    w.write(Frame(**{**make_frame(0, rng).__dict__, "scan": sweep(0.4, rng)}))
+    with pytest.raises(ReplayError, match="scan stamp 0.3 goes back"):
+        w.write(Frame(**{**make_frame(1, rng).__dict__, "scan": sweep(0.3, rng)}))
+    with pytest.raises(ReplayError, match="after the frame"):
+        w.write(Frame(**{**make_frame(1, rng).__dict__, "scan": sweep(9.0, rng)}))
+    other = sweep(0.5, rng)
+    other = LaserScan(0.5, other.angle_min_rad, other.angle_increment_rad, 0.05, 30.0, ELEV.copy(),
+                      other.ranges_m.copy(), mount_m=(0.0, 0.0, 0.5))
+    with pytest.raises(ReplayError, match="differ from the first sweep's"):
+        w.write(Frame(**{**make_frame(1, rng).__dict__, "scan": other}))
+    w.close()
+    assert w.n == 1 and w.n_scans == 1  # nothing of a refused frame was written
+    assert len(ReplayReader(tmp_path).scans) == 1

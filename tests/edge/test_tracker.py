@@ -119,6 +119,49 @@ def test_an_unseen_track_is_extrapolated_for_max_coast_s_then_deleted():
     assert [e.entity_id for e in back[-1]] == [1]  # a track that comes back is a new one: ids are never reused
 
 
+def test_a_hidden_track_coasts_to_max_hidden_s_and_is_reported_to_max_report_coast_s():
+    """Seen, then out of every sensor's view (`covered` False): kept for max_hidden_s, reported for the
+    first max_report_coast_s of it; a track in view that is missed still goes after max_coast_s."""
+    cfg = TrackerConfig(max_coast_s=0.4, max_hidden_s=2.0, max_report_coast_s=1.0, birth_hits=1)
+    nobody = lambda xy: np.zeros(len(xy), dtype=bool)  # noqa: E731
+    everybody = lambda xy: np.ones(len(xy), dtype=bool)  # noqa: E731
+    for covered, gone_s in ((nobody, 2.0), (everybody, 0.4)):
+        tracker = Tracker(cfg)
+        for k in range(10):
+            frame(tracker, k / FPS, (0.0, 0.0, 0.0), [[2.0 + 0.5 * k / FPS, 1.0]])
+        t_lost, reported, alive = 9 / FPS, [], []
+        for k in range(10, 10 + int(2.5 * FPS)):
+            t = k / FPS
+            reported.append((t - t_lost, len(tracker.update(t, (0.0, 0.0, 0.0), np.zeros((0, 2)), covered=covered))))
+            alive.append((t - t_lost, int(tracker._persons.alive.sum())))
+        assert all(n == (gap <= min(1.0, gone_s) + 1e-6) for gap, n in reported)
+        assert all(n == (gap <= gone_s + 1e-6) for gap, n in alive)
+    # found again while hidden but kept: the same id
+    tracker = Tracker(cfg)
+    for k in range(10):
+        frame(tracker, k / FPS, (0.0, 0.0, 0.0), [[2.0 + 0.5 * k / FPS, 1.0]])
+    for k in range(10, 10 + int(1.5 * FPS)):
+        tracker.update(k / FPS, (0.0, 0.0, 0.0), np.zeros((0, 2)), covered=nobody)
+    t = (10 + int(1.5 * FPS)) / FPS
+    (e,) = frame(tracker, t, (0.0, 0.0, 0.0), [[2.0 + 0.5 * t, 1.0]])
+    assert e.entity_id == 0
+
+
+def test_per_detection_noise_widens_the_gate_of_a_rough_detection():
+    """The same detection 0.9 m from a settled track: beyond the gate at the tracker's noise, inside it
+    when the detection says it is rough (a far camera person); the noise must be positive and one per row."""
+    for std, same in ((None, False), (np.array([0.6]), True)):
+        tracker = Tracker(TrackerConfig(birth_hits=1, meas_std_m=0.1, accel_std_mps2=0.2))
+        for k in range(20):
+            frame(tracker, k / FPS, (0.0, 0.0, 0.0), [[3.0, 1.0]])
+        ents = tracker.update(20 / FPS, (0.0, 0.0, 0.0), np.array([[3.9, 1.0]]), person_std_m=std)
+        assert (sorted(e.entity_id for e in ents) == [0]) is same
+    with pytest.raises(TrackerError, match="person_std_m must be \\(1,\\)"):
+        tracker.update(30.0, (0.0, 0.0, 0.0), np.array([[3.0, 1.0]]), person_std_m=np.array([0.1, 0.2]))
+    with pytest.raises(TrackerError, match="finite and > 0"):
+        tracker.update(31.0, (0.0, 0.0, 0.0), np.array([[3.0, 1.0]]), person_std_m=np.array([0.0]))
+
+
 def test_nonfinite_detections_are_dropped_and_counted():
     tracker = Tracker(TrackerConfig(birth_hits=1))
     det = np.array([[2.0, 0.0], [np.nan, 1.0], [3.0, np.inf]])

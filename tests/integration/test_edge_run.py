@@ -205,7 +205,8 @@ def test_sim_record_then_replay(tmp_path):
     seq = tmp_path / "seq"
     sgnav = [sys.executable, "-c", "import sys; from training.cli import main; sys.exit(main())"]
     res = subprocess.run(
-        [*sgnav, "sim", "--scenario", "students03_00", "--record", str(seq), "--camera-hz", "10", "--duration", "1"],
+        [*sgnav, "sim", "--scenario", "students03_00", "--record", str(seq), "--camera-hz", "10", "--duration", "1",
+         "--lidar"],
         env=ENV,
         cwd=ROOT,
         capture_output=True,
@@ -220,6 +221,10 @@ def test_sim_record_then_replay(tmp_path):
     frame = reader.frame(5)
     assert frame.rgb.shape == (240, 320, 3) and frame.depth_m.shape == (240, 320)
     assert frame.depth_m.max() > 0.5 and frame.truth_ids.size > 0
+    # the LiDAR at 10 Hz with the camera at 10 Hz: a new sweep on every frame, stamped at its capture
+    assert len(reader.scans) == 10 and reader.frame(5).scan is reader.scans[5]
+    assert frame.scan.stamp_s == frame.t_s and frame.scan.ranges_m.shape == (4, 540)
+    assert (frame.scan.valid() & (frame.scan.ranges_m < 10.0)).sum() > 100  # the crowd and the ground returns
     out = tmp_path / "runs"
     res = subprocess.run(
         edge_run("--replay", str(seq), "--dry-run", "--out", str(out), "--name", "r", "--no-plots"),
@@ -232,3 +237,21 @@ def test_sim_record_then_replay(tmp_path):
     assert res.returncode == 0, res.stderr
     summary = json.loads((out / "r" / "summary.json").read_text())
     assert summary["stopped_by"] == "end" and summary["timing"]["frames"] >= 9
+    res = subprocess.run(  # camera and LiDAR from the recording into one tracker
+        edge_run("--replay", str(seq), "--perception", "sensors", "--dry-run", "--out", str(out), "--name", "s",
+                 "--no-plots"),
+        env=ENV, cwd=ROOT, capture_output=True, text=True, timeout=60,
+    )
+    assert res.returncode == 0, res.stderr
+    summary = json.loads((out / "s" / "summary.json").read_text())
+    assert summary["stopped_by"] == "end" and summary["timing"]["frames"] >= 9
+    budget = tmp_path / "budget.json"
+    res = subprocess.run(
+        [*sgnav, "bench", "budget", "--cores", "1", "--fps", "10", "--minutes", "0.05", "--replay", str(seq),
+         "--perception", "lidar", "--json", str(budget)],
+        env=ENV, cwd=ROOT, capture_output=True, text=True, timeout=120,
+    )
+    assert res.returncode in (0, 1), res.stderr  # 1: this (shared) machine missed the frame budget
+    doc = json.loads(budget.read_text())
+    assert set(doc["substages_ms"]) == {"range_detector"} and doc["substages_ms"]["range_detector"]["calls"] > 0
+    assert doc["sweeps"] > 10 and "range detector (per new sweep)" in res.stdout  # more than one pass: restamped

@@ -299,6 +299,117 @@ def test_people_faults_nobody_hundreds_of_ghosts_and_a_jump():
     assert np.count_nonzero(jumps) == 1 and 5.0 <= jumps.max() <= 50.0 and np.array_equal(ids, before[1])
 
 
+# ---- the LiDAR ------------------------------------------------------------------------------------------
+
+
+def _sweep(stamp_s: float, seed: int = 0):
+    """A 4-ring sweep of a room 2-8 m round the sensor (noise: no two sweeps alike)."""
+    from edge.perception.scan import LaserScan, full_turn
+
+    a0, da = full_turn(540)
+    ranges = np.random.default_rng(seed).uniform(2.0, 8.0, (4, 540)).astype(np.float32)
+    return LaserScan(stamp_s, a0, da, 0.05, 30.0, np.radians([2.0, 6.0, 11.0, 17.0]), ranges, mount_m=(0.28, 0, 0.1))
+
+
+def _scan_problem(gate, t_s: float, scan) -> str:
+    from edge.runtime.pipeline import Frame as EdgeFrame
+
+    return gate.check(EdgeFrame(t_s, 0.0, 0.0, 0.0, 0.0, scan=scan))
+
+
+def test_lidar_specs_parse_and_the_lidar_group_selects_its_rows():
+    spec = parse_fault_spec("lidar_drop=1@3s+2s,lidar_blind")
+    assert spec.needs_lidar() and not spec.needs_camera()
+    assert spec.get("lidar_blind").value == 90.0 and spec.get("lidar_drop").end_s == 5.0
+    with pytest.raises(FaultSpecError, match="outside"):
+        parse_fault_spec("lidar_blind=400")
+    rows = fault_classes("lidar")
+    assert [n for n, _ in rows] == ["none", "lidar_dropout", "lidar_frozen", "lidar_phantom", "lidar_blind"]
+    assert [n for n, _ in fault_classes("host")] == ["none", "host_restart", "stage_stall"]
+
+
+def test_lidar_faults_drop_and_freeze_sweeps_and_the_gate_refuses_them():
+    from edge.runtime.pipeline import FrameGate
+    from sim.faults.lidar import LidarFaults
+
+    drop = LidarFaults(parse_fault_spec("lidar_drop=1").items, np.random.default_rng(0))
+    assert drop.scan(_sweep(0.0), 0.0) is None and drop.counters.dropped == 1
+    freeze = LidarFaults(parse_fault_spec("lidar_freeze=1").items, np.random.default_rng(3))
+    first = _sweep(0.0)
+    assert freeze.scan(first, 0.0) is first  # nothing to repeat yet
+    gate = FrameGate(require_scan=True)
+    assert _scan_problem(gate, 0.0, first) == ""
+    same = restamped = 0
+    for k in range(1, 9):
+        got = freeze.scan(_sweep(0.1 * k, seed=k), 0.1 * k)
+        assert np.array_equal(got.ranges_m, first.ranges_m)  # the sensor is stuck on its first sweep
+        same += got is first
+        restamped += got is not first and got.stamp_s == pytest.approx(0.1 * k)
+        if got is not first:
+            assert _scan_problem(gate, 0.1 * k, got) == "frozen scan"
+    assert same and restamped and same + restamped == 8 == freeze.counters.frozen
+    assert _scan_problem(gate, 0.8, first) == "stale scan"  # the stuck stamp, 0.8 s on
+
+
+def test_phantoms_are_nearer_returns_and_a_blinded_sector_reads_nothing_the_free_space_rule_trusts():
+    from edge.plan.free_space import FreeSpaceConfig, view_from_scan
+    from edge.runtime.pipeline import FrameGate
+    from sim.faults.lidar import BLIND_FROM_DEG, BLIND_NEAR_M, LidarFaults
+
+    clean = _sweep(0.0)
+    ghost = LidarFaults(parse_fault_spec("lidar_phantom=1").items, np.random.default_rng(0)).scan(clean, 0.0)
+    nearer = ghost.ranges_m < clean.ranges_m
+    assert nearer.any() and np.all(ghost.ranges_m[~nearer] == clean.ranges_m[~nearer])
+    assert np.all(nearer.sum(axis=0)[nearer.all(axis=0)] == 4)  # the blob stands on every ring
+    assert _scan_problem(FrameGate(require_scan=True), 0.0, ghost) == ""  # phantoms look like the world
+    for seed in range(6):
+        faults = LidarFaults(parse_fault_spec("lidar_blind=90").items, np.random.default_rng(seed))
+        out = faults.scan(clean, 0.0)
+        turn = np.degrees(np.mod(clean.angles_rad() - np.radians(BLIND_FROM_DEG), 2 * np.pi))
+        inside = turn <= 90.0
+        want = BLIND_NEAR_M if faults.blind_near else np.nan
+        np.testing.assert_array_equal(out.ranges_m[:, inside], np.full((4, inside.sum()), want, np.float32))
+        assert np.array_equal(out.ranges_m[:, ~inside], clean.ranges_m[:, ~inside])
+        assert _scan_problem(FrameGate(require_scan=True), 0.0, out) == ""  # the gate passes it: a quarter blind
+        view = view_from_scan(out, (0.0, 0.0, 0.0), FreeSpaceConfig())
+        bins = np.degrees(view.angle_min_rad + view.bin_rad * (np.arange(view.known.size) + 0.5))
+        assert not view.known[(bins > 15.0) & (bins < 95.0)].any() and view.known[(bins < 5.0) | (bins > 105)].all()
+
+
+def test_the_lidar_rows_expect_their_own_answer():
+    from sim.episodes.metrics import EpisodeMetrics
+    from sim.suites.fault_suite import expected, row_summary
+
+    def row(**over):
+        return row_summary("x", "", [(EpisodeMetrics("x_00", "x", success=True), _report(**over))])
+
+    stopped = row(refused_by_reason={"stale scan": 20}, frames_refused=20, perception_stops=10)
+    assert expected("lidar_dropout", stopped, "lidar") == [] and expected("lidar_frozen", stopped, "truth") == []
+    assert "expected refused sweeps and a stop" in expected("lidar_dropout", row(), "lidar")[0]
+    assert expected("lidar_blind", row(free_space_limited=30), "lidar") == []
+    assert "free-space rule" in expected("lidar_blind", row(), "sensors")[0]
+    assert expected("lidar_blind", row(), "truth") == []  # ground truth sees everything: the rule is off
+    assert expected("lidar_phantom", row(), "lidar") == [] and expected("loss_10", row(), "lidar") == []
+
+
+@pytest.mark.slow
+def test_a_lidar_episode_with_faults_stops_for_silence_and_keeps_out_of_the_blind_sector(tmp_path):
+    pytest.importorskip("mujoco")
+    from sim.crowd.scenario import Scenario, load_scenario
+    from sim.episodes.tasks import run_task, suite_task
+
+    base = load_scenario("zara01_00")
+    sc = Scenario(base.name, base.scene, base.start_step, base.start_m, base.goal_m, time_limit_s=6.0)
+    spec = "lidar_drop=1@1.5s+1.5s,lidar_phantom=0.3,lidar_blind=90"
+    outcome = run_task(suite_task(sc, "cv", "lidar", out_dir=str(tmp_path / "ep"), fault_spec=spec, fault_seed=1))
+    m, r = outcome.metrics, outcome.fault_report
+    assert outcome.error == "" and not m.fell and m.at_fault_collisions == 0 and r["nonfinite_outputs"] == 0
+    assert r["lidar"]["dropped"] == 15 and r["lidar"]["phantom"] > 0 and r["lidar"]["blinded"] > 0
+    assert r["refused_by_reason"]["stale scan"] > 0 and r["perception_stops"] > 0  # silent: refused, then stopped
+    assert r["free_space_limited"] > 0  # the blind sector: controls into it forbidden
+    assert r["frames_logged"] == r["frames_sent"]
+
+
 # ---- clock and monitor -----------------------------------------------------------------------------------
 
 

@@ -1,9 +1,10 @@
-"""Track scoring through py-motmetrics: the oracle scores 1, a miss, a false track and a switch cost."""
+"""Track scoring through py-motmetrics: the oracle scores 1, a miss, a false track and a switch cost; group
+pairs scored on the tracked people."""
 
 import numpy as np
 
 from edge.runtime.pipeline import Frame, Tracks
-from sim.episodes.tracking import TrackingLog, score
+from sim.episodes.tracking import TrackingLog, group_score, score
 
 
 def _frame(t, truth_xy, truth_ids, robot=(0.0, 0.0)):
@@ -49,3 +50,21 @@ def test_misses_false_tracks_and_switches_lower_the_scores():
 
 def test_nothing_to_score_is_none():
     assert score([TrackingLog()]) == {"mota": None, "idf1": None, "frames": 0}
+
+
+def test_group_pairs_are_scored_on_the_tracked_people_only():
+    """Truth: people 1 and 2 walk together (label 5), 3 alone, 4 with 1 and 2 too but never tracked. The
+    partition puts 1 and 2 together and, wrongly, 3 with them on half the frames."""
+    log = TrackingLog(every=1)
+    truth = np.array([(2.0, 0.0), (2.0, 0.6), (4.0, -2.0), (3.0, 3.0)])
+    for k in range(10):
+        frame = Frame(k / 10, 0.0, 0.0, 0.0, 0.0, truth_xy_m=truth, truth_ids=np.array([1, 2, 3, 4]),
+                      truth_labels=np.array([5, 5, -1, 5]))
+        tracks = _tracks(k / 10, truth[:3] + 0.05, [10, 11, 12])  # person 4 is not tracked
+        part = np.array([0, 0, 0 if k < 5 else 1])
+        log.add(frame, tracks, part)
+    assert log.pairs == [10, 10, 0]  # (1, 2) found on all 10 frames; (1, 3) and (2, 3) wrongly on 5 each
+    out = group_score({"zara01": [log], "eth": [TrackingLog()]})
+    z = out["per_scene"]["zara01"]
+    assert z["precision"] == 0.5 and z["recall"] == 1.0
+    assert out["mean_f1"] == z["f1"] and out["per_scene"]["eth"]["f1"] is None  # a scene with no pairs: not scored
