@@ -798,9 +798,16 @@ def headline(live: list[LiveResult], stored: dict[str, Any], results_link: str, 
         lines.append("- `make run`: not run here yet.")
     suite = stored.get("sim-suite")
     if suite:
-        lines.append(f"- MuJoCo suite ({suite['episodes']} episodes, {when('sim-suite')}): success "
-                     f"{pct(suite['success_rate'], 0)}, {suite['at_fault_collisions']} at-fault collisions, "
-                     f"{suite['falls']} falls.")
+        per = suite.get("perceptions") or {suite.get("perception", "truth"): suite}
+        parts = []
+        for name, s in sorted(per.items(), key=lambda kv: kv[0] == "truth"):  # the robot's senses first
+            label = "ground truth, an oracle" if name == "truth" else f"{name} perception"
+            tr = s.get("tracking") or {}
+            tracks = (f", person tracks MOTA {tr['mota']:.2f} / IDF1 {tr['idf1']:.2f}"
+                      if name != "truth" and tr.get("mota") is not None else "")
+            parts.append(f"{label}: success {pct(s['success_rate'], 0)} of {s['episodes']}, "
+                         f"{s['at_fault_collisions']} at-fault collisions, {s['falls']} falls{tracks}")
+        lines.append(f"- MuJoCo suite ({when('sim-suite')}): " + "; ".join(parts) + ".")
     else:
         lines.append("- MuJoCo closed-loop suite: not measured here yet (`make sim`).")
     faults = stored.get("faults")
