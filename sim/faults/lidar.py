@@ -27,7 +27,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from sim.faults.spec import FaultItem, active_value
+from sim.faults.spec import FaultItem, SeededFaults, active_value
 
 PHANTOM_POINTS = 20
 PHANTOM_BLOB_WIDTH_M = 0.4
@@ -46,23 +46,14 @@ class LidarCounters:
     blinded: int = 0
 
 
-class LidarFaults:
+class LidarFaults(SeededFaults):
     """Drops, freezes and alters LiDAR sweeps (edge.perception.scan.LaserScan), one seeded stream."""
 
     def __init__(self, items: tuple[FaultItem, ...], rng: np.random.Generator) -> None:
-        self.items = tuple(items)
+        super().__init__(items, rng)
         self.counters = LidarCounters()
-        self._rng = rng
         self._last = None  # the sweep delivered last
         self.blind_near = bool(rng.random() < 0.5)  # this episode's blinded sector: a smudge, else NaN
-
-    @property
-    def active(self) -> bool:
-        return bool(self.items)
-
-    def _p(self, key: str, t_s: float) -> bool:
-        p = active_value(self.items, key, t_s)
-        return p > 0.0 and self._rng.random() < p
 
     def scan(self, scan, t_s: float):
         """A fresh sweep -> the sweep the edge receives (None: it never arrived)."""

@@ -8,7 +8,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from sim.faults.spec import FaultItem, active_value
+from sim.faults.spec import FaultItem, SeededFaults
 
 GHOST_PEOPLE = 300  # many_boxes: the detector reports hundreds of people
 GHOST_RANGE_M = 15.0
@@ -30,23 +30,14 @@ class PerceptionCounters:
     teleports: int = 0
 
 
-class PerceptionFaults:
+class PerceptionFaults(SeededFaults):
     """Corrupts camera frames and the entity list the tracker reports, one seeded stream."""
 
     def __init__(self, items: tuple[FaultItem, ...], rng: np.random.Generator) -> None:
-        self.items = tuple(items)
+        super().__init__(items, rng)
         self.counters = PerceptionCounters()
-        self._rng = rng
         self._last_frame = None
         self._last_entities: list | None = None
-
-    @property
-    def active(self) -> bool:
-        return bool(self.items)
-
-    def _p(self, key: str, t_s: float) -> bool:
-        p = active_value(self.items, key, t_s)
-        return p > 0.0 and self._rng.random() < p
 
     def frame(self, frame, t_s: float):
         """A camera frame (anything with rgb (H, W, 3) uint8 and depth_m (H, W) float32) -> the frame the

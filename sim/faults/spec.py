@@ -288,3 +288,20 @@ def active_value(items: tuple[FaultItem, ...], key: str, t_s: float) -> float:
         if item.key == key and item.active(t_s):
             return item.value
     return 0.0
+
+
+class SeededFaults:
+    """What a fault injector fed by one seeded stream shares: its items, and whether a key fires now."""
+
+    def __init__(self, items: tuple[FaultItem, ...], rng) -> None:
+        self.items = tuple(items)
+        self._rng = rng  # numpy.random.Generator: every draw of one injector comes from it, in order
+
+    @property
+    def active(self) -> bool:
+        return bool(self.items)
+
+    def _p(self, key: str, t_s: float) -> bool:
+        """Whether `key` fires at t_s: its probability (active_value) against one draw."""
+        p = active_value(self.items, key, t_s)
+        return p > 0.0 and self._rng.random() < p
