@@ -37,6 +37,8 @@ def test_one_truth_episode_reports_the_suite_figures_and_stage_timing(tmp_path, 
     code = main(
         [
             "--suite",
+            "--perception",
+            "truth",  # the default is sensors; this one checks the oracle's figures
             "--scenes",
             "zara01",
             "--episodes-per-scene",
