@@ -267,3 +267,24 @@ def test_writer_refuses_sweeps_that_go_back_or_change_sensor(tmp_path):
     w.close()
     assert w.n == 1 and w.n_scans == 1  # nothing of a refused frame was written
     assert len(ReplayReader(tmp_path).scans) == 1
+
+
+def test_edge_run_replays_on_the_senses_a_recording_has(tmp_path):
+    """edge-run --replay without --perception: camera + LiDAR for a recording with both, the camera alone
+    without sweeps; ground truth (an oracle) only when the recording carries no sensor data at all."""
+    import argparse
+
+    from edge.runtime.cli import _open_replay
+    from edge.runtime.errors import StartupError
+
+    both, camera, people = tmp_path / "both", tmp_path / "camera", tmp_path / "people"
+    write_with_scans(both)
+    write(camera)
+    write(people, images=False)
+    for root, expected in ((both, "sensors"), (camera, "detector"), (people, "truth")):
+        args = argparse.Namespace(replay=root, perception=None)
+        _open_replay(args)
+        assert args.perception == expected, root.name
+    args = argparse.Namespace(replay=camera, perception="lidar")  # asked for, not there: named, not swapped
+    with pytest.raises(StartupError, match="no LiDAR sweeps"):
+        _open_replay(args)
