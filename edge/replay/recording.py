@@ -84,6 +84,27 @@ def _check_lidar(path: Path, lidar) -> None:
         raise ReplayError(f"{path}: lidar.frame_id must be a string, got {lidar['frame_id']!r}")
 
 
+def _csv_records(path: Path, columns: tuple[str, ...]) -> list[tuple[str, list[str]]]:
+    """Every data line of a CSV file with the header `columns`, as (where, fields): where names the file
+    and line for errors. A wrong header, a line with the wrong number of fields or an unreadable file
+    raises ReplayError naming it."""
+    out: list[tuple[str, list[str]]] = []
+    try:
+        with path.open(newline="") as f:
+            reader = csv.reader(f)
+            header = next(reader, None)
+            if header is None or tuple(header) != columns:
+                raise ReplayError(f"{path}: header must be {','.join(columns)}, got {header}")
+            for line_no, rec in enumerate(reader, start=2):
+                where = f"{path} line {line_no}"
+                if len(rec) != len(columns):
+                    raise ReplayError(f"{where}: {len(rec)} fields, expected {len(columns)}")
+                out.append((where, rec))
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise ReplayError(f"{path}: not readable ({exc})") from exc
+    return out
+
+
 def lidar_meta(scan: LaserScan) -> dict:
     """What every sweep of one sensor shares: the index's "lidar"."""
     return {
@@ -180,24 +201,13 @@ class ReplayReader:
         if not path.is_file():
             raise ReplayError(f"{path}: missing (one row per frame: {','.join(FRAME_COLUMNS)})")
         rows: list[tuple] = []
-        try:
-            with path.open(newline="") as f:
-                reader = csv.reader(f)
-                header = next(reader, None)
-                if header is None or tuple(header) != FRAME_COLUMNS:
-                    raise ReplayError(f"{path}: header must be {','.join(FRAME_COLUMNS)}, got {header}")
-                for line_no, rec in enumerate(reader, start=2):
-                    rows.append(self._frame_row(path, line_no, rec, len(rows), rows[-1][1] if rows else None))
-        except (OSError, UnicodeDecodeError, csv.Error) as exc:
-            raise ReplayError(f"{path}: not readable ({exc})") from exc
+        for where, rec in _csv_records(path, FRAME_COLUMNS):
+            rows.append(self._frame_row(where, rec, len(rows), rows[-1][1] if rows else None))
         if not rows:
             raise ReplayError(f"{path}: no frames")
         return rows
 
-    def _frame_row(self, path: Path, line_no: int, rec: list[str], expect: int, prev_t: float | None) -> tuple:
-        where = f"{path} line {line_no}"
-        if len(rec) != len(FRAME_COLUMNS):
-            raise ReplayError(f"{where}: {len(rec)} fields, expected {len(FRAME_COLUMNS)}")
+    def _frame_row(self, where: str, rec: list[str], expect: int, prev_t: float | None) -> tuple:
         try:
             index = int(rec[0])
             t_s, x, y, yaw, v = (float(s) for s in rec[1:6])
@@ -221,28 +231,17 @@ class ReplayReader:
         if not path.exists():
             return None
         per_frame: list[list[tuple[int, int, float, float]]] = [[] for _ in self.rows]
-        try:
-            with path.open(newline="") as f:
-                reader = csv.reader(f)
-                header = next(reader, None)
-                if header is None or tuple(header) != PEOPLE_COLUMNS:
-                    raise ReplayError(f"{path}: header must be {','.join(PEOPLE_COLUMNS)}, got {header}")
-                for line_no, rec in enumerate(reader, start=2):
-                    where = f"{path} line {line_no}"
-                    if len(rec) != len(PEOPLE_COLUMNS):
-                        raise ReplayError(f"{where}: {len(rec)} fields, expected {len(PEOPLE_COLUMNS)}")
-                    try:
-                        k, pid, label = int(rec[0]), int(rec[1]), int(rec[2])
-                        x, y = float(rec[3]), float(rec[4])
-                    except ValueError as exc:
-                        raise ReplayError(f"{where}: {exc}") from exc
-                    if not 0 <= k < len(self.rows):
-                        raise ReplayError(f"{where}: frame {k} is not in frames.csv (0..{len(self.rows) - 1})")
-                    if not (math.isfinite(x) and math.isfinite(y)) or label < -1:
-                        raise ReplayError(f"{where}: positions must be finite and label >= -1")
-                    per_frame[k].append((pid, label, x, y))
-        except (OSError, UnicodeDecodeError, csv.Error) as exc:
-            raise ReplayError(f"{path}: not readable ({exc})") from exc
+        for where, rec in _csv_records(path, PEOPLE_COLUMNS):
+            try:
+                k, pid, label = int(rec[0]), int(rec[1]), int(rec[2])
+                x, y = float(rec[3]), float(rec[4])
+            except ValueError as exc:
+                raise ReplayError(f"{where}: {exc}") from exc
+            if not 0 <= k < len(self.rows):
+                raise ReplayError(f"{where}: frame {k} is not in frames.csv (0..{len(self.rows) - 1})")
+            if not (math.isfinite(x) and math.isfinite(y)) or label < -1:
+                raise ReplayError(f"{where}: positions must be finite and label >= -1")
+            per_frame[k].append((pid, label, x, y))
         out = []
         for k, people in enumerate(per_frame):
             ids = np.array([p[0] for p in people], dtype=np.int64)
@@ -287,21 +286,11 @@ class ReplayReader:
 
     def _scan_rows(self, path: Path) -> list[tuple]:
         rows: list[tuple] = []
-        try:
-            with path.open(newline="") as f:
-                reader = csv.reader(f)
-                header = next(reader, None)
-                if header is None or tuple(header) != SCAN_COLUMNS:
-                    raise ReplayError(f"{path}: header must be {','.join(SCAN_COLUMNS)}, got {header}")
-                for line_no, rec in enumerate(reader, start=2):
-                    rows.append(self._scan_row(f"{path} line {line_no}", rec, len(rows), rows[-1] if rows else None))
-        except (OSError, UnicodeDecodeError, csv.Error) as exc:
-            raise ReplayError(f"{path}: not readable ({exc})") from exc
+        for where, rec in _csv_records(path, SCAN_COLUMNS):
+            rows.append(self._scan_row(where, rec, len(rows), rows[-1] if rows else None))
         return rows
 
     def _scan_row(self, where: str, rec: list[str], expect: int, prev: tuple | None) -> tuple:
-        if len(rec) != len(SCAN_COLUMNS):
-            raise ReplayError(f"{where}: {len(rec)} fields, expected {len(SCAN_COLUMNS)}")
         try:
             k, frame = int(rec[0]), int(rec[1])
             stamp, a0, da, r0, r1 = (float(v) for v in rec[2:])

@@ -392,14 +392,20 @@ def test_the_lidar_rows_expect_their_own_answer():
     assert expected("lidar_phantom", row(), "lidar") == [] and expected("loss_10", row(), "lidar") == []
 
 
+def _zara01_crossing(time_limit_s: float):
+    """The zara01_00 crossing cut to time_limit_s: a short closed-loop episode for the fault tests."""
+    from sim.crowd.scenario import Scenario, load_scenario
+
+    base = load_scenario("zara01_00")
+    return Scenario(base.name, base.scene, base.start_step, base.start_m, base.goal_m, time_limit_s=time_limit_s)
+
+
 @pytest.mark.slow
 def test_a_lidar_episode_with_faults_stops_for_silence_and_keeps_out_of_the_blind_sector(tmp_path):
     pytest.importorskip("mujoco")
-    from sim.crowd.scenario import Scenario, load_scenario
     from sim.episodes.tasks import run_task, suite_task
 
-    base = load_scenario("zara01_00")
-    sc = Scenario(base.name, base.scene, base.start_step, base.start_m, base.goal_m, time_limit_s=6.0)
+    sc = _zara01_crossing(6.0)
     spec = "lidar_drop=1@1.5s+1.5s,lidar_phantom=0.3,lidar_blind=90"
     outcome = run_task(suite_task(sc, "cv", "lidar", out_dir=str(tmp_path / "ep"), fault_spec=spec, fault_seed=1))
     m, r = outcome.metrics, outcome.fault_report
@@ -446,11 +452,9 @@ def test_jump_clock_and_stop_monitor():
 @pytest.mark.slow
 def test_episode_with_faults_keeps_the_contract(tmp_path):
     pytest.importorskip("mujoco")
-    from sim.crowd.scenario import Scenario, load_scenario
     from sim.episodes.tasks import run_task, suite_task
 
-    base = load_scenario("zara01_00")
-    sc = Scenario(base.name, base.scene, base.start_step, base.start_m, base.goal_m, time_limit_s=5.0)
+    sc = _zara01_crossing(5.0)
     spec = "loss=0.1,dup=0.05,host_restart@1.5s+0.5s,drop_frames=0.3,no_detections=0.2"
     outcome = run_task(suite_task(sc, "sg-lstm", "truth", out_dir=str(tmp_path / "ep"), fault_spec=spec, fault_seed=2))
     m, r = outcome.metrics, outcome.fault_report
