@@ -4,7 +4,7 @@ One call = `edge.perception.range_detector.RangeDetector.detect` on one sweep (N
 robot's code as it runs). The sweeps are real sim sweeps of the range detector's worst case:
 students03's busiest step (every person then present around a robot at the crowd's centre,
 with the LiDAR bench's clutter: `sim.suites.bench_lidar.busiest_sweeps`), the default pattern
-(4 rings x 540 beams) with its noise and dropouts, a few different sweeps cycled. They are cast
+(5 rings x 432 beams) with its noise and dropouts, a few different sweeps cycled. They are cast
 by MuJoCo when the bench starts (about a second), not read from a stored file, so they follow
 the sim's LiDAR and world as they are; without MuJoCo (the sim extra) the stage is skipped and
 says so.

@@ -52,11 +52,16 @@ from firmware_bridge.errors import ConfigError
 class RangeDetectorConfig(FrozenConfig):
     mount_height_m: float = 0.37  # the sensor above the ground
     ground_clearance_m: float = 0.12
-    top_m: float = 2.3
+    top_m: float = 4.5  # returns above are dropped
     max_range_m: float = 15.0
     jump_m: float = 0.12
     merge_m: float = 0.3
     min_width_m: float = 0.12  # a pole is thinner
+    near_width_m: float = 0.2  # close by, where beams are dense, a person shows at least this wide (less the
+    # spread of `near_width_beams` beams at the blob's range; never below min_width_m)
+    near_width_beams: float = 1.5
+    occluded_min_width_m: float = 0.04  # a blob cut by a nearer one shows at least this wide (one beam's
+    # column, a wall's edge, is not)
     max_width_m: float = 0.8
     max_depth_m: float = 0.7
     min_curve_m: float = 0.03  # a body is round: its returns spread this much off their best line (a wall's do not)
@@ -64,6 +69,8 @@ class RangeDetectorConfig(FrozenConfig):
     max_split_width_m: float = 2.0  # wider than this is never a row of people
     person_width_m: float = 0.5
     person_top_m: float = 1.2
+    shortest_person_m: float = 1.5  # a ring crossing below this at a blob's range must find a person there
+    tallest_person_m: float = 2.1  # a blob with returns above this is a post, a wall or a sign, never a person
     body_offset_m: float = 0.12
     occluded_top_slack_m: float = 0.3  # a blob cut by a nearer one may show this much less of its top
 
@@ -138,12 +145,17 @@ class RangeDetector:
     def _describe(self, scan: LaserScan, shape: _Shape, occluded: np.ndarray, pose) -> RangeDetections:
         c = self.config
         count, width, depth, top = shape.count, shape.width, shape.depth, shape.top
-        highest_ring = c.mount_height_m + shape.range_m * math.tan(float(scan.elevations_rad[-1]))
-        need_top = np.minimum(c.person_top_m, highest_ring) - 0.1
-        fits = (width <= c.max_width_m) & (depth <= c.max_depth_m)
-        person = fits & (width >= c.min_width_m) & (shape.curve >= c.min_curve_m) & (top >= need_top)
+        # the highest ring crossing below the shortest person at each blob's range: a person returns there
+        crossing = c.mount_height_m + shape.range_m[:, None] * np.tan(scan.elevations_rad)[None, :]
+        reach = np.where(crossing <= c.shortest_person_m, crossing, -np.inf).max(axis=1)
+        need_top = np.minimum(c.person_top_m, reach) - 0.1
+        fits = (width <= c.max_width_m) & (depth <= c.max_depth_m) & (top <= c.tallest_person_m)
+        spread = c.near_width_beams * shape.range_m * scan.angle_increment_rad  # what a few beams span there
+        min_width = np.maximum(c.min_width_m, c.near_width_m - spread)
+        person = fits & (width >= min_width) & (shape.curve >= c.min_curve_m) & (top >= need_top)
         # half hidden behind someone nearer: narrower, flatter and lower than it is; only its size is known
-        person |= fits & occluded & (count >= 3) & (top >= need_top - c.occluded_top_slack_m)
+        person |= (fits & occluded & (count >= 3) & (width >= c.occluded_min_width_m)
+                   & (top >= need_top - c.occluded_top_slack_m))
         off = np.where(person, c.body_offset_m, 0.0)
         sx, sy = shape.cx + off * shape.ux, shape.cy + off * shape.uy  # sensor frame
         bx, by = sx + scan.mount_m[0], sy + scan.mount_m[1]  # base frame

@@ -76,6 +76,7 @@ class Frame:
     scan: Any = None  # the LiDAR's latest sweep (edge.perception.scan.LaserScan); its stamp tells a new one
     truth_static_xy_m: np.ndarray | None = None  # (k, 2) static obstacles (clutter) as disks, odometry frame (sim)
     truth_static_radius_m: np.ndarray | None = None  # (k,) their radii
+    truth_visible: np.ndarray | None = None  # (n,) bool: the LiDAR returned from this person lately (sim scoring)
 
 
 @dataclass(frozen=True, eq=False)

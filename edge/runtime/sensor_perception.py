@@ -8,6 +8,12 @@ come at 30 fps): the range detector on the sweep and, with a camera, the camera'
 frame's image, its boxes projected to positions with depth (the camera path's projector); both in the
 base frame, fused into one tracker update:
 
+- Where the sweep looked, the LiDAR decides. A camera person counts only where the sweep could not
+  see (`scan_coverage`: the beams toward it stopped nearer, at someone in front, or dropped out) and
+  within `CAMERA_RANGE_M`. Where the beams reached, the range detector's shape and height rules
+  (a post is thin and taller than anyone, a wall flat, a bin low) decide better than the camera's
+  detector, which calls posts and wall edges people. Counting every camera person was measured and
+  tracked worse (see docs/DESIGN.md, range sensing).
 - A camera person and a LiDAR person within `fuse_m` of each other (nearest pairs first) are one
   person at the LiDAR's position: the LiDAR measures range, the camera's position comes from a box and
   a depth patch (`camera_sigma_m` grows with the square of the range). Averaging the two was measured
@@ -44,6 +50,7 @@ from edge.runtime.pipeline import DetectorPerception, Frame, Observations, Track
 LIDAR_SIGMA_M = 0.15  # a LiDAR person's centre for the tracker: where on the body the beams landed
 # (0.08 m across the line of sight on sim sweeps) and how far a walker strays from constant velocity
 # between sweeps; a tighter value was measured to split tracks
+CAMERA_RANGE_M = 3.0  # camera people farther than this are not used (their depth error grows as r^2)
 RANGE_TRACKING = {  # TrackerConfig fields of the lidar and sensors paths (edge.perception.tracker)
     "birth_hits": 2,  # sweeps, 0.1 s apart: confirmed on the second
     "accel_std_mps2": 0.2,  # walkers in a crowd keep their velocity: smoother tracks coast truer
@@ -142,11 +149,13 @@ class RangePerception:
             return Observations(np.zeros((0, 2)), labels=np.zeros(0, np.int64))
         scan, ranged, boxes = detections
         lidar = ranged.people_xy_m
+        covered = scan_coverage(scan)
         camera = np.zeros((0, 2))
         if boxes is not None and frame.depth_m is not None:
             obs = self.camera.project(frame, boxes)
             cls = obs.labels if obs.labels is not None else np.zeros(len(obs.xy_m), np.int64)
             camera = obs.xy_m[cls == 0]
+            camera = camera[~covered(camera) & (np.hypot(camera[:, 0], camera[:, 1]) <= CAMERA_RANGE_M)]
         people, self._std, n_fused = fuse(camera, lidar, self.fuse_m)
         self.fused += n_fused
         self._last_scan_s = scan.stamp_s
@@ -159,7 +168,7 @@ class RangePerception:
         mx, my, cut = scan.mount_m[0], scan.mount_m[1], ~ranged.is_person  # widths are as seen from the head
         self.clutter_disks = blob_disks(self.clutter_xy_m, ranged.width_m[cut], ranged.depth_m[cut],
                                         (frame.x_m + c * mx - s * my, frame.y_m + s * mx + c * my))
-        self._covered = scan_coverage(scan)
+        self._covered = covered
         return Observations(people, labels=np.zeros(len(people), np.int64))
 
     def static_obstacles(self, frame: Frame) -> tuple[np.ndarray, np.ndarray]:

@@ -7,10 +7,10 @@ the scene (world) frame. Each item names a kind, its centre and its yaw:
 
 and the kind fixes its size (`KINDS`, half sizes in metres):
 
-    pole   0.05 x 0.05 x 1.00   a 0.1 m post, 2 m tall (thinner than any person in a sweep)
+    pole   0.05 x 0.05 x 2.00   a 0.1 m post, 4 m tall (a lamp post: thinner and taller than any person)
     bin    0.25 x 0.25 x 0.45   0.9 m tall (lower than the 1.2 m a person reaches)
     bench  0.90 x 0.25 x 0.22   long and low
-    wall   1.25 x 0.10 x 1.00   a 2.5 m segment, flat
+    wall   1.25 x 0.10 x 1.50   a 2.5 m segment, 3 m tall, flat
 
 In the world they are MuJoCo boxes (`Clutter.box`): the LiDAR and the camera see them, and the
 robot's legs and body collide with them (the people are ghosts and never do).
@@ -48,10 +48,10 @@ from sim.crowd.replay import CrowdReplay
 from sim.robot.world_objects import StaticBox
 
 KINDS: dict[str, tuple[tuple[float, float, float], tuple[float, float, float, float]]] = {
-    "pole": ((0.05, 0.05, 1.00), (0.35, 0.35, 0.38, 1.0)),
+    "pole": ((0.05, 0.05, 2.00), (0.35, 0.35, 0.38, 1.0)),
     "bin": ((0.25, 0.25, 0.45), (0.20, 0.45, 0.25, 1.0)),
     "bench": ((0.90, 0.25, 0.22), (0.55, 0.38, 0.22, 1.0)),
-    "wall": ((1.25, 0.10, 1.00), (0.75, 0.72, 0.68, 1.0)),
+    "wall": ((1.25, 0.10, 1.50), (0.75, 0.72, 0.68, 1.0)),
 }
 # (kind, anchor "start" or "goal", a_m from the anchor along the line, d_m to its left, yaw from the line)
 TEMPLATE: tuple[tuple[str, str, float, float, float], ...] = (

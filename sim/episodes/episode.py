@@ -86,6 +86,7 @@ from sim.sensors.lidar import Lidar
 _CHANNELS = itertools.count()
 STOP_TICKS = 50  # 0.1 s of sim after an EStop so the firmware takes it before the bus closes
 LOG_CLOCK = "sim"  # what the CAN log's timestamps count: seconds of simulated time since the sim started
+VISIBLE_S = 1.6  # a person the LiDAR returned from this recently is one the sensors could track (scoring)
 PREDICTION_PLOT_S = 1.0  # one GVO prediction snapshot per this much sim time in the top-down plot
 
 
@@ -153,6 +154,8 @@ class SimSource:
         self.lidar = lidar  # sim.sensors.lidar.Lidar or None
         self._scan = None  # the latest sweep, handed to every frame until the next
         self._next_scan_s = 0.0
+        # when the LiDAR last returned from each person (crowd index), for scoring tracks on the people it saw
+        self._lidar_saw_s = np.full(crowd.n_people, -np.inf)
         self.state_of = state_of  # () -> the host's latest firmware State (None before any)
         self.camera = camera
         self.range_m = range_m
@@ -186,6 +189,8 @@ class SimSource:
             if self.faults is not None and self.faults.lidar.active:
                 scan = self.faults.lidar.scan(scan, self.t_s)  # None: it never arrived (the last one stays)
             self._scan = scan if scan is not None else self._scan
+            if scan is not None:
+                self._lidar_saw_s[self.lidar.persons_hit()] = self.t_s
             self._next_scan_s = self.t_s + 1.0 / self.lidar.config.rate_hz
 
     def _image(self):
@@ -204,8 +209,10 @@ class SimSource:
         d = np.hypot(people[:, 0] - x, people[:, 1] - y)
         seen = np.flatnonzero(~np.isnan(people[:, 0]) & (d <= self.range_m))
         xy, ids, labels = people[seen], self.crowd.ped_ids[seen], self.crowd.labels[seen]
+        visible = self.t_s - self._lidar_saw_s[seen] <= VISIBLE_S if self.lidar is not None else None
         if self.faults is not None and self.faults.perception.active:
             xy, ids, labels = self.faults.perception.people(xy, ids, labels, self.t_s, np.array([x, y]))
+            visible = None  # the faulted truth no longer lines up with the crowd
         rgb = depth = stamp = None
         if self.camera is not None:
             rgb, depth, stamp = self._image()
@@ -213,7 +220,7 @@ class SimSource:
         near = np.hypot(sxy[:, 0] - x, sxy[:, 1] - y) - sr <= self.range_m  # the clutter within sensing range
         return Frame(
             self.t_s, x, y, yaw, v, rgb, depth, xy, ids, labels, stamp, self._scan,
-            truth_static_xy_m=sxy[near], truth_static_radius_m=sr[near],
+            truth_static_xy_m=sxy[near], truth_static_radius_m=sr[near], truth_visible=visible,
         )
 
 

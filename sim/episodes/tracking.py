@@ -9,8 +9,13 @@
 Every `every`-th frame (10 Hz at 30 fps) the people within `radius_m` of the robot are the ground truth
 and the tracks within `radius_m` the hypotheses, matched within `match_m` (squared distances to
 motmetrics, NaN beyond). The truth is the sim's (every person, seen or hidden); truth perception's tracks
-score as an oracle. Episodes are kept apart in the one accumulator: frame and object ids are offset per
-episode. The metric is motmetrics' own; this module only hands it distances.
+score as an oracle. `score(logs, visible=True)` scores on the people the sensors could have tracked:
+those a LiDAR beam returned from within the last `sim.episodes.episode.VISIBLE_S` (`Frame.truth_visible`,
+from the sim's ray hits), as nuScenes drops boxes no LiDAR point falls in; a track on a person hidden
+that long (and within `match_m` of no one seen) is ignored, as MOTChallenge ignores tracks on its
+ignored boxes. Both are reported; the first counts everyone, hidden behind others or not.
+Episodes are kept apart in the one accumulator: frame and object ids are offset per episode. The
+metric is motmetrics' own; this module only hands it distances.
 
 Groups, by the rule of the group detector's scoring on the raw scenes (training.groups.scoring): pairs
 of people, "same group" or not, counted over frames. Here the people are the ones the sensors track:
@@ -38,6 +43,7 @@ class TrackingLog:
     radius_m: float = TRACK_RADIUS_M
     every: int = 3
     frames: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)  # (gt ids, hyp ids, d2)
+    visible_frames: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)  # the same, seen
     pairs: list[int] = field(default_factory=lambda: [0, 0, 0])  # group pair-frames: tp, fp, fn
     _n: int = 0
 
@@ -63,6 +69,12 @@ class TrackingLog:
             self._add_pairs(np.asarray(frame.truth_labels, dtype=np.int64)[near], part, d2)
         d2 = np.where(d2 <= MATCH_M**2, d2, np.nan)
         self.frames.append((gt_ids, hyp_ids, d2))
+        if getattr(frame, "truth_visible", None) is not None:
+            seen = np.asarray(frame.truth_visible, dtype=bool)[near]
+            close = ~np.isnan(d2)  # (n_gt, n_hyp) within MATCH_M
+            # a track on a person no sensor saw lately (and on no one seen) is ignored, neither true nor false
+            ignored = close[~seen].any(axis=0) & ~close[seen].any(axis=0)
+            self.visible_frames.append((gt_ids[seen], hyp_ids[~ignored], d2[seen][:, ~ignored]))
 
     def _add_pairs(self, labels: np.ndarray, part: np.ndarray, d2: np.ndarray) -> None:
         """Group pair counts of one frame: labels (n_gt,) truth groups (-1 alone), part (n_hyp,) entities."""
@@ -78,14 +90,16 @@ class TrackingLog:
         self.pairs[2] += int(np.count_nonzero(truth & ~found))
 
 
-def score(logs: list[TrackingLog]) -> dict:
-    """MOTA, IDF1 and their counts over all the logs' frames (None when there was nothing to score)."""
+def score(logs: list[TrackingLog], visible: bool = False) -> dict:
+    """MOTA, IDF1 and their counts over all the logs' frames (None when there was nothing to score);
+    visible: over the people the LiDAR saw lately only (`Frame.truth_visible`), tracks on the others
+    ignored."""
     import motmetrics as mm  # optional dep (the sim extra): only the suites score tracks
 
     acc = mm.MOTAccumulator(auto_id=True)
     n = 0
     for k, log in enumerate(logs):
-        for gt_ids, hyp_ids, d2 in log.frames:
+        for gt_ids, hyp_ids, d2 in log.visible_frames if visible else log.frames:
             acc.update((k * ID_STRIDE + gt_ids).tolist(), (k * ID_STRIDE + hyp_ids).tolist(), d2)
             n += 1
     if n == 0:

@@ -4,11 +4,14 @@
     scan = lidar.scan(stamp_s)              # edge.perception.scan.LaserScan
 
 The L1 (docs/DESIGN.md section 1.6) returns about 2,160 ranges per 0.1 s
-over a 360 x 90 degree hemisphere. The default pattern spends them where
-people are: 4 rings of 540 beams (0.67 deg apart) at 2, 6, 11 and 17 degrees
-of elevation from a mount 0.37 m above the ground. At 4 m the rings cross
-0.5, 0.8, 1.1 and 1.6 m, so a person (1.7 m tall) shows on every ring while a
-bin or a bench (below 1 m) shows on the lower two only. The lowest ring is
+over a 360 x 90 degree hemisphere. The default pattern spends them all: 5
+rings of 432 beams (0.83 deg apart) at 2, 8, 16, 28 and 45 degrees of
+elevation from a mount 0.37 m above the ground. At 4 m the rings cross 0.5,
+0.9, 1.5, 2.5 and 4.4 m; at 1.2 m they cross 0.4, 0.5, 0.7, 1.0 and 1.6 m. So
+at every range from 1 to 8 m one ring crosses between 0.9 and 1.5 m (a person,
+1.5 to 1.95 m tall, returns there; a bin or a bench, below 1 m, does not), and
+from about 1.7 m out one crosses above 2.1 m (a post or a wall returns there;
+no person does). The lowest ring is
 tilted up 2 degrees so that the trot's pitch (about 1 degree) does not put the
 floor into it.
 
@@ -32,6 +35,7 @@ from edge.perception.scan import LaserScan, full_turn
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError
 from sim.robot import constants as K
+from sim.robot.model import person_body_name
 from sim.robot.mujoco_gl import mujoco
 from sim.robot.world import Go2World
 
@@ -41,8 +45,8 @@ LIDAR_MOUNT_M = (0.28, 0.0, 0.10)  # on top of the head, base frame (the base or
 @dataclass(frozen=True)
 class LidarConfig(FrozenConfig):
     rate_hz: float = 10.0
-    beams: int = 540  # per ring, evenly round a full turn
-    elevations_deg: tuple[float, ...] = (2.0, 6.0, 11.0, 17.0)
+    beams: int = 432  # per ring, evenly round a full turn (5 x 432 = the L1's 2,160 per sweep)
+    elevations_deg: tuple[float, ...] = (2.0, 8.0, 16.0, 28.0, 45.0)
     range_min_m: float = 0.05  # the L1's blind zone
     range_max_m: float = 30.0
     noise_m: float = 0.02  # range noise, one sigma
@@ -94,6 +98,12 @@ class Lidar:
         self._dist = np.zeros(c.n_rays, dtype=np.float64)
         self._rng = np.random.default_rng(seed)
         self._base = world.base_body
+        self.last_geoms = np.full((len(c.elevations_deg), c.beams), -1, dtype=np.int32)  # of the last scan()
+        m = world.model
+        self._person_of_geom = np.full(m.ngeom, -1, dtype=np.int64)  # (ngeom,) index in world.persons, -1 none
+        for j, p in enumerate(world.persons):
+            geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{person_body_name(p.person_id)}_capsule")
+            self._person_of_geom[geom] = j
 
     def cast(self) -> tuple[np.ndarray, np.ndarray]:
         """Exact ray distances (n_rings, n_beams) float64 (-1: no hit) and the geom ids they hit."""
@@ -108,10 +118,17 @@ class Lidar:
         shape = (len(self.config.elevations_deg), self.config.beams)
         return self._dist.reshape(shape).copy(), self._geomid.reshape(shape).copy()
 
+    def persons_hit(self) -> np.ndarray:
+        """Indices (into world.persons) of the people some returned beam of the last scan() hit: the truth
+        of who the sensor saw, for scoring (`Frame.truth_visible`)."""
+        g = self.last_geoms[self.last_geoms >= 0]
+        who = self._person_of_geom[g]
+        return np.unique(who[who >= 0])
+
     def scan(self, stamp_s: float) -> LaserScan:
         """One sweep with the sensor's noise, dropouts and limits (REP 117 values)."""
         c = self.config
-        dist, _ = self.cast()
+        dist, geom = self.cast()
         hit = dist >= 0.0
         r = dist + (self._rng.normal(0.0, c.noise_m, dist.shape) if c.noise_m > 0 else 0.0)
         out = np.where(hit, r, np.inf)
@@ -119,6 +136,7 @@ class Lidar:
         out = np.where(hit & (r < c.range_min_m), -np.inf, out)
         if c.dropout > 0:
             out = np.where(self._rng.random(dist.shape) < c.dropout, np.nan, out)
+        self.last_geoms = np.where(np.isfinite(out), geom, -1)  # what each returned beam hit (truth, for scoring)
         return LaserScan(
             stamp_s=float(stamp_s),
             angle_min_rad=self.angle_min_rad,

@@ -27,7 +27,7 @@ from sim.sensors.range_check import CLUTTER
 RANGE_DETECTOR_TARGET_MS = 1.0  # p50 per sweep on one thread (issue 20): `sgnav bench runtime`, `sgnav bench budget`
 
 PATTERNS: dict[str, LidarConfig] = {
-    "default (4 x 540)": LidarConfig(),
+    "default (5 x 432)": LidarConfig(),
     "2D slice (1 x 720)": LidarConfig(beams=720, elevations_deg=(2.0,)),
     "dense (8 x 1440)": LidarConfig(beams=1440, elevations_deg=(-4.0, -1.0, 2.0, 5.0, 8.0, 11.0, 14.0, 17.0)),
 }

@@ -32,6 +32,7 @@ from edge.plan.config import GVOConfig
 from edge.provenance import provenance
 from edge.runtime.build import PERCEPTIONS, PREDICTOR_NAMES
 from sim.crowd.scenario import suite_scenarios
+from sim.episodes.episode import VISIBLE_S
 from sim.episodes.metrics import EpisodeMetrics
 from sim.episodes.tasks import Outcome, run_tasks, suite_task, verdict
 from sim.episodes.tracking import TRACK_RADIUS_M, group_score, score
@@ -135,6 +136,8 @@ def perception_summary(outcomes: list[Outcome], scenes: tuple[str, ...]) -> dict
     summary["episodes_overrun_acted"] = sum(o.overrun_acted for o in outcomes)
     logs = [o.tracking for o in outcomes if o.tracking is not None]
     summary["tracking"] = score(logs) if logs else None  # within TRACK_RADIUS_M of the robot
+    if summary["tracking"] is not None and any(log.visible_frames for log in logs):
+        summary["tracking"]["visible"] = score(logs, visible=True)  # the people the LiDAR saw lately
     groups = group_score({s: [o.tracking for o in outcomes if o.tracking is not None and o.metrics.scene == s]
                           for s in scenes})
     summary["group_f1"] = groups["mean_f1"]  # pairwise, on the tracked people, the mean over the scenes
@@ -192,6 +195,13 @@ def run_suite(
                 f"{tr['idf1']:.3f}; {tr['num_objects']} truth rows, {tr['num_misses']} missed, "
                 f"{tr['num_false_positives']} false, {tr['num_switches']} id switches"
             )
+            vis = tr.get("visible")
+            if vis and vis["mota"] is not None:
+                log(
+                    f"  on the people the LiDAR saw in the last {VISIBLE_S:g} s: MOTA {vis['mota']:.3f}, IDF1 "
+                    f"{vis['idf1']:.3f}; {vis['num_objects']} truth rows, {vis['num_misses']} missed, "
+                    f"{vis['num_false_positives']} false, {vis['num_switches']} id switches"
+                )
         if summary["group_f1"] is not None:
             scenes_f1 = ", ".join(f"{s} {v['f1']:.2f}" for s, v in summary["group_f1_per_scene"].items()
                                   if v["f1"] is not None)

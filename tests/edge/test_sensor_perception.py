@@ -84,7 +84,30 @@ def test_an_id_survives_leaving_the_camera_view_while_the_lidar_sees_the_person(
     assert all(len(tr.ids) == 1 for tr in tracks[10:])
     last = tracks[-1].xy_m[0]
     assert math.dist(last, person(frames[-1].t_s)[0]) < 0.3
-    assert perception.sweeps == 40 and perception.fused > 0
+    # the camera looked at every sweep, but where the LiDAR saw the person its row is not used
+    assert perception.sweeps == 40 and perception.camera.calls == 40 and perception.fused == 0
+
+
+def test_the_camera_adds_people_only_where_the_lidar_could_not_see():
+    """Someone 1 m ahead hides a person 2.5 m ahead from the LiDAR; the camera sees both, and calls a lamp
+    post a person too. The hidden person is tracked from the camera; the post, which the sweep reached
+    and found thin and tall, is not; nor is a camera person beyond the camera's 3 m."""
+    near, hidden, post, far = (1.0, 0.0), (2.5, 0.0), (2.0, 1.2), (0.0, 4.5)
+    camera = FakeCamera(lambda t: [near, hidden, post, (4.5, 0.1)])  # the last: hidden too, but 4.5 m off
+    perception = RangePerception(RangeDetector(), build_tracker(8, 0.4, 30.0, **RANGE_TRACKING), camera=camera)
+    frames = []
+    for k in range(30):
+        t = k / 30.0
+        scan = cast(cylinders=[(*near, 0.25, 1.7), (*hidden, 0.22, 1.7), (*post, 0.05, 4.0), (*far, 0.22, 1.7),
+                               (4.5, 0.1, 0.22, 1.7)], stamp_s=round(t * 10) / 10) if k % 3 == 0 else None
+        frames.append(_frame(t, scan if scan is not None else (frames[-1].scan if frames else None)))
+    last = _run(perception, frames)[-1]
+    found = [tuple(np.round(p, 1)) for p in last.xy_m]
+    def tracked(xy):
+        return any(math.dist(xy, p) < 0.35 for p in last.xy_m)
+    assert tracked(near) and tracked(hidden) and tracked(far), found  # far: to the left, out of the camera's view
+    assert not tracked(post) and not tracked((4.5, 0.1)), found
+    assert len(last.ids) == 3, found
 
 
 def test_the_lidar_alone_keeps_people_all_around_and_clutter_apart():

@@ -223,7 +223,7 @@ def test_sim_record_then_replay(tmp_path):
     assert frame.depth_m.max() > 0.5 and frame.truth_ids.size > 0
     # the LiDAR at 10 Hz with the camera at 10 Hz: a new sweep on every frame, stamped at its capture
     assert len(reader.scans) == 10 and reader.frame(5).scan is reader.scans[5]
-    assert frame.scan.stamp_s == frame.t_s and frame.scan.ranges_m.shape == (4, 540)
+    assert frame.scan.stamp_s == frame.t_s and frame.scan.ranges_m.shape == (5, 432)
     assert (frame.scan.valid() & (frame.scan.ranges_m < 10.0)).sum() > 100  # the crowd and the ground returns
     out = tmp_path / "runs"
     res = subprocess.run(

@@ -14,7 +14,7 @@ from quantize.bench_runtime import main as bench_runtime_main  # noqa: E402
 
 def test_range_stage_figures_on_real_sim_sweeps():
     doc = run_range_bench(reps=3, n_sweeps=2)
-    assert doc["scene"] == "students03-busiest" and doc["sweeps"] == 2 and doc["pattern"] == "4 x 540"
+    assert doc["scene"] == "students03-busiest" and doc["sweeps"] == 2 and doc["pattern"] == "5 x 432"
     assert doc["people"] > 30 and doc["returns"] > 1000 and doc["people_found"] > 5  # a real crowd in the sweep
     assert doc["reps"] == 3 and doc["threads"] == 1 and doc["target_ms"] == 1.0
     assert 0 < doc["p50_ms"] <= doc["p99_ms"] <= doc["max_ms"]

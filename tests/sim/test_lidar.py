@@ -31,8 +31,8 @@ def _beam_at(lidar: Lidar, azimuth_rad: float) -> int:
 
 
 def test_ranges_to_a_wall_and_a_capsule_within_a_centimetre():
-    wall = StaticBox("wall", center_m=(3.1, 0.0, 1.0), half_size_m=(0.1, 2.0, 1.0))  # its face at x = 3.0
-    person = PersonBody(7, 7, x_m=0.28, y_m=2.0, radius_m=0.22, height_m=1.7)  # beside the mount
+    wall = StaticBox("wall", center_m=(3.1, 0.0, 2.0), half_size_m=(0.1, 2.0, 2.0))  # its face at x = 3.0, 4 m tall
+    person = PersonBody(7, 7, x_m=0.28, y_m=1.0, radius_m=0.22, height_m=1.95)  # beside the mount
     lidar = Lidar(Go2World(persons=[person], boxes=[wall]), EXACT)
     dist, _ = lidar.cast()
     for ring in range(len(EXACT.elevations_deg)):
@@ -41,13 +41,13 @@ def test_ranges_to_a_wall_and_a_capsule_within_a_centimetre():
         assert dist[ring, _beam_at(lidar, 0.0)] == pytest.approx(t_wall, abs=0.01)
         origin, vec = _ray(lidar, ring, _beam_at(lidar, math.pi / 2))
         # the capsule's cylinder in the plane: |o + t v - c|_xy = r, nearer root
-        ox, oy = origin[0] - 0.28, origin[1] - 2.0
+        ox, oy = origin[0] - 0.28, origin[1] - 1.0
         a = vec[0] ** 2 + vec[1] ** 2
         b = 2 * (ox * vec[0] + oy * vec[1])
         c = ox * ox + oy * oy - 0.22**2
         t_cyl = (-b - math.sqrt(b * b - 4 * a * c)) / (2 * a)
         z = origin[2] + t_cyl * vec[2]
-        assert 0.22 < z < 1.7 - 0.22  # on the straight part
+        assert 0.22 < z < 1.95 - 0.22  # on the straight part
         assert dist[ring, _beam_at(lidar, math.pi / 2)] == pytest.approx(t_cyl, abs=0.01)
 
 
@@ -57,7 +57,7 @@ def test_the_robot_never_sees_itself_and_empty_space_is_no_return():
     assert np.all(dist == -1.0) and np.all(geom == -1)  # nothing but the robot (and the floor, below every ring)
     scan = lidar.scan(1.5)
     assert np.all(np.isposinf(scan.ranges_m)) and scan.valid().sum() == 0
-    assert scan.stamp_s == 1.5 and scan.ranges_m.shape == (4, 540)
+    assert scan.stamp_s == 1.5 and scan.ranges_m.shape == (len(EXACT.elevations_deg), EXACT.beams)
 
 
 def test_noise_dropouts_and_the_blind_zone_follow_rep_117():
@@ -138,3 +138,12 @@ def test_the_detector_check_runs_on_a_real_scene():
     assert out["sweeps"] == 3 and len(out["per_band"]) == 3
     near = out["per_band"][1]  # 2-5 m: the band every zara01 crowd fills
     assert near["visible_people"] > 0 and near["recall"] > 0.5 and near["precision"] > 0.5
+
+
+def test_persons_hit_names_the_people_some_beam_returned_from():
+    near = PersonBody(3, 3, x_m=2.0, y_m=0.0, radius_m=0.22, height_m=1.7)  # in the open
+    behind = PersonBody(4, 4, x_m=4.0, y_m=0.0, radius_m=0.2, height_m=1.6)  # straight behind it: hidden
+    side = PersonBody(5, 5, x_m=0.0, y_m=-3.0, radius_m=0.2, height_m=1.7)
+    lidar = Lidar(Go2World(persons=[near, behind, side]), EXACT)
+    lidar.scan(0.0)
+    assert lidar.persons_hit().tolist() == [0, 2]

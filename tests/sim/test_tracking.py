@@ -68,3 +68,23 @@ def test_group_pairs_are_scored_on_the_tracked_people_only():
     z = out["per_scene"]["zara01"]
     assert z["precision"] == 0.5 and z["recall"] == 1.0
     assert out["mean_f1"] == z["f1"] and out["per_scene"]["eth"]["f1"] is None  # a scene with no pairs: not scored
+
+
+def test_visible_score_leaves_out_people_no_sensor_saw_and_ignores_tracks_on_them():
+    # person 1 seen, person 2 hidden behind others (no LiDAR return lately); a track follows each, and a ghost
+    log = TrackingLog(every=1)
+    for k in range(20):
+        truth = [(2.0, 0.1 * k), (4.0, 0.0)]
+        frame = Frame(k / 10, 0.0, 0.0, 0.0, 0.0, truth_xy_m=np.asarray(truth, float),
+                      truth_ids=np.array([1, 2]), truth_visible=np.array([True, False]))
+        log.add(frame, _tracks(k / 10, [truth[0], truth[1], (5.0, 5.0)], [7, 8, 9]))
+    every = score([log])
+    assert every["num_objects"] == 40 and every["num_false_positives"] == 20 and every["num_misses"] == 0
+    seen = score([log], visible=True)
+    # only person 1 counts; the track on hidden person 2 is neither true nor false; the ghost stays false
+    assert seen["num_objects"] == 20 and seen["num_false_positives"] == 20 and seen["num_misses"] == 0
+    assert seen["mota"] == 0.0 and every["mota"] == 0.5
+    # a frame with no visibility (a real recording, a faulted truth) adds nothing to the visible score
+    bare = TrackingLog(every=1)
+    bare.add(_frame(0.0, [(2.0, 0.0)], [1]), _tracks(0.0, [(2.0, 0.0)], [7]))
+    assert score([bare], visible=True)["frames"] == 0 and score([bare])["frames"] == 1
