@@ -245,6 +245,10 @@ def _tracking_line(s: dict) -> str:
         out.append(f"Person tracks within 8 m (py-motmetrics): MOTA {tr['mota']:.3f}, IDF1 {tr['idf1']:.3f} "
                    f"({tr['num_misses']} missed, {tr['num_false_positives']} false, {tr['num_switches']} id switches "
                    f"of {tr['num_objects']} truth rows).")
+    vis = tr.get("visible") or {}
+    if vis.get("mota") is not None:
+        out.append(f"On the people a LiDAR beam returned from in the last 1.6 s (tracks on the others ignored): "
+                   f"MOTA {vis['mota']:.3f}, IDF1 {vis['idf1']:.3f} ({vis['num_objects']} truth rows).")
     if s.get("group_f1") is not None:
         out.append(f"Groups on the tracked people: pairwise F1 {s['group_f1']:.3f}, the mean over the scenes.")
     return " ".join(out)
@@ -803,7 +807,10 @@ def headline(live: list[LiveResult], stored: dict[str, Any], results_link: str, 
         for name, s in sorted(per.items(), key=lambda kv: kv[0] == "truth"):  # the robot's senses first
             label = "ground truth, an oracle" if name == "truth" else f"{name} perception"
             tr = s.get("tracking") or {}
-            tracks = (f", person tracks MOTA {tr['mota']:.2f} / IDF1 {tr['idf1']:.2f}"
+            vis = tr.get("visible") or {}
+            seen = (f" (on the people its LiDAR saw: {vis['mota']:.2f} / {vis['idf1']:.2f})"
+                    if vis.get("mota") is not None else "")
+            tracks = (f", person tracks MOTA {tr['mota']:.2f} / IDF1 {tr['idf1']:.2f}{seen}"
                       if name != "truth" and tr.get("mota") is not None else "")
             parts.append(f"{label}: success {pct(s['success_rate'], 0)} of {s['episodes']}, "
                          f"{s['at_fault_collisions']} at-fault collisions, {s['falls']} falls{tracks}")
