@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from edge.perception.range_detector import RangeDetector
+from edge.perception.range_detector import RANGE_DETECTOR_TARGET_MS, RangeDetector
 
 WARMUP = 20
 SCENE = "students03-busiest"
@@ -30,7 +30,7 @@ def run_range_bench(reps: int = 1000, n_sweeps: int = 20, seed: int = 0) -> dict
     """{"scene", "people", "sweeps", "pattern", "returns", "people_found", "clutter", "threads", "reps", "p50_ms",
     "p99_ms", "max_ms", "target_ms", "ratio_to_target"}, or {"skipped": why} without MuJoCo."""
     try:
-        from sim.suites.bench_lidar import RANGE_DETECTOR_TARGET_MS, busiest_sweeps  # deferred: pulls mujoco
+        from sim.suites.bench_lidar import busiest_sweeps  # deferred: pulls mujoco
     except ImportError as exc:
         return {"skipped": f"no MuJoCo to cast the sweeps ({exc}); install the sim extra"}
     from threadpoolctl import threadpool_limits  # optional dep (the dev extra)

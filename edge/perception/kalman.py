@@ -38,7 +38,7 @@ def mahalanobis2(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Squared Mahalanobis distance (k, n) and Euclidean distance (k, n) of detections z (n, 2) to tracks;
     meas_std_m: a number, or (n,) one per detection."""
-    var = np.square(np.broadcast_to(np.asarray(meas_std_m, dtype=np.float64), (z.shape[0],)))[None, :]  # (1, n)
+    var = _variance(meas_std_m, z.shape[0])[None, :]  # (1, n)
     s_xx = p[:, 0, 0, None] + var  # (k, n)
     s_yy = p[:, 1, 1, None] + var
     s_xy = p[:, 0, 1, None]
@@ -54,7 +54,7 @@ def update(x: np.ndarray, p: np.ndarray, z: np.ndarray, meas_std_m: float | np.n
     number, or (k,) one per measurement."""
     if x.shape[0] == 0:
         return
-    var = np.square(np.broadcast_to(np.asarray(meas_std_m, dtype=np.float64), (x.shape[0],)))
+    var = _variance(meas_std_m, x.shape[0])
     s = p[:, 0:2, 0:2] + var[:, None, None] * np.eye(2)  # (k, 2, 2)
     det = s[:, 0, 0] * s[:, 1, 1] - s[:, 0, 1] * s[:, 1, 0]
     s_inv = np.empty_like(s)
@@ -73,6 +73,11 @@ def initial_covariance(k: int, meas_std_m: float | np.ndarray, speed_std_mps: fl
     """(k, 4, 4) covariance of tracks born from one detection each (meas_std_m: a number or (k,)) with an
     unknown velocity."""
     p = np.zeros((k, 4, 4))
-    p[:, 0, 0] = p[:, 1, 1] = np.square(np.broadcast_to(np.asarray(meas_std_m, dtype=np.float64), (k,)))
+    p[:, 0, 0] = p[:, 1, 1] = _variance(meas_std_m, k)
     p[:, 2, 2] = p[:, 3, 3] = speed_std_mps**2
     return p
+
+
+def _variance(meas_std_m: float | np.ndarray, n: int) -> np.ndarray:
+    """(n,) measurement variances from one std for all or one std per measurement."""
+    return np.square(np.broadcast_to(np.asarray(meas_std_m, dtype=np.float64), (n,)))

@@ -47,6 +47,8 @@ from edge.perception.scan import LaserScan
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError
 
+RANGE_DETECTOR_TARGET_MS = 1.0  # p50 per sweep on one thread: `sgnav bench runtime`, `sgnav bench budget`
+
 
 @dataclass(frozen=True)
 class RangeDetectorConfig(FrozenConfig):

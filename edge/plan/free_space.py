@@ -55,8 +55,8 @@ __all__ = ["FreeSpace", "FreeSpaceConfig", "FreeSpaceMap", "SensorView", "view_f
 
 @dataclass(frozen=True)
 class FreeSpaceConfig(FrozenConfig):
-    bin_deg: float = 5.0  # bins round the sensor: 7.5 beams of a 540-beam ring each
-    rings: int = 2  # a sweep's lowest rings (2 and 6 deg: 0.4-0.9 m up within 5 m) make the map
+    bin_deg: float = 5.0  # bins round the sensor: 6 beams of a 432-beam ring each
+    rings: int = 2  # a sweep's lowest rings (2 and 8 deg: 0.4-1.1 m up within 5 m) make the map
     unknown_fraction: float = 0.5  # a bin is unknown when more than this share of its beams read nothing
     near_m: float = 0.15  # a return nearer the sensor than this is the sensor's window, not the world
     hold_s: float = 0.35  # a view counts this long (3 sweeps at 10 Hz): unreadable bins fall back to it

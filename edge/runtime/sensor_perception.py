@@ -10,7 +10,7 @@ base frame, fused into one tracker update:
 
 - Where the sweep looked, the LiDAR decides. A camera person counts only where the sweep could not
   see (`scan_coverage`: the beams toward it stopped nearer, at someone in front, or dropped out) and
-  within `CAMERA_RANGE_M`. Where the beams reached, the range detector's shape and height rules
+  within `CAMERA_PEOPLE_RANGE_M`. Where the beams reached, the range detector's shape and height rules
   (a post is thin and taller than anyone, a wall flat, a bin low) decide better than the camera's
   detector, which calls posts and wall edges people. Counting every camera person was measured and
   tracked worse (see docs/DESIGN.md, range sensing).
@@ -50,7 +50,8 @@ from edge.runtime.pipeline import DetectorPerception, Frame, Observations, Track
 LIDAR_SIGMA_M = 0.15  # a LiDAR person's centre for the tracker: where on the body the beams landed
 # (0.08 m across the line of sight on sim sweeps) and how far a walker strays from constant velocity
 # between sweeps; a tighter value was measured to split tracks
-CAMERA_RANGE_M = 3.0  # camera people farther than this are not used (their depth error grows as r^2)
+CAMERA_PEOPLE_RANGE_M = 3.0  # camera people farther are not used (depth error grows as r^2); not the depth
+# camera's own range (edge.runtime.build.CAMERA_RANGE_M, what the free-space map takes it to see)
 RANGE_TRACKING = {  # TrackerConfig fields of the lidar and sensors paths (edge.perception.tracker)
     "birth_hits": 2,  # sweeps, 0.1 s apart: confirmed on the second
     "accel_std_mps2": 0.2,  # walkers in a crowd keep their velocity: smoother tracks coast truer
@@ -155,7 +156,7 @@ class RangePerception:
             obs = self.camera.project(frame, boxes)
             cls = obs.labels if obs.labels is not None else np.zeros(len(obs.xy_m), np.int64)
             camera = obs.xy_m[cls == 0]
-            camera = camera[~covered(camera) & (np.hypot(camera[:, 0], camera[:, 1]) <= CAMERA_RANGE_M)]
+            camera = camera[~covered(camera) & (np.hypot(camera[:, 0], camera[:, 1]) <= CAMERA_PEOPLE_RANGE_M)]
         people, self._std, n_fused = fuse(camera, lidar, self.fuse_m)
         self.fused += n_fused
         self._last_scan_s = scan.stamp_s

@@ -69,7 +69,7 @@ class TrackingLog:
             self._add_pairs(np.asarray(frame.truth_labels, dtype=np.int64)[near], part, d2)
         d2 = np.where(d2 <= MATCH_M**2, d2, np.nan)
         self.frames.append((gt_ids, hyp_ids, d2))
-        if getattr(frame, "truth_visible", None) is not None:
+        if frame.truth_visible is not None:
             seen = np.asarray(frame.truth_visible, dtype=bool)[near]
             close = ~np.isnan(d2)  # (n_gt, n_hyp) within MATCH_M
             # a track on a person no sensor saw lately (and on no one seen) is ignored, neither true nor false

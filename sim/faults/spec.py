@@ -95,7 +95,6 @@ KEYS: dict[str, KeySpec] = {
 
 FAULT_GROUPS = tuple(dict.fromkeys(ks.group for ks in KEYS.values()))  # `--faults GROUP`: that group's rows
 CAMERA_KEYS = ("drop_frames", "freeze", "depth_nan", "depth_inf", "depth_zero", "black")
-LIDAR_KEYS = ("lidar_drop", "lidar_freeze", "lidar_phantom", "lidar_blind")
 
 # The fault suite's rows: one class each (`sgnav sim --suite --faults all`).
 FAULT_CLASSES: dict[str, str] = {
@@ -174,7 +173,7 @@ class FaultSpec:
 
     def needs_lidar(self) -> bool:
         """LiDAR faults: the episode casts the LiDAR and the edge checks every sweep."""
-        return any(i.key in LIDAR_KEYS for i in self.items)
+        return bool(self.group("lidar"))
 
 
 def _parse_time_s(text: str, item: str) -> float:
@@ -269,12 +268,12 @@ def parse_fault_spec(text: str) -> FaultSpec:
 def fault_classes(text: str) -> list[tuple[str, FaultSpec]]:
     """`all` -> every class of FAULT_CLASSES (the fault suite's rows); a group name (`lidar`, `wire`, ...) ->
     `none` and the classes of that group; otherwise `none` and one row for the spec."""
-    if isinstance(text, str) and text.strip() == "all":
-        return [(name, parse_fault_spec(spec)) for name, spec in FAULT_CLASSES.items()]
-    if isinstance(text, str) and text.strip() in FAULT_GROUPS:
-        rows = [(name, parse_fault_spec(spec)) for name, spec in FAULT_CLASSES.items()]
-        group = text.strip()
-        return [rows[0]] + [(n, s) for n, s in rows[1:] if all(KEYS[i.key].group == group for i in s.items)]
+    name = text.strip() if isinstance(text, str) else None
+    if name == "all" or name in FAULT_GROUPS:
+        rows = [(row, parse_fault_spec(spec)) for row, spec in FAULT_CLASSES.items()]
+        if name == "all":
+            return rows
+        return [rows[0]] + [(n, s) for n, s in rows[1:] if len(s.group(name)) == len(s.items)]
     spec = parse_fault_spec(text)
     rows = [("none", parse_fault_spec("none"))]
     if not spec.empty:

@@ -85,10 +85,12 @@ class Go2World:
             [self._need(name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n), "geom", n) for n in K.FOOT_GEOMS]
         )  # (4,)
         self.robot_body_mask = self._subtree_mask(self.base_body)  # (nbody,) bool
-        self.person_mocap_ids = np.array(
-            [m.body_mocapid[name2id(m, mujoco.mjtObj.mjOBJ_BODY, person_body_name(p.person_id))] for p in persons],
-            dtype=int,
-        )  # (n_persons,)
+        names = [person_body_name(p.person_id) for p in persons]
+        bodies = np.array([self._need(name2id(m, mujoco.mjtObj.mjOBJ_BODY, n), "body", n) for n in names], dtype=int)
+        self.person_mocap_ids = m.body_mocapid[bodies].astype(int)  # (n_persons,)
+        body_person = np.full(m.nbody, -1, dtype=np.int64)  # (nbody,) index into persons, -1 none
+        body_person[bodies] = np.arange(bodies.size)
+        self.geom_person = body_person[m.geom_bodyid]  # (ngeom,) the person each geom belongs to, -1 none
         self.ctrl_min = m.actuator_ctrlrange[self.actuator_ids, 0].copy()  # (12,)
         self.ctrl_max = m.actuator_ctrlrange[self.actuator_ids, 1].copy()  # (12,)
         self.robot_qpos = 7 + len(K.JOINT_NAMES)  # the free joint + 12 hinges come first in qpos

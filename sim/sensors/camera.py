@@ -27,7 +27,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim.robot import constants as K
-from sim.robot.model import person_body_name
 from sim.robot.mujoco_gl import mujoco
 from sim.robot.world import Go2World
 
@@ -83,12 +82,7 @@ class RgbdCamera:
         self._rgb = np.empty((c.height_px, c.width_px, 3), dtype=np.uint8)
         self._depth = np.empty((c.height_px, c.width_px), dtype=np.float32)
         self._seg = np.empty((c.height_px, c.width_px, 2), dtype=np.int32)
-        # geom id -> person index (-1: not a person), through each geom's body
-        body_person = np.full(m.nbody, -1, dtype=np.int64)  # (nbody,)
-        for index, p in enumerate(world.persons):
-            body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, person_body_name(p.person_id))
-            body_person[body] = index
-        self._geom_person = np.append(body_person[m.geom_bodyid], -1)  # (ngeom + 1,); [-1] for background
+        self._geom_person = np.append(world.geom_person, -1)  # (ngeom + 1,) person index; [-1] for background
         self._person_ids = np.array([p.person_id for p in world.persons], dtype=np.int64)  # (n_persons,)
         self._person_groups = np.array([p.group_id for p in world.persons], dtype=np.int64)
 

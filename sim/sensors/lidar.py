@@ -35,7 +35,6 @@ from edge.perception.scan import LaserScan, full_turn
 from firmware_bridge.config import FrozenConfig, require_positive
 from firmware_bridge.errors import ConfigError
 from sim.robot import constants as K
-from sim.robot.model import person_body_name
 from sim.robot.mujoco_gl import mujoco
 from sim.robot.world import Go2World
 
@@ -99,11 +98,6 @@ class Lidar:
         self._rng = np.random.default_rng(seed)
         self._base = world.base_body
         self.last_geoms = np.full((len(c.elevations_deg), c.beams), -1, dtype=np.int32)  # of the last scan()
-        m = world.model
-        self._person_of_geom = np.full(m.ngeom, -1, dtype=np.int64)  # (ngeom,) index in world.persons, -1 none
-        for j, p in enumerate(world.persons):
-            geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{person_body_name(p.person_id)}_capsule")
-            self._person_of_geom[geom] = j
 
     def cast(self) -> tuple[np.ndarray, np.ndarray]:
         """Exact ray distances (n_rings, n_beams) float64 (-1: no hit) and the geom ids they hit."""
@@ -122,7 +116,7 @@ class Lidar:
         """Indices (into world.persons) of the people some returned beam of the last scan() hit: the truth
         of who the sensor saw, for scoring (`Frame.truth_visible`)."""
         g = self.last_geoms[self.last_geoms >= 0]
-        who = self._person_of_geom[g]
+        who = self.world.geom_person[g]
         return np.unique(who[who >= 0])
 
     def scan(self, stamp_s: float) -> LaserScan:

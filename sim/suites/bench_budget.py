@@ -58,6 +58,7 @@ import can  # noqa: E402
 import numpy as np  # noqa: E402
 
 from edge.paths import MODELS_DIR  # noqa: E402
+from edge.perception.range_detector import RANGE_DETECTOR_TARGET_MS  # noqa: E402
 from edge.plan.config import GVOConfig  # noqa: E402
 from edge.plan.kinematics import RobotState, car_step  # noqa: E402
 from edge.replay.crowd import load_replay  # noqa: E402
@@ -86,7 +87,6 @@ from firmware_bridge.host.stream_check import (  # noqa: E402
 from firmware_bridge.protocol.messages import EStopReason  # noqa: E402
 from sim.crowd.replay import CrowdReplay  # noqa: E402
 from sim.crowd.scenario import load_scenario  # noqa: E402
-from sim.suites.bench_lidar import RANGE_DETECTOR_TARGET_MS  # noqa: E402
 
 HOST_RATE_HZ = 50.0  # the command stream under test
 TARGET_E2E_P99_MS = 20.0
@@ -274,7 +274,7 @@ class ReplayFrames:
     def __init__(self, reader: ReplayReader, fps: float, images: bool) -> None:
         self.reader, self.images = reader, images
         self.loop_s = reader.duration_s + 1.0 / fps  # one pass, and the gap to the next
-        self._key: tuple[int, int] | None = None
+        self._key: tuple[int, float] | None = None  # (pass, recorded stamp) of the sweep restamped last
         self._scan = None
 
     def __len__(self) -> int:
@@ -292,16 +292,15 @@ class ReplayFrames:
         shift_s = loop * self.loop_s
         ids = None if f.truth_ids is None else f.truth_ids + loop * ID_STRIDE
         return Frame(f.t_s + shift_s, f.x_m, f.y_m, f.yaw_rad, f.speed_mps, f.rgb, f.depth_m, f.truth_xy_m, ids,
-                     f.truth_labels, scan=self._sweep(k, loop, shift_s))
+                     f.truth_labels, scan=self._sweep(f.scan, loop, shift_s))
 
-    def _sweep(self, k: int, loop: int, shift_s: float):
-        """The sweep frame k carries, restamped for this pass (once per sweep: the frames between share it)."""
-        sweep = self.reader.sweep_at(k)
-        if sweep < 0 or loop == 0:
-            return self.reader.scans[sweep] if sweep >= 0 else None
-        if self._key != (loop, sweep):
-            scan = self.reader.scans[sweep]
-            self._key, self._scan = (loop, sweep), dataclasses.replace(scan, stamp_s=scan.stamp_s + shift_s)
+    def _sweep(self, scan, loop: int, shift_s: float):
+        """The recorded sweep a frame carries, restamped for this pass (once per sweep: the frames between
+        share it)."""
+        if scan is None or loop == 0:
+            return scan
+        if self._key != (loop, scan.stamp_s):
+            self._key, self._scan = (loop, scan.stamp_s), dataclasses.replace(scan, stamp_s=scan.stamp_s + shift_s)
         return self._scan
 
 

@@ -24,8 +24,6 @@ from sim.robot.world_objects import PersonBody
 from sim.sensors.lidar import Lidar, LidarConfig
 from sim.sensors.range_check import CLUTTER
 
-RANGE_DETECTOR_TARGET_MS = 1.0  # p50 per sweep on one thread (issue 20): `sgnav bench runtime`, `sgnav bench budget`
-
 PATTERNS: dict[str, LidarConfig] = {
     "default (5 x 432)": LidarConfig(),
     "2D slice (1 x 720)": LidarConfig(beams=720, elevations_deg=(2.0,)),

@@ -20,10 +20,8 @@ HFOV = math.radians(73.0)
 
 
 def with_ranges(scan: LaserScan, ranges: np.ndarray, stamp_s: float | None = None) -> LaserScan:
-    return LaserScan(
-        scan.stamp_s if stamp_s is None else stamp_s, scan.angle_min_rad, scan.angle_increment_rad, scan.range_min_m,
-        scan.range_max_m, scan.elevations_rad.copy(), np.asarray(ranges, dtype=np.float32), scan.mount_m,
-    )
+    return replace(scan, ranges_m=np.asarray(ranges, dtype=np.float32),
+                   stamp_s=scan.stamp_s if stamp_s is None else stamp_s)
 
 
 def sector(scan: LaserScan, from_deg: float, to_deg: float) -> np.ndarray:
@@ -76,9 +74,10 @@ def test_a_sweep_is_known_all_round_despite_dropouts_and_ends_at_each_return():
 def test_an_unread_sector_is_unknown_unless_an_earlier_sweep_within_the_hold_read_it():
     clear = cast(stamp_s=1.0)
     blind = blinded(cast(stamp_s=1.1), 30.0, 90.0, stamp_s=1.1)
-    assert not free(one_sweep(blind), polar(60.0, 1.0))
-    assert free(one_sweep(blind), polar(60.0, 0.3))  # inside the robot's own footprint
-    assert free(one_sweep(blind), polar(0.0, 1.0)) and free(one_sweep(blind), polar(120.0, 1.0))
+    alone = one_sweep(blind)
+    assert not free(alone, polar(60.0, 1.0))
+    assert free(alone, polar(60.0, 0.3))  # inside the robot's own footprint
+    assert free(alone, polar(0.0, 1.0)) and free(alone, polar(120.0, 1.0))
     space = FreeSpaceMap(CFG)
     space.add(1.0, (0.0, 0.0, 0.0), clear)
     space.add(1.1, (0.0, 0.0, 0.0), blind)
@@ -156,12 +155,14 @@ def test_the_robot_does_not_drive_into_a_sector_nobody_sees():
     # the sector, so it stands; the left side unread (45-135 deg): it turns away from the sector, or stands
     states = (RobotState(0.0, 0.0, 0.0, 0.0, 0.0), RobotState(0.0, 0.0, 0.0, 1.0, 0.0),
               RobotState(0.0, 0.0, 0.0, 0.5, 0.3))
+    front_left_blind = one_sweep(_head(blinded(cast(), 10.0, 100.0)))
+    left_blind = one_sweep(_head(blinded(cast(), 45.0, 135.0)))
     for state in states:
         free_cmd, _ = _step(ctl, state, (0.5, 2.0))
         assert free_cmd.steer_rad > 0.3 and free_cmd.speed_mps == 1.0
-        cmd, dbg = _step(ctl, state, (0.5, 2.0), one_sweep(_head(blinded(cast(), 10.0, 100.0))))
+        cmd, dbg = _step(ctl, state, (0.5, 2.0), front_left_blind)
         assert cmd.speed_mps == 0.0
-        cmd, dbg = _step(ctl, state, (0.5, 2.0), one_sweep(_head(blinded(cast(), 45.0, 135.0))))
+        cmd, dbg = _step(ctl, state, (0.5, 2.0), left_blind)
         assert dbg.unseen.any() and not dbg.unseen[dbg.chosen] and cmd.steer_rad < 0.0
     # what lies behind does not matter to a robot driving ahead
     state = RobotState(0.0, 0.0, 0.0, 0.8, 0.0)

@@ -71,11 +71,12 @@ class FakeClock:
         return self.t
 
 
-def make_pipeline(predictor, clock=None) -> tuple[Pipeline, DryRunSink]:
+def make_pipeline(predictor, clock=None, **pipeline_kw) -> tuple[Pipeline, DryRunSink]:
+    """A truth-perception pipeline toward (10, 0); pipeline_kw: other Pipeline arguments (gate, free_space)."""
     sink = DryRunSink()
     sched = Scheduler(SchedulerConfig(fps=FPS), clock_ns=clock) if clock else Scheduler(SchedulerConfig(fps=FPS))
     perception = TruthPerception(predictor.obs_len, predictor.dt_s, FPS)
-    return Pipeline(perception, predictor, Controller(GVOConfig()), sink, sched, (10.0, 0.0)), sink
+    return Pipeline(perception, predictor, Controller(GVOConfig()), sink, sched, (10.0, 0.0), **pipeline_kw), sink
 
 
 def test_frame_history_resamples_at_the_predictor_step():
@@ -390,9 +391,9 @@ def test_detector_perception_refuses_an_unknown_group_source():
 
 def _sweep(stamp_s: float, nan_from_deg: float | None = None, nan_to_deg: float | None = None):
     """A sweep of an empty room at stamp_s with 2 cm noise (no two sweeps alike), NaN in a sector if given."""
-    from scan_cast import cast
+    from dataclasses import replace
 
-    from edge.perception.scan import LaserScan
+    from scan_cast import cast
 
     base = cast(walls=[((-6.0, -6.0), (-6.0, 6.0), 3.0), ((6.0, -6.0), (6.0, 6.0), 3.0)], stamp_s=stamp_s)
     rng = np.random.default_rng(int(stamp_s * 1000))
@@ -400,8 +401,7 @@ def _sweep(stamp_s: float, nan_from_deg: float | None = None, nan_to_deg: float 
     if nan_from_deg is not None:
         turn = np.mod(base.angles_rad() - np.radians(nan_from_deg), 2.0 * np.pi)
         r[:, turn <= np.radians(nan_to_deg - nan_from_deg)] = np.nan
-    return LaserScan(stamp_s, base.angle_min_rad, base.angle_increment_rad, base.range_min_m, base.range_max_m,
-                     base.elevations_rad.copy(), r.astype(np.float32), base.mount_m)
+    return replace(base, ranges_m=r.astype(np.float32))
 
 
 def test_the_frame_gate_refuses_lidar_sweeps_it_must_not_trust():
@@ -433,14 +433,7 @@ def _lidar_frame(t_s: float, scan) -> Frame:
 
 
 def _lidar_pipeline(free_space=None) -> tuple[Pipeline, DryRunSink]:
-    predictor = CountingPredictor()
-    sink = DryRunSink()
-    perception = TruthPerception(predictor.obs_len, predictor.dt_s, FPS)
-    pipeline = Pipeline(
-        perception, predictor, Controller(GVOConfig()), sink, Scheduler(SchedulerConfig(fps=FPS)), (10.0, 0.0),
-        gate=FrameGate(require_scan=True), free_space=free_space,
-    )
-    return pipeline, sink
+    return make_pipeline(CountingPredictor(), gate=FrameGate(require_scan=True), free_space=free_space)
 
 
 def test_a_silent_lidar_stops_the_robot_after_the_hold_and_it_goes_again_with_fresh_sweeps():
@@ -466,7 +459,8 @@ def test_the_pipeline_feeds_the_free_space_rule_from_trusted_sweeps():
         speeds = []
         for k in range(15):
             t = k / FPS
-            scan = _sweep(3 * (k // 3) / FPS, -45.0, 45.0) if blind else _sweep(3 * (k // 3) / FPS)
+            if k % 3 == 0:  # a sweep at 10 Hz, carried by the frames until the next
+                scan = _sweep(t, -45.0, 45.0) if blind else _sweep(t)
             pipeline.run_frame(lambda t=t, scan=scan: _lidar_frame(t, scan))
             speeds.append(sink.last[0])
         assert (max(speeds) > 0.5) == drives, (blind, free_space)

@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from scan_cast import BEAMS, ELEV
 
 from edge.perception.scan import LaserScan
 from edge.replay.recording import SCANS_FILE, ReplayError, ReplayReader, ReplayWriter
@@ -149,7 +150,6 @@ def test_writer_refuses_bad_frames(tmp_path):
 
 # ---------------------------------------------------------------- LiDAR sweeps
 
-BEAMS, ELEV = 540, np.radians([2.0, 6.0, 11.0, 17.0])
 
 
 def sweep(stamp_s: float, rng: np.random.Generator) -> LaserScan:

@@ -36,17 +36,19 @@ from sim.sensors.lidar import Lidar  # noqa: E402
 MAX_PERSON_RADIUS_M = 0.27  # the largest random appearance (sim.episodes.episode.random_appearance)
 
 
-def _scenarios() -> list[Scenario]:
+@pytest.fixture(scope="module")
+def scenarios() -> list[Scenario]:
+    """The scenario files and one suite draw per scene (placing their clutter takes a while: once)."""
     cfg = EpisodeConfig()
     suite = suite_scenarios(SCENES, 1, 0, GVOConfig().car.speed_max_mps, cfg.time_limit_factor)
     return [load_scenario(n) for n in scenario_names()] + suite
 
 
-def test_every_scene_has_clutter_and_no_replayed_pedestrian_walks_through_it():
+def test_every_scene_has_clutter_and_no_replayed_pedestrian_walks_through_it(scenarios):
     """Over the episode's whole crowd window (what the sim replays, at 20 ms), every person's capsule
     stays clear of every box; the boxes keep off the start and the goal and apart from each other."""
     cfg = EpisodeConfig()
-    for sc in _scenarios():
+    for sc in scenarios:
         kinds = {c.kind for c in sc.clutter}
         assert len(sc.clutter) >= 2 and "pole" in kinds, f"{sc.name}: clutter {sc.clutter}"
         replay = load_replay(sc.scene)
@@ -64,12 +66,12 @@ def test_every_scene_has_clutter_and_no_replayed_pedestrian_walks_through_it():
                 assert footprint_gap_m(item, other) >= GAP_M - 1e-9
     # deterministic: the same draw gives the same clutter
     again = suite_scenarios(SCENES, 1, 0, GVOConfig().car.speed_max_mps, cfg.time_limit_factor)
-    assert [s.clutter for s in again] == [s.clutter for s in _scenarios()[len(scenario_names()):]]
+    assert [s.clutter for s in again] == [s.clutter for s in scenarios[len(scenario_names()):]]
 
 
-def test_some_clutter_stands_on_the_robots_straight_line():
+def test_some_clutter_stands_on_the_robots_straight_line(scenarios):
     on_line = 0
-    for sc in _scenarios():
+    for sc in scenarios:
         s, g = np.array(sc.start_m), np.array(sc.goal_m)
         u = (g - s) / np.linalg.norm(g - s)
         for c in sc.clutter:

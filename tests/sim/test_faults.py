@@ -362,11 +362,11 @@ def test_phantoms_are_nearer_returns_and_a_blinded_sector_reads_nothing_the_free
     assert nearer.any() and np.all(ghost.ranges_m[~nearer] == clean.ranges_m[~nearer])
     assert np.all(nearer.sum(axis=0)[nearer.all(axis=0)] == 4)  # the blob stands on every ring
     assert _scan_problem(FrameGate(require_scan=True), 0.0, ghost) == ""  # phantoms look like the world
+    turn = np.degrees(np.mod(clean.angles_rad() - np.radians(BLIND_FROM_DEG), 2 * np.pi))
+    inside = turn <= 90.0
     for seed in range(6):
         faults = LidarFaults(parse_fault_spec("lidar_blind=90").items, np.random.default_rng(seed))
         out = faults.scan(clean, 0.0)
-        turn = np.degrees(np.mod(clean.angles_rad() - np.radians(BLIND_FROM_DEG), 2 * np.pi))
-        inside = turn <= 90.0
         want = BLIND_NEAR_M if faults.blind_near else np.nan
         np.testing.assert_array_equal(out.ranges_m[:, inside], np.full((4, inside.sum()), want, np.float32))
         assert np.array_equal(out.ranges_m[:, ~inside], clean.ranges_m[:, ~inside])
